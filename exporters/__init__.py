@@ -1,0 +1,1 @@
+"""Checkpoint → bundle exporters (installed as ``rbfm_sdk.exporters``)."""

@@ -1,0 +1,133 @@
+"""The backend base class. It owns the lifecycle; a backend overrides the ``_hooks``.
+
+Contract (checked by ``tests/test_hal_contract.py`` against every backend):
+
+* ``connect()`` then ``read_state()`` / ``write_command()`` any number of times, then
+  ``close()``. ``close()`` is idempotent and safe after a failed ``connect()``.
+* ``with backend:`` connects and always closes, also on exceptions.
+* ``write_command()`` validates against the robot config first: a NaN or out-of-limit
+  command raises :class:`~rbfm_sdk.errors.CommandError` and *nothing is sent*.
+* ``close()`` of a backend that drives motors sends damping before it lets go.
+* Simulated backends implement ``advance(dt_s)`` (lockstep: the caller moves time);
+  real ones raise. ``clock_s()`` is the clock the state timestamps are in.
+"""
+
+from __future__ import annotations
+
+import abc
+import time
+from dataclasses import dataclass
+from types import TracebackType
+from typing import ClassVar
+
+from rbfm_sdk.hal.types import JointCommand, RobotState
+
+from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.errors import HalError
+
+
+@dataclass(frozen=True, kw_only=True)
+class BackendOptions:
+    """Options common to every backend; backends subclass this (frozen, kw_only)."""
+
+
+class RobotBackend(abc.ABC):
+    """Base of every HAL backend. Subclasses set ``name`` and ``Options`` and the hooks."""
+
+    name: ClassVar[str] = "base"
+    Options: ClassVar[type[BackendOptions]] = BackendOptions
+    lockstep: bool = False  # True when the caller advances time with advance()
+
+    def __init__(self, robot: RobotConfig, options: BackendOptions | None = None) -> None:
+        self.robot = robot
+        self.options = options if options is not None else self.Options()
+        if not isinstance(self.options, self.Options):
+            raise TypeError(f"{type(self).__name__} takes {self.Options.__name__}")
+        self._connected = False
+        self._closed = False
+
+    # ------------------------------------------------------------------ lifecycle
+
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    def connect(self) -> None:
+        if self._closed:
+            raise HalError(f"{self.name}: backend was closed; create a new one")
+        if self._connected:
+            return
+        try:
+            self._connect()
+        except Exception:
+            self._safe_close()
+            raise
+        self._connected = True
+
+    def close(self) -> None:
+        """Damp (where motors are driven) and release resources. Safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        self._safe_close()
+
+    def _safe_close(self) -> None:
+        was_connected, self._connected = self._connected, False
+        self._close(was_connected)
+
+    def __enter__(self) -> RobotBackend:
+        self.connect()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def __del__(self) -> None:  # last resort; never raise from a finaliser
+        try:
+            if getattr(self, "_connected", False):
+                self.close()
+        except Exception:
+            pass
+
+    # ------------------------------------------------------------------ I/O
+
+    def read_state(self) -> RobotState:
+        self._require_connected("read_state")
+        return self._read_state()
+
+    def write_command(self, command: JointCommand) -> None:
+        self._require_connected("write_command")
+        command.validate(self.robot)
+        self._write_command(command)
+
+    def clock_s(self) -> float:
+        """Now, in the clock domain of :attr:`RobotState.timestamp_s`."""
+        return time.monotonic()
+
+    def advance(self, dt_s: float) -> None:
+        """Move simulated time forward by ``dt_s`` (lockstep backends only)."""
+        raise HalError(f"{self.name}: runs in real time; lockstep needs a simulated backend")
+
+    def _require_connected(self, what: str) -> None:
+        if not self._connected:
+            raise HalError(f"{self.name}: {what}() before connect() (or after close())")
+
+    # ------------------------------------------------------------------ hooks
+
+    @abc.abstractmethod
+    def _connect(self) -> None: ...
+
+    @abc.abstractmethod
+    def _read_state(self) -> RobotState: ...
+
+    @abc.abstractmethod
+    def _write_command(self, command: JointCommand) -> None: ...
+
+    @abc.abstractmethod
+    def _close(self, was_connected: bool) -> None:
+        """Release resources; if ``was_connected`` and motors are driven, send damping."""

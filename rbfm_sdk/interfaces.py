@@ -1,0 +1,69 @@
+"""The two model interfaces the runtime consumes. Bundles (``rbfm_sdk.bundle``) return
+objects that satisfy them; tests use small deterministic fixtures that do too.
+
+Shapes and frames are stated per argument. Implementations must be deterministic for a
+given ``seed`` and must not keep references to the arrays they are given.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from rbfm_sdk.hal.types import RobotState, RootPose
+
+
+@runtime_checkable
+class TextEncoder(Protocol):
+    """Free-form text → a fixed-size embedding. Called off the 50 Hz path, results cached."""
+
+    name: str
+    dim: int
+
+    def encode(self, text: str) -> np.ndarray:  # (dim,) float32
+        ...
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """The auto-regressive motion diffusion planner (paper §3.1), one call per chunk.
+
+    ``prefix_h``: ``(prefix_len, 36)`` the last measured frames **in the heading frame** of
+    the newest one (ego-centric reset; the runtime moves frames in and out).
+    ``text_emb``: ``(text_dim,)`` or ``None`` (no text condition → masked / CFG-dropped).
+    ``target_h``: ``(3,)`` target position in the same heading frame, or ``None``.
+    Returns ``(chunk_len, 36)`` future frames in the heading frame, quaternions unit-norm.
+    """
+
+    prefix_len: int
+    chunk_len: int
+    text_dim: int
+
+    def plan(
+        self,
+        prefix_h: np.ndarray,
+        text_emb: np.ndarray | None,
+        target_h: np.ndarray | None,
+        seed: int = 0,
+    ) -> np.ndarray: ...
+
+
+@runtime_checkable
+class Tracker(Protocol):
+    """The behaviour-foundation-model tracker: reference frames + proprioception → targets.
+
+    ``goal_offsets``: the future ticks (relative to now, 0 = this tick) whose reference
+    frames the tracker wants; the runtime passes them as ``goals_w`` ``(len(goal_offsets),
+    36)`` in the world frame. ``root``: the pelvis pose (localisation or ground truth).
+    Returns joint position targets ``(29,)`` in SDK order; the runtime sends them with the
+    tracker's ``kp`` / ``kd`` after the safety filter has clamped them.
+    """
+
+    goal_offsets: tuple[int, ...]
+    kp_nm_per_rad: np.ndarray
+    kd_nm_s_per_rad: np.ndarray
+
+    def reset(self, state: RobotState, root: RootPose) -> None: ...
+
+    def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray: ...

@@ -1,0 +1,1 @@
+"""Global localisation: pose stream protocol, client/servers, filterpy pose filter."""

@@ -1,0 +1,1 @@
+"""Planner (auto-regressive motion diffusion) and tracker (BFM transformer) networks."""

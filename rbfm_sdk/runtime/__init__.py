@@ -1,0 +1,1 @@
+"""The closed-loop runtime: clocks, control loop, chunk buffer, planner worker, safety, telemetry."""
