@@ -20,10 +20,9 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import ClassVar
 
-from rbfm_sdk.hal.types import JointCommand, RobotState
-
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import HalError
+from rbfm_sdk.hal.types import JointCommand, RobotState
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -22,12 +22,12 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from rbfm_sdk.hal.base import BackendOptions, RobotBackend
-from rbfm_sdk.hal.types import Fault, JointCommand, RobotState, RootPose
 
 from rbfm_sdk import math3d
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import ConfigError, HalTimeoutError
+from rbfm_sdk.hal.base import BackendOptions, RobotBackend
+from rbfm_sdk.hal.types import Fault, JointCommand, RobotState, RootPose
 
 
 class MockFault(enum.Enum):

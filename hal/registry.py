@@ -11,10 +11,9 @@ import importlib
 from importlib.metadata import entry_points
 from typing import Any
 
-from rbfm_sdk.hal.base import RobotBackend
-
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import BackendNotFoundError, ConfigError
+from rbfm_sdk.hal.base import RobotBackend
 
 DEFAULT_BACKEND = "mujoco"
 

@@ -29,7 +29,10 @@ def _available_verbs() -> list[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rbfm-sdk", description="Run the ReactiveBFM planner + tracker on a Unitree G1 (emulated or real).")
+    parser = argparse.ArgumentParser(
+        prog="rbfm-sdk",
+        description="Run the ReactiveBFM planner + tracker on a Unitree G1 (emulated or real).",
+    )
     parser.add_argument("--version", action="version", version=f"rbfm-sdk {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")

@@ -1,1 +1,2 @@
-"""The closed-loop runtime: clocks, control loop, chunk buffer, planner worker, safety, telemetry."""
+"""The closed-loop runtime: clocks, control loop, chunk buffer, planner worker, safety,
+telemetry."""
