@@ -1,0 +1,173 @@
+"""Training windows from a :class:`~rbfm_sdk.training.corpus.Corpus`.
+
+A window is ``prefix_len`` frames followed by ``n_chunks * chunk_len`` future frames, all
+moved into the heading frame of the **last prefix frame** (the paper's ego-centric reset,
+§3 "Zero-Shot Dynamic Target Reaching"). Each future chunk carries the text (a random
+paraphrase), canonical action and target of the segment at its middle frame.
+
+Simulated cross-motion transitions (§3.1 "Replanning Smoothness and Condition Adherence"):
+with probability ``transition_prob`` the future is a crossfade from the prefix motion's own
+continuation into the future of a window from another action (both in their own heading
+frames, so both start at the origin), with the *new* action's text and target: the model
+learns to leave the current motion smoothly when a new command arrives mid-execution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rbfm_sdk import math3d
+from rbfm_sdk.motion import CHUNK_LEN, PREFIX_LEN
+from rbfm_sdk.training.corpus import Corpus, CorpusError, Segment, to_heading_batch
+
+NO_TEXT = ""
+
+
+@dataclass(frozen=True, kw_only=True)
+class WindowBatch:
+    """A batch of windows, heading frame of ``prefix[:, -1]``; float32 arrays."""
+
+    prefix: np.ndarray  # (B, P, 36)
+    future: np.ndarray  # (B, K * C, 36)
+    texts: list[list[str]]  # [B][K] one paraphrase per chunk
+    actions: list[list[str]]  # [B][K] canonical action per chunk
+    target: np.ndarray  # (B, K, 3) zeros where has_target is False
+    has_target: np.ndarray  # (B, K) bool
+    transition: np.ndarray  # (B,) bool: future crossfades into another action
+
+    @property
+    def size(self) -> int:
+        return int(self.prefix.shape[0])
+
+
+class WindowSampler:
+    """Uniform over valid window starts of one split (longer motions give more windows)."""
+
+    def __init__(self, corpus: Corpus, split: str | None = "train", *,
+                 prefix_len: int = PREFIX_LEN, chunk_len: int = CHUNK_LEN, n_chunks: int = 1,
+                 transition_prob: float = 0.0, blend_frames: int = 20) -> None:
+        if not 0.0 <= transition_prob <= 1.0:
+            raise CorpusError(f"transition_prob = {transition_prob}, expected in [0, 1]")
+        self.corpus = corpus
+        self.prefix_len, self.chunk_len, self.n_chunks = prefix_len, chunk_len, n_chunks
+        self.window_len = prefix_len + n_chunks * chunk_len
+        self.transition_prob = transition_prob
+        self.blend_frames = blend_frames
+        ids = corpus.indices(split)
+        n_frames = np.array([corpus.records[i]["n_frames"] for i in ids], dtype=np.int64)
+        keep = n_frames >= self.window_len
+        self.motion_ids = ids[keep]
+        counts = n_frames[keep] - self.window_len + 1
+        if counts.size == 0:
+            raise CorpusError(f"split {split!r}: no motion has {self.window_len} frames")
+        self._cum = np.cumsum(counts)
+        self._segments = {int(i): corpus.segments(int(i)) for i in self.motion_ids}
+        self._seg_ends = {i: np.array([s.end for s in segs]) for i, segs in self._segments.items()}
+        self.actions = sorted({s.action for segs in self._segments.values() for s in segs})
+
+    @property
+    def n_windows(self) -> int:
+        return int(self._cum[-1])
+
+    def _draw(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        flat = rng.integers(0, self.n_windows, size=n)
+        k = np.searchsorted(self._cum, flat, side="right")
+        offset = flat - np.concatenate([[0], self._cum[:-1]])[k]
+        return self.motion_ids[k], offset
+
+    def _segment_at(self, motion: int, frame: int) -> Segment:
+        k = int(np.searchsorted(self._seg_ends[motion], frame, side="right"))
+        return self._segments[motion][min(k, len(self._segments[motion]) - 1)]
+
+    def _windows(self, motions: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        starts = self.corpus.starts[motions] + offsets
+        idx = starts[:, None] + np.arange(self.window_len)[None, :]
+        raw = self.corpus.frames[idx].astype(np.float64)
+        return to_heading_batch(raw, raw[:, self.prefix_len - 1])
+
+    def _labels(self, motions: np.ndarray, offsets: np.ndarray, windows_w: np.ndarray,
+                rng: np.random.Generator) -> tuple[list[list[str]], list[list[str]],
+                                                   np.ndarray, np.ndarray]:
+        b, k_n = motions.shape[0], self.n_chunks
+        texts, actions = [], []
+        target = np.zeros((b, k_n, 3))
+        has_target = np.zeros((b, k_n), dtype=bool)
+        for i in range(b):
+            row_t, row_a = [], []
+            for k in range(k_n):
+                mid = int(offsets[i]) + self.prefix_len + k * self.chunk_len + self.chunk_len // 2
+                seg = self._segment_at(int(motions[i]), mid)
+                row_t.append(seg.texts[int(rng.integers(len(seg.texts)))])
+                row_a.append(seg.action)
+                if seg.target_w is not None:
+                    target[i, k] = _target_to_heading(np.array(seg.target_w), windows_w[i])
+                    has_target[i, k] = True
+            texts.append(row_t)
+            actions.append(row_a)
+        return texts, actions, target, has_target
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> WindowBatch:
+        motions, offsets = self._draw(batch_size, rng)
+        win = self._windows(motions, offsets)
+        ref_w = self.corpus.frames[self.corpus.starts[motions] + offsets + self.prefix_len - 1]
+        texts, actions, target, has_target = self._labels(motions, offsets, ref_w, rng)
+        transition = rng.random(batch_size) < self.transition_prob
+        if transition.any():
+            self._apply_transitions(win, transition, motions, texts, actions, target,
+                                    has_target, rng)
+        p = self.prefix_len
+        return WindowBatch(prefix=win[:, :p].astype(np.float32),
+                           future=win[:, p:].astype(np.float32), texts=texts, actions=actions,
+                           target=target.astype(np.float32), has_target=has_target,
+                           transition=transition)
+
+    def _apply_transitions(self, win: np.ndarray, transition: np.ndarray, motions: np.ndarray,
+                           texts: list[list[str]], actions: list[list[str]],
+                           target: np.ndarray, has_target: np.ndarray,
+                           rng: np.random.Generator) -> None:
+        """In place: crossfade the future of the flagged rows into another action's future."""
+        rows = np.flatnonzero(transition)
+        m2, o2 = self._draw(rows.size, rng)
+        other = self._windows(m2, o2)
+        ref2 = self.corpus.frames[self.corpus.starts[m2] + o2 + self.prefix_len - 1]
+        t2, a2, tg2, ht2 = self._labels(m2, o2, ref2, rng)
+        p = self.prefix_len
+        n_future = win.shape[1] - p
+        ramp = np.clip(np.arange(1, n_future + 1) / max(self.blend_frames, 1), 0.0, 1.0)
+        w = ramp * ramp * (3.0 - 2.0 * ramp)  # smoothstep, 0 -> 1 over blend_frames
+        for j, i in enumerate(rows):
+            if a2[j][0] == actions[i][0]:  # same action: not a transition
+                transition[i] = False
+                continue
+            fa, fb = win[i, p:], other[j, p:]
+            blended = (1.0 - w[:, None]) * fa + w[:, None] * fb
+            blended[:, 3:7] = math3d.slerp(fa[:, 3:7], fb[:, 3:7], w)
+            win[i, p:] = blended
+            texts[i], actions[i] = t2[j], a2[j]
+            target[i], has_target[i] = tg2[j], ht2[j]
+
+
+def _target_to_heading(target_w: np.ndarray, ref_frame_w: np.ndarray) -> np.ndarray:
+    origin = np.array([ref_frame_w[0], ref_frame_w[1], 0.0])
+    return math3d.point_to_heading(target_w, origin, float(math3d.yaw(ref_frame_w[3:7])))
+
+
+class WindowDataset:
+    """A map-style ``torch.utils.data.Dataset``-compatible view: item ``i`` is one window,
+    deterministic in ``(seed, i)``. Returns a dict of numpy arrays / strings."""
+
+    def __init__(self, sampler: WindowSampler, length: int, seed: int = 0) -> None:
+        self.sampler, self.length, self.seed = sampler, length, seed
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __getitem__(self, i: int) -> dict[str, object]:
+        if not 0 <= i < self.length:
+            raise IndexError(i)
+        b = self.sampler.sample(1, np.random.default_rng((self.seed, i)))
+        return {"prefix": b.prefix[0], "future": b.future[0], "text": b.texts[0],
+                "action": b.actions[0], "target": b.target[0], "has_target": b.has_target[0],
+                "transition": bool(b.transition[0])}

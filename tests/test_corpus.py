@@ -1,0 +1,129 @@
+"""Corpus format round trip, dataset card, splits and training windows."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from rbfm_sdk import math3d
+from rbfm_sdk.training.corpus import (
+    CorpusError,
+    Motion,
+    Segment,
+    hash_split,
+    load_corpus,
+    single_label,
+    write_corpus,
+)
+from rbfm_sdk.training.windows import WindowDataset, WindowSampler
+
+
+def _walk(n: int, speed: float, yaw0: float, rng: np.random.Generator) -> np.ndarray:
+    """A straight line at ``speed`` m/s along heading ``yaw0``, random joints."""
+    t = np.arange(n) / 50.0
+    f = np.zeros((n, 36), np.float32)
+    f[:, 0] = speed * t * np.cos(yaw0)
+    f[:, 1] = speed * t * np.sin(yaw0)
+    f[:, 2] = 0.78
+    f[:, 3:7] = math3d.from_yaw(np.full(n, yaw0))
+    f[:, 7:] = 0.1 * np.sin(t[:, None] * 3.0 + rng.normal(size=29))
+    return f
+
+
+@pytest.fixture()
+def corpus_dir(tmp_path):
+    rng = np.random.default_rng(0)
+    motions = [single_label(f"walk_{i}", _walk(150, 0.5 + 0.1 * i, 0.3 * i, rng),
+                            "walk", ("walk forward", "stroll ahead"), source="test")
+               for i in range(6)]
+    f = _walk(200, 0.0, 1.0, rng)
+    motions.append(Motion(name="stand_then_reach", frames=f, source="test", segments=(
+        Segment(start=0, end=100, action="stand", texts=("stand still",)),
+        Segment(start=100, end=200, action="reach", texts=("reach the target",),
+                target_w=(1.0, 2.0, 1.0)),
+    )))
+    write_corpus(motions, tmp_path, name="tiny", curation={"rejected": {"skating": 1}})
+    return tmp_path
+
+
+def test_round_trip_and_card(corpus_dir):
+    c = load_corpus(corpus_dir)
+    assert len(c.records) == 7
+    assert c.frames.shape == (6 * 150 + 200, 36)
+    m = c.motion(6)
+    assert [s.action for s in m.segments] == ["stand", "reach"]
+    assert m.segments[1].target_w == (1.0, 2.0, 1.0)
+    card = json.loads((corpus_dir / "card.json").read_text())
+    assert card["frames"] == 1100
+    assert card["hours"] == pytest.approx(1100 / 50 / 3600, abs=1e-4)
+    assert sum(v["motions"] for v in card["splits"].values()) == 7
+    assert card["actions"]["walk"]["segments"] == 6
+    assert card["curation"]["rejected"]["skating"] == 1
+    assert "| walk |" in (corpus_dir / "CARD.md").read_text()
+
+
+def test_split_is_deterministic_and_roughly_proportional():
+    names = [f"m{i}" for i in range(2000)]
+    splits = [hash_split(n) for n in names]
+    assert splits == [hash_split(n) for n in names]
+    assert 0.85 < splits.count("train") / 2000 < 0.95
+
+
+def test_motion_validation_names_the_problem():
+    f = np.zeros((10, 36), np.float32)
+    with pytest.raises(CorpusError, match="not unit"):
+        single_label("bad", f, "x", ("x",), "t")
+    f[:, 3] = 1.0
+    with pytest.raises(CorpusError, match=r"outside \[0, 10\]"):
+        Motion(name="bad", frames=f, segments=(Segment(start=0, end=11, action="x", texts=("x",)),))
+
+
+def test_windows_are_in_heading_frame_of_last_prefix(corpus_dir):
+    s = WindowSampler(load_corpus(corpus_dir), split=None, n_chunks=2)
+    b = s.sample(32, np.random.default_rng(1))
+    assert b.prefix.shape == (32, 20, 36) and b.future.shape == (32, 80, 36)
+    last = b.prefix[:, -1]
+    np.testing.assert_allclose(last[:, :2], 0.0, atol=1e-5)
+    np.testing.assert_allclose(math3d.yaw(last[:, 3:7]), 0.0, atol=1e-5)
+    # walking forward at >= 0.5 m/s: future moves along +x of the heading frame
+    walking = [i for i in range(32) if b.actions[i][0] == "walk"]
+    assert walking
+    assert np.all(b.future[walking, -1, 0] > 0.5 * 1.5)
+    np.testing.assert_allclose(b.future[walking, -1, 1], 0.0, atol=1e-4)
+
+
+def test_target_moves_with_the_heading_frame(corpus_dir):
+    c = load_corpus(corpus_dir)
+    s = WindowSampler(c, split=None)
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        b = s.sample(16, rng)
+        for i in np.flatnonzero(b.has_target[:, 0]):
+            # the stand_then_reach motion stands at origin with yaw 1.0
+            expect = math3d.rotate(math3d.from_yaw(-1.0), np.array([1.0, 2.0, 1.0]))
+            np.testing.assert_allclose(b.target[i, 0], expect, atol=1e-5)
+            assert b.actions[i][0] == "reach"
+            return
+    pytest.fail("no window with a target was drawn")
+
+
+def test_cross_motion_transitions_are_continuous_and_relabelled(corpus_dir):
+    s = WindowSampler(load_corpus(corpus_dir), split=None, transition_prob=1.0)
+    b = s.sample(64, np.random.default_rng(3))
+    assert b.transition.any()
+    for i in np.flatnonzero(b.transition):
+        step = np.linalg.norm(b.future[i, 0, :3] - b.prefix[i, -1, :3])
+        assert step < 0.05  # first future frame continues the prefix
+        np.testing.assert_allclose(np.linalg.norm(b.future[i, :, 3:7], axis=-1), 1.0, atol=1e-5)
+    assert {b.actions[i][0] for i in np.flatnonzero(b.transition)} <= {"walk", "stand", "reach"}
+
+
+def test_dataset_items_are_deterministic(corpus_dir):
+    ds = WindowDataset(WindowSampler(load_corpus(corpus_dir), split=None), length=10, seed=5)
+    a, b = ds[3], ds[3]
+    np.testing.assert_array_equal(a["future"], b["future"])
+    assert a["text"] == b["text"]
+    with pytest.raises(IndexError):
+        ds[10]
