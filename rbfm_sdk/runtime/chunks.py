@@ -1,0 +1,247 @@
+"""The chunk buffer: planned reference frames keyed by absolute tick, and their ensembling.
+
+Each planner reply is a chunk of frames for ticks ``k0+1 … k0+40`` (world frame, 36-dim
+layout of :mod:`rbfm_sdk.motion`). Replanning starts before the previous chunk is used up,
+so a tick can be covered by several predictions; the reference for the tick blends them
+(paper §3.2 "Temporal Ensembling and Spatial Alignment"):
+
+* ``act`` — ACT temporal ensembling: weights ``exp(−m·i)`` over the predictions covering
+  the tick, ``i = 0`` the oldest, normalised (``m > 0``: older predictions weigh more);
+* ``crossfade`` — linear fade from the previous prediction to the newest one over the
+  overlap (at most ``crossfade_ticks``), as SONIC does;
+* ``latest`` — the newest prediction only.
+
+Joint angles and root positions are averaged; root quaternions are sign-aligned and
+normalised (:func:`rbfm_sdk.math3d.weighted_mean`).
+
+Frames for ticks already executed when a chunk arrives are dropped and counted; a tick's
+reference only ever uses predictions stored for that same tick. Storage is a ring of
+preallocated slots (no allocation per tick beyond small numpy temporaries).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rbfm_sdk import math3d
+from rbfm_sdk.motion import FRAME_DIM, JOINTS, ROOT_POS, ROOT_QUAT
+
+
+class EnsembleMode(enum.StrEnum):
+    ACT = "act"
+    CROSSFADE = "crossfade"
+    LATEST = "latest"
+
+
+@dataclass(frozen=True, kw_only=True)
+class EnsembleConfig:
+    """``act_m``: the ACT decay ``m`` (ACT's own default 0.01). ``crossfade_ticks``: the
+    longest crossfade (SONIC fades over 8 frames). ``max_predictions``: predictions kept per
+    tick (the oldest is evicted beyond it)."""
+
+    mode: EnsembleMode = EnsembleMode.ACT
+    act_m: float = 0.01
+    crossfade_ticks: int = 8
+    max_predictions: int = 4
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "mode", EnsembleMode(self.mode))
+        if not math.isfinite(self.act_m):
+            raise ValueError(f"EnsembleConfig.act_m = {self.act_m}: must be finite")
+        if self.crossfade_ticks < 1:
+            raise ValueError(f"EnsembleConfig.crossfade_ticks = {self.crossfade_ticks}: >= 1")
+        if self.max_predictions < 1:
+            raise ValueError(f"EnsembleConfig.max_predictions = {self.max_predictions}: >= 1")
+
+
+def act_weights(n: int, m: float, out: np.ndarray | None = None) -> np.ndarray:
+    """ACT weights over ``n`` predictions, ``i = 0`` the oldest: ``exp(−m·i) / Σ``."""
+    w = np.exp(-m * np.arange(n, dtype=np.float64)) if out is None else out[:n]
+    if out is not None:
+        np.multiply(np.arange(n, dtype=np.float64), -m, out=w)
+        np.exp(w, out=w)
+    w /= w.sum()
+    return w
+
+
+@dataclass(frozen=True, kw_only=True)
+class InsertResult:
+    """What :meth:`ChunkBuffer.insert` did with a chunk."""
+
+    used: int  # frames stored
+    dropped_late: int  # frames for ticks already executed (the chunk arrived late)
+    overlapped: int  # stored frames that blend with an earlier prediction
+    evicted: int  # older predictions pushed out by max_predictions
+
+
+class ChunkBuffer:
+    """Reference frames keyed by absolute tick (see the module docstring).
+
+    ``capacity`` ticks of ring storage must exceed the chunk length plus the tracker's
+    look-ahead. ``executed`` is the last tick whose reference was taken; inserts never
+    touch it or anything before it.
+    """
+
+    def __init__(self, config: EnsembleConfig | None = None, *, capacity: int = 256) -> None:
+        self.config = config if config is not None else EnsembleConfig()
+        c, p = capacity, self.config.max_predictions
+        self.capacity = c
+        self._slot_tick = np.full(c, -1, dtype=np.int64)
+        self._n = np.zeros(c, dtype=np.int64)
+        self._preds = np.zeros((c, p, FRAME_DIM))
+        self._pred_chunk = np.zeros((c, p), dtype=np.int64)  # chunk serial per prediction
+        self._chunk_first: dict[int, int] = {}  # serial -> first stored tick
+        self._chunk_fade: dict[int, int] = {}  # serial -> crossfade length (ticks)
+        self._chunk_tag: dict[int, int] = {}  # serial -> caller's tag (e.g. command seq)
+        self._serial = 0
+        self._w = np.zeros(p)
+        self.last_tick = -1  # newest tick covered by any stored frame
+        self.executed = -1
+        self.used_tag = -1  # tag of the newest prediction in the last frame() result
+        self.used_n = 0  # predictions blended in the last frame() result
+
+    # ------------------------------------------------------------------ writing
+
+    def insert(self, frames_w: np.ndarray, first_tick: int, now_tick: int, tag: int = 0
+               ) -> InsertResult:
+        """Store ``frames_w`` ``(T, 36)`` for ticks ``first_tick …``; frames for ticks
+        before ``now_tick`` (already executed, or being executed) are dropped."""
+        frames_w = np.asarray(frames_w, dtype=np.float64)
+        if frames_w.ndim != 2 or frames_w.shape[1] != FRAME_DIM:
+            raise ValueError(f"chunk: shape {frames_w.shape}, expected (T, {FRAME_DIM})")
+        if frames_w.shape[0] + 1 >= self.capacity:
+            raise ValueError(f"chunk of {frames_w.shape[0]} frames exceeds capacity")
+        start = max(first_tick, now_tick, self.executed + 1)
+        dropped = start - first_tick
+        serial = self._new_serial(start, tag)
+        overlapped = evicted = 0
+        for k in range(start, first_tick + frames_w.shape[0]):
+            s = k % self.capacity
+            if self._slot_tick[s] != k:
+                self._slot_tick[s] = k
+                self._n[s] = 0
+            n = int(self._n[s])
+            if n > 0:
+                overlapped += 1
+            if n == self.config.max_predictions:
+                self._preds[s, :-1] = self._preds[s, 1:]
+                self._pred_chunk[s, :-1] = self._pred_chunk[s, 1:]
+                n -= 1
+                evicted += 1
+            self._preds[s, n] = frames_w[k - first_tick]
+            self._pred_chunk[s, n] = serial
+            self._n[s] = n + 1
+        used = max(0, first_tick + frames_w.shape[0] - start)
+        self._chunk_fade[serial] = max(1, min(self.config.crossfade_ticks, overlapped))
+        if used:
+            self.last_tick = max(self.last_tick, first_tick + frames_w.shape[0] - 1)
+        return InsertResult(used=used, dropped_late=min(dropped, frames_w.shape[0]),
+                            overlapped=overlapped, evicted=evicted)
+
+    def clear(self) -> None:
+        """Forget every stored frame (e.g. on HOLD: a later ACTIVE starts from a fresh plan)."""
+        self._slot_tick[:] = -1
+        self._n[:] = 0
+        self.last_tick = self.executed
+
+    def _new_serial(self, start: int, tag: int) -> int:
+        self._serial += 1
+        s = self._serial
+        self._chunk_first[s] = start
+        self._chunk_tag[s] = tag
+        for old in [c for c in self._chunk_first if c < s - 4 * self.config.max_predictions]:
+            del self._chunk_first[old], self._chunk_fade[old], self._chunk_tag[old]
+        return s
+
+    # ------------------------------------------------------------------ reading
+
+    def covers(self, k: int) -> bool:
+        s = k % self.capacity
+        return bool(self._slot_tick[s] == k and self._n[s] > 0)
+
+    def remaining_after(self, k: int) -> int:
+        """Frames stored for ticks after ``k`` (the unexecuted frames once ``k`` ran)."""
+        return max(0, self.last_tick - k)
+
+    def predictions(self, k: int) -> np.ndarray:
+        """The raw predictions stored for tick ``k``, ``(n, 36)`` oldest first (a copy)."""
+        s = k % self.capacity
+        if self._slot_tick[s] != k:
+            return np.zeros((0, FRAME_DIM))
+        return self._preds[s, : self._n[s]].copy()
+
+    def weights(self, k: int) -> np.ndarray:
+        """The blend weights for tick ``k`` (oldest first; sum to one), or ``(0,)``."""
+        s = k % self.capacity
+        if not self.covers(k):
+            return np.zeros(0)
+        return self._weights(s, k, int(self._n[s])).copy()
+
+    def frame(self, k: int, out: np.ndarray) -> bool:
+        """Write the blended reference for tick ``k`` into ``out`` ``(36,)``; False (and
+        ``out`` untouched) if no prediction covers ``k``."""
+        s = k % self.capacity
+        if not (self._slot_tick[s] == k and self._n[s] > 0):
+            return False
+        n = int(self._n[s])
+        preds = self._preds[s, :n]
+        w = self._weights(s, k, n)
+        out[ROOT_POS] = w @ preds[:, ROOT_POS]
+        out[JOINTS] = w @ preds[:, JOINTS]
+        out[ROOT_QUAT] = preds[0, ROOT_QUAT] if n == 1 else math3d.weighted_mean(
+            preds[:, ROOT_QUAT], w)
+        return True
+
+    def take(self, k: int, out: np.ndarray) -> bool:
+        """:meth:`frame` for the tick being executed: marks ``k`` executed, so no later
+        insert can change it or anything before it, and records which predictions were
+        used (:attr:`used_n`, :attr:`used_tag` — the tag of the newest one)."""
+        ok = self.frame(k, out)
+        self.executed = max(self.executed, k)
+        s = k % self.capacity
+        if ok:
+            n = int(self._n[s])
+            self.used_n = int(np.count_nonzero(self._weights(s, k, n)))
+            self.used_tag = self._chunk_tag.get(int(self._pred_chunk[s, n - 1]), -1)
+        else:
+            self.used_n, self.used_tag = 0, -1
+        return ok
+
+    def window(self, k: int, offsets: tuple[int, ...], out: np.ndarray) -> int:
+        """References for ticks ``k + o`` into ``out`` ``(len(offsets), 36)``. A tick not
+        covered (past the newest plan) repeats the entry before it (the first repeats tick
+        ``k``). Returns how many offsets were covered; 0 (``out`` untouched) when tick
+        ``k`` itself is not covered."""
+        if not self.covers(k):
+            return 0
+        covered = 0
+        for i, o in enumerate(offsets):
+            if self.frame(k + o, out[i]):
+                covered += 1
+            elif i > 0:
+                out[i] = out[i - 1]
+            else:
+                self.frame(k, out[0])
+        return covered
+
+    def _weights(self, s: int, k: int, n: int) -> np.ndarray:
+        w = self._w[:n]
+        mode = self.config.mode
+        if n == 1 or mode is EnsembleMode.LATEST:
+            w[:] = 0.0
+            w[n - 1] = 1.0
+        elif mode is EnsembleMode.ACT:
+            act_weights(n, self.config.act_m, out=self._w)
+        else:  # crossfade: from the previous prediction to the newest
+            serial = int(self._pred_chunk[s, n - 1])
+            fade = self._chunk_fade.get(serial, 1)
+            j = k - self._chunk_first.get(serial, k) + 1
+            alpha = min(1.0, j / (fade + 1))
+            w[:] = 0.0
+            w[n - 2] = 1.0 - alpha
+            w[n - 1] = alpha
+        return w

@@ -1,0 +1,323 @@
+"""The safety supervisor: the operating mode, fault detection and the last filter before
+the HAL.
+
+Modes::
+
+    PASSIVE ──engage──► RAMP ──ramp done──► HOLD ──reference──► ACTIVE
+                                             ▲  ◄──starvation / planner failure──┘
+    any ──stop──► STOPPING ──ramp done──► DAMPING        any ──fault──► DAMPING
+
+* PASSIVE and DAMPING send damping (kp 0, kd from the config's damping mode).
+* RAMP, HOLD and STOPPING follow a jerk-limited ramp to the default pose with the
+  config's standby gains (ruckig, :mod:`rbfm_sdk.ramp`).
+* ACTIVE sends the tracker's targets with the tracker's gains.
+
+Faults that end in DAMPING at once: fall (pelvis at or below ``safety.fall_height_m`` or
+tilt above ``safety.tilt_max_rad``), non-finite state, fatal fault flags (motor error,
+bus-off, over-temperature), joint velocity above ``joint_velocity_factor × dq_max``,
+non-finite tracker output, a failed HAL write. HAL state that is missing (read timeout) or
+stale is tolerated, re-sending the previous command, until it is older than
+``safety.stale_state_s``; then it is a fault. Planner starvation (no reference for the
+tick) sends ACTIVE to HOLD; if it lasts ``starvation_damping_s`` the supervisor damps.
+
+Every command is clamped to the joint limits (position, velocity, feed-forward torque).
+Every transition is reported through ``emit("state", ...)`` with its reason.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from rbfm_sdk import math3d
+from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.hal.types import Fault, JointCommand, RobotState
+
+FATAL_FLAGS = Fault.NON_FINITE | Fault.MOTOR_ERROR | Fault.BUS_OFF | Fault.OVER_TEMPERATURE
+Emit = Callable[..., None]  # emit(kind, tick, **fields)
+
+
+class Mode(enum.IntEnum):
+    PASSIVE = 0
+    RAMP = 1
+    HOLD = 2
+    ACTIVE = 3
+    STOPPING = 4
+    DAMPING = 5
+
+
+class FaultKind(enum.StrEnum):
+    FALL = "fall"
+    NON_FINITE_STATE = "non_finite_state"
+    FAULT_FLAGS = "fault_flags"
+    JOINT_VELOCITY = "joint_velocity"
+    STALE_STATE = "stale_state"
+    NON_FINITE_ACTION = "non_finite_action"
+    HAL_WRITE = "hal_write"
+    PLANNER_STARVATION = "planner_starvation"
+
+
+class JointRampLike(Protocol):
+    """A jerk-limited joint ramp (:class:`rbfm_sdk.ramp.JointRamp`)."""
+
+    def start(self, q: np.ndarray, dq: np.ndarray, q_target: np.ndarray) -> Any: ...
+
+    def step(self) -> Any: ...
+
+
+@dataclass(frozen=True, kw_only=True)
+class SupervisorConfig:
+    """``starvation_damping_s``: how long HOLD may wait for a plan after starvation or a
+    planner failure before damping."""
+
+    starvation_damping_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.starvation_damping_s > 0:
+            raise ValueError(
+                f"SupervisorConfig.starvation_damping_s = {self.starvation_damping_s}: > 0")
+
+
+def _default_ramp(robot: RobotConfig) -> JointRampLike:
+    from rbfm_sdk.ramp import JointRamp  # lazy: ruckig only when used
+
+    return JointRamp(robot)  # type: ignore[return-value]
+
+
+class Supervisor:
+    """See the module docstring. ``ramp_factory(robot)`` builds the ramp (default: the
+    ruckig :class:`rbfm_sdk.ramp.JointRamp`)."""
+
+    def __init__(
+        self,
+        robot: RobotConfig,
+        config: SupervisorConfig | None = None,
+        *,
+        emit: Emit | None = None,
+        ramp_factory: Callable[[RobotConfig], JointRampLike] = _default_ramp,
+    ) -> None:
+        self.robot = robot
+        self.config = config if config is not None else SupervisorConfig()
+        self._emit = emit if emit is not None else (lambda *a, **k: None)
+        self._ramp = ramp_factory(robot)
+        self.mode = Mode.PASSIVE
+        self.tick = -1
+        self.faults = 0
+        self.falls = 0
+        self.clamped = 0  # joints clamped in the last command
+        self.entered_active = False  # True on the tick ACTIVE was (re-)entered
+        self.stop_reason = ""
+        self._dt = robot.control_dt_s
+        self._dq_limit = robot.dq_max * robot.safety.joint_velocity_factor
+        self._starve_ticks = max(1, round(self.config.starvation_damping_s / self._dt))
+        self._hold_since = -1  # tick HOLD was entered because of starvation/failure
+        self._last_fresh_s: float | None = None
+        self._last_cmd: JointCommand | None = None
+        self._ramp_q = robot.default_q.copy()
+        self._ramp_done = False
+        self._stop_requested = False
+
+    # ------------------------------------------------------------------ transitions
+
+    def _to(self, mode: Mode, reason: str) -> None:
+        if mode is self.mode:
+            return
+        self._emit("state", self.tick, **{"from": self.mode.name, "to": mode.name,
+                                          "reason": reason})
+        self.mode = mode
+        self.entered_active = mode is Mode.ACTIVE
+
+    def _fault(self, kind: FaultKind, detail: str) -> None:
+        self.faults += 1
+        if kind is FaultKind.FALL:
+            self.falls += 1
+        self._emit("fault", self.tick, fault=kind.value, detail=detail, mode=self.mode.name)
+        self._to(Mode.DAMPING, f"{kind.value}: {detail}")
+
+    def engage(self, state: RobotState) -> None:
+        """PASSIVE → RAMP: start the ramp from the measured pose to the default pose."""
+        if self.mode is Mode.PASSIVE:
+            self._start_ramp(state.q_rad, state.dq_rad_s)
+            self._to(Mode.RAMP, "engaged")
+
+    def request_stop(self, reason: str, state: RobotState | None) -> None:
+        """Any running mode → STOPPING (ramp to the default pose, then damping)."""
+        if self.mode in (Mode.DAMPING, Mode.STOPPING):
+            return
+        self._stop_requested = True
+        self.stop_reason = reason
+        if self.mode is Mode.PASSIVE:
+            self._to(Mode.DAMPING, reason)
+            return
+        self._start_ramp_from_last(state)
+        self._to(Mode.STOPPING, reason)
+
+    def planner_failed(self, detail: str, state: RobotState | None) -> None:
+        """A planner failure: ACTIVE → HOLD (a fresh plan brings it back); in HOLD it starts
+        the starvation timer."""
+        self._emit("planner_failure", self.tick, detail=detail, mode=self.mode.name)
+        if self.mode is Mode.ACTIVE:
+            self._enter_hold(f"planner failure: {detail}", state)
+        elif self.mode is Mode.HOLD and self._hold_since < 0:
+            self._hold_since = self.tick  # waiting for a first plan that may never come
+
+    def _enter_hold(self, reason: str, state: RobotState | None) -> None:
+        self._start_ramp_from_last(state)
+        self._hold_since = self.tick
+        self._to(Mode.HOLD, reason)
+
+    @property
+    def wants_plans(self) -> bool:
+        """Whether the loop should keep the chunk buffer filled."""
+        return self.mode in (Mode.HOLD, Mode.ACTIVE) and not self._stop_requested
+
+    @property
+    def terminal(self) -> bool:
+        return self.mode is Mode.DAMPING
+
+    # ------------------------------------------------------------------ per tick
+
+    def begin_tick(self, tick: int) -> None:
+        self.tick = tick
+        self.entered_active = False
+
+    def check_state(self, state: RobotState | None, now_s: float) -> bool:
+        """Fault checks on this tick's HAL state (``None``: the read timed out). Returns
+        whether the state is fresh and usable; may switch to DAMPING."""
+        if self.mode is Mode.DAMPING:
+            return state is not None and state.finite
+        fresh = state is not None and Fault.STALE not in state.faults
+        if state is not None and (not state.finite or state.faults & FATAL_FLAGS):
+            kind = FaultKind.NON_FINITE_STATE if not state.finite else FaultKind.FAULT_FLAGS
+            self._fault(kind, f"flags {state.faults!r} joints {state.fault_joints}")
+            return False
+        if fresh:
+            assert state is not None
+            self._last_fresh_s = state.timestamp_s
+        last = self._last_fresh_s
+        if last is not None and now_s - last > self.robot.safety.stale_state_s + 1e-9:
+            self._fault(FaultKind.STALE_STATE, f"no fresh HAL state for {now_s - last:.3f} s "
+                        f"(limit {self.robot.safety.stale_state_s} s)")
+            return False
+        if not fresh:
+            return False
+        assert state is not None
+        return self._check_fresh(state)
+
+    def _check_fresh(self, state: RobotState) -> bool:
+        s = self.robot.safety
+        tilt = float(math3d.tilt(state.imu_quat_wxyz))
+        z = float(state.root.pos_m[2]) if state.root is not None else np.inf
+        if z <= s.fall_height_m or tilt > s.tilt_max_rad:
+            self._fault(FaultKind.FALL, f"pelvis z {z:.3f} m (min {s.fall_height_m}), "
+                        f"tilt {tilt:.3f} rad (max {s.tilt_max_rad})")
+            return False
+        over = np.abs(state.dq_rad_s) > self._dq_limit
+        if np.any(over):
+            i = int(np.flatnonzero(over)[0])
+            self._fault(FaultKind.JOINT_VELOCITY,
+                        f"{self.robot.joint_names[i]} |dq| = {abs(state.dq_rad_s[i]):.3g} rad/s "
+                        f"> {self._dq_limit[i]:.3g}")
+            return False
+        return True
+
+    def update_reference(self, have_reference: bool, state: RobotState | None) -> None:
+        """Mode changes driven by the chunk buffer: HOLD ↔ ACTIVE, starvation."""
+        if self.mode is Mode.ACTIVE and not have_reference:
+            self._emit("starvation", self.tick)
+            self._enter_hold("planner starvation: no reference for this tick", state)
+        elif self.mode is Mode.HOLD and have_reference and not self._stop_requested:
+            self._hold_since = -1
+            self._to(Mode.ACTIVE, "reference available")
+        elif (self.mode is Mode.HOLD and self._hold_since >= 0
+              and self.tick - self._hold_since >= self._starve_ticks):
+            self._fault(FaultKind.PLANNER_STARVATION,
+                        f"no plan for {self.config.starvation_damping_s} s in HOLD")
+
+    def command(self, state: RobotState | None, fresh: bool, q_track: np.ndarray | None,
+                kp: np.ndarray | None = None, kd: np.ndarray | None = None) -> JointCommand:
+        """This tick's command for the current mode, clamped to the joint limits.
+        ``q_track`` (with the tracker's ``kp``/``kd``) is used in ACTIVE only."""
+        r = self.robot
+        q_meas = state.q_rad if state is not None else None
+        if self.mode in (Mode.PASSIVE, Mode.DAMPING):
+            cmd = JointCommand.damping(r, q_meas)
+        elif not fresh and self._last_cmd is not None:
+            cmd = self._last_cmd  # state missing/stale but young: repeat the last command
+        elif self.mode is Mode.ACTIVE:
+            if q_track is None or not np.all(np.isfinite(q_track)):
+                self._fault(FaultKind.NON_FINITE_ACTION, "tracker output is not finite")
+                return self.command(state, fresh, None)
+            cmd = JointCommand.position(r, q_track, kp, kd)
+        else:
+            cmd = JointCommand.position(r, self._ramp_step())
+            if self._ramp_done:
+                self._on_ramp_done()
+        cmd = self.clamp(cmd)
+        self._last_cmd = cmd
+        return cmd
+
+    def write_failed(self, detail: str) -> None:
+        self._fault(FaultKind.HAL_WRITE, detail)
+
+    # ------------------------------------------------------------------ helpers
+
+    def clamp(self, cmd: JointCommand) -> JointCommand:
+        """Clamp positions, velocities and feed-forward torques into the limits; NaN
+        positions become the default pose (they are caught as faults before this)."""
+        r = self.robot
+        q = np.clip(np.nan_to_num(cmd.q_rad, nan=0.0), r.q_min, r.q_max)
+        dq = np.clip(np.nan_to_num(cmd.dq_rad_s), -r.dq_max, r.dq_max)
+        tau = np.clip(np.nan_to_num(cmd.tau_ff_nm), -r.tau_max, r.tau_max)
+        kp = np.maximum(np.nan_to_num(cmd.kp_nm_per_rad), 0.0)
+        kd = np.maximum(np.nan_to_num(cmd.kd_nm_s_per_rad), 0.0)
+        self.clamped = int(np.count_nonzero(q != cmd.q_rad))
+        return JointCommand(q_rad=q, dq_rad_s=dq, kp_nm_per_rad=kp, kd_nm_s_per_rad=kd,
+                            tau_ff_nm=tau)
+
+    def _start_ramp_from_last(self, state: RobotState | None) -> None:
+        if self._last_cmd is not None and self.mode is not Mode.PASSIVE:
+            q = self._last_cmd.q_rad
+        elif state is not None and state.finite:
+            q = state.q_rad
+        else:
+            q = self.robot.default_q
+        dq = state.dq_rad_s if state is not None and state.finite else np.zeros_like(q)
+        self._start_ramp(q, dq)
+
+    def _start_ramp(self, q: np.ndarray, dq: np.ndarray) -> None:
+        q0 = np.clip(np.asarray(q, dtype=np.float64), self.robot.q_min, self.robot.q_max)
+        self._ramp.start(q0, np.clip(dq, -self.robot.dq_max, self.robot.dq_max),
+                         self.robot.default_q.copy())
+        self._ramp_q = q0
+        self._ramp_done = False
+
+    def _ramp_step(self) -> np.ndarray:
+        if not self._ramp_done:
+            out = self._ramp.step()
+            q, done = _ramp_output(out)
+            self._ramp_q = np.asarray(q, dtype=np.float64)
+            self._ramp_done = done
+        return self._ramp_q
+
+    def _on_ramp_done(self) -> None:
+        if self.mode is Mode.RAMP:
+            self._to(Mode.HOLD, "ramp to the default pose done")
+        elif self.mode is Mode.STOPPING:
+            self._to(Mode.DAMPING, f"stopped: {self.stop_reason}")
+
+
+def _ramp_output(out: Any) -> tuple[np.ndarray, bool]:
+    """Normalise a ramp's ``step()`` result: ``(q, done)``, a tuple starting with ``q`` and
+    ending with ``done``, or an object with ``q``/``q_rad`` and ``done``/``finished``."""
+    if isinstance(out, tuple):
+        return np.asarray(out[0]), bool(out[-1])
+    q = getattr(out, "q_rad", getattr(out, "q", None))
+    done = getattr(out, "done", getattr(out, "finished", False))
+    if q is None:
+        raise TypeError(f"ramp.step() returned {type(out).__name__}; expected (q, done)")
+    return np.asarray(q), bool(done)

@@ -1,0 +1,185 @@
+"""Safety supervisor: the mode machine, every fault path, clamping — on mock HAL states."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from rbfm_sdk.hal import Fault, JointCommand
+from rbfm_sdk.hal.mock import MockBackend, MockFault
+from rbfm_sdk.runtime.safety import Mode, Supervisor, SupervisorConfig
+from tests.fixtures.ramps import FixtureLinearRamp
+
+
+class Harness:
+    """A supervisor driven tick by tick on a mock backend, as the control loop drives it."""
+
+    def __init__(self, robot, **mock_kw):
+        self.robot = robot
+        self.events: list[tuple] = []
+        self.sup = Supervisor(robot, SupervisorConfig(starvation_damping_s=0.2),
+                              emit=lambda kind, tick, **f: self.events.append((kind, tick, f)),
+                              ramp_factory=lambda r: FixtureLinearRamp(r, 0.05))
+        self.mock = MockBackend(robot, MockBackend.Options(**mock_kw))
+        self.mock.connect()
+        self.k = -1
+        self.last: JointCommand | None = None
+
+    def tick(self, *, have_ref: bool = False, q_track=None):
+        self.k += 1
+        if self.k:
+            self.mock.advance(0.02)
+        self.sup.begin_tick(self.k)
+        try:
+            state = self.mock.read_state()
+        except Exception:
+            state = None
+        fresh = self.sup.check_state(state, self.mock.clock_s())
+        if self.sup.mode is Mode.PASSIVE and state is not None:
+            self.sup.engage(state)
+        self.sup.update_reference(have_ref, state)
+        cmd = self.sup.command(state, fresh, q_track, self.robot.kp, self.robot.kd)
+        cmd.validate(self.robot)
+        self.mock.write_command(cmd)
+        self.last = cmd
+        return self.sup.mode
+
+    def transitions(self):
+        return [(f["from"], f["to"]) for kind, _, f in self.events if kind == "state"]
+
+    def faults(self):
+        return [f["fault"] for kind, _, f in self.events if kind == "fault"]
+
+
+def to_active(h: Harness, ticks: int = 40) -> None:
+    for _ in range(ticks):
+        if h.tick(have_ref=h.sup.mode in (Mode.HOLD, Mode.ACTIVE),
+                  q_track=h.robot.default_q) is Mode.ACTIVE:
+            return
+    raise AssertionError(f"never reached ACTIVE: {h.transitions()}")
+
+
+def test_lifecycle_passive_ramp_hold_active_stopping_damping(robot):
+    q0 = robot.default_q.copy()
+    q0[15] += 0.4  # left shoulder pitch away from the default: the ramp takes 8 ticks
+    h = Harness(robot, initial_q_rad=q0)
+    assert h.tick() is Mode.RAMP
+    ramp_ticks = 1
+    while h.tick() is Mode.RAMP:
+        ramp_ticks += 1
+    assert ramp_ticks == 8 - 1  # 0.4 / 0.05 steps, the 8th lands in HOLD
+    assert h.sup.mode is Mode.HOLD
+    assert np.allclose(h.last.q_rad, robot.default_q)
+    assert np.array_equal(h.last.kp_nm_per_rad, robot.kp)  # standby gains
+    to_active(h)
+    h.sup.request_stop("duration reached", h.mock.read_state())
+    while h.tick(have_ref=True, q_track=robot.default_q) is Mode.STOPPING:
+        pass
+    assert h.transitions() == [("PASSIVE", "RAMP"), ("RAMP", "HOLD"), ("HOLD", "ACTIVE"),
+                               ("ACTIVE", "STOPPING"), ("STOPPING", "DAMPING")]
+    reasons = [f["reason"] for kind, _, f in h.events if kind == "state"]
+    assert reasons[-1] == "stopped: duration reached"
+    h.tick()  # the tick after the ramp ends sends damping
+    assert np.all(h.last.kp_nm_per_rad == 0) and np.all(h.last.kd_nm_s_per_rad > 0)
+    assert h.faults() == []
+
+
+def test_starvation_holds_then_resumes(robot):
+    h = Harness(robot)
+    to_active(h)
+    assert h.tick(have_ref=False) is Mode.HOLD
+    assert h.tick(have_ref=True, q_track=robot.default_q) is Mode.ACTIVE
+    assert ("ACTIVE", "HOLD") in h.transitions() and h.faults() == []
+
+
+def test_persistent_starvation_damps(robot):
+    h = Harness(robot)
+    to_active(h)
+    modes = [h.tick(have_ref=False) for _ in range(12)]
+    assert modes[0] is Mode.HOLD
+    assert modes.index(Mode.DAMPING) == 10  # 0.2 s = 10 ticks after entering HOLD
+    assert h.faults() == ["planner_starvation"]
+
+
+def test_planner_failure_holds(robot):
+    h = Harness(robot)
+    to_active(h)
+    h.sup.planner_failed("non-finite chunk", None)
+    assert h.sup.mode is Mode.HOLD
+    assert any(kind == "planner_failure" for kind, _, _ in h.events)
+
+
+@pytest.mark.parametrize(("fault", "expected"), [
+    (MockFault.FALL, "fall"),
+    (MockFault.NAN_STATE, "non_finite_state"),
+    (MockFault.MOTOR_ERROR, "fault_flags"),
+])
+def test_immediate_faults_damp_on_the_same_tick(robot, fault, expected):
+    h = Harness(robot)
+    to_active(h)
+    h.mock.inject(fault, at_read=h.mock.reads)
+    assert h.tick(have_ref=True, q_track=robot.default_q) is Mode.DAMPING
+    assert h.faults() == [expected]
+    assert np.all(h.last.kp_nm_per_rad == 0)
+    assert h.sup.falls == (1 if fault is MockFault.FALL else 0)
+
+
+@pytest.mark.parametrize("fault", [MockFault.READ_TIMEOUT, MockFault.STALE_STATE])
+def test_missing_state_is_tolerated_for_stale_state_s_then_damps(robot, fault):
+    h = Harness(robot)
+    to_active(h)
+    h.mock.inject(fault, at_read=h.mock.reads, count=3)  # 60 ms < 100 ms: tolerated
+    before = h.last
+    modes = [h.tick(have_ref=True, q_track=robot.default_q) for _ in range(4)]
+    assert modes == [Mode.ACTIVE] * 4 and h.faults() == []
+    h.mock.inject(fault, at_read=h.mock.reads, count=100)
+    modes = [h.tick(have_ref=True, q_track=robot.default_q) for _ in range(7)]
+    assert modes.index(Mode.DAMPING) == 5  # 6 ticks without fresh state = 0.12 s > 0.1 s
+    assert h.faults() == ["stale_state"]
+    assert before is not None
+
+
+def test_joint_velocity_over_the_limit_damps(robot):
+    h = Harness(robot)
+    to_active(h)
+    state = h.mock.read_state()
+    dq = np.zeros(robot.n_joints)
+    dq[3] = robot.dq_max[3] * 1.01
+    h.sup.begin_tick(99)
+    assert not h.sup.check_state(replace(state, dq_rad_s=dq), state.timestamp_s)
+    assert h.sup.mode is Mode.DAMPING
+    detail = [f["detail"] for kind, _, f in h.events if kind == "fault"][0]
+    assert "left_knee_joint" in detail
+
+
+def test_non_finite_tracker_output_damps(robot):
+    h = Harness(robot)
+    to_active(h)
+    bad = robot.default_q.copy()
+    bad[7] = np.nan
+    assert h.tick(have_ref=True, q_track=bad) is Mode.DAMPING
+    assert h.faults() == ["non_finite_action"]
+    assert np.all(h.last.kp_nm_per_rad == 0)
+
+
+def test_every_command_is_clamped_into_the_limits(robot):
+    h = Harness(robot)
+    to_active(h)
+    wild = robot.q_max + 1.0
+    wild[::2] = robot.q_min[::2] - 1.0
+    h.tick(have_ref=True, q_track=wild)  # validate() inside tick() would raise otherwise
+    assert h.sup.mode is Mode.ACTIVE
+    assert np.all(h.last.q_rad <= robot.q_max) and np.all(h.last.q_rad >= robot.q_min)
+    assert h.sup.clamped == robot.n_joints
+
+
+def test_fatal_flags_include_over_temperature(robot):
+    h = Harness(robot)
+    to_active(h)
+    state = h.mock.read_state()
+    h.sup.begin_tick(50)
+    h.sup.check_state(replace(state, faults=Fault.OVER_TEMPERATURE, fault_joints=(4,)),
+                      state.timestamp_s)
+    assert h.sup.mode is Mode.DAMPING
