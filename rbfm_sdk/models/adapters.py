@@ -1,0 +1,133 @@
+"""Numpy-facing :class:`~rbfm_sdk.interfaces.Planner` / :class:`~rbfm_sdk.interfaces.Tracker`
+implementations over an engine's call.
+
+An engine (eager torch, TorchScript, ONNX Runtime...) only supplies two callables on
+float32 numpy arrays:
+
+* ``SampleFn(prefix (P, 36), text (D,), target (3,), has_text, has_target, seed, w_text,
+  w_target) → (C, 36)`` — the whole sampling loop of
+  :class:`~rbfm_sdk.models.planner.PlannerSampler`;
+* ``StepFn(proprio (L, P), actions (L−1, n), goals (N, G)) → a (n,)`` — one tracker forward.
+
+:func:`torch_sample_fn` / :func:`torch_step_fn` make them from any torch module with those
+signatures (an ``nn.Module`` or a loaded ``ScriptModule``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from rbfm_sdk.errors import PlannerError
+from rbfm_sdk.hal.types import RobotState, RootPose
+from rbfm_sdk.models.observation import ObservationBuilder
+from rbfm_sdk.motion import FRAME_DIM
+
+SampleFn = Callable[[np.ndarray, np.ndarray, np.ndarray, bool, bool, int, float, float],
+                    np.ndarray]
+StepFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+class ModelPlanner:
+    """A :class:`~rbfm_sdk.interfaces.Planner` over a :data:`SampleFn`."""
+
+    def __init__(
+        self, sample: SampleFn, *, prefix_len: int, chunk_len: int, text_dim: int,
+        guidance_text: float, guidance_target: float,
+    ) -> None:
+        self._sample = sample
+        self.prefix_len = prefix_len
+        self.chunk_len = chunk_len
+        self.text_dim = text_dim
+        self.guidance_text = guidance_text
+        self.guidance_target = guidance_target
+        self._zero_text = np.zeros(text_dim, dtype=np.float32)
+        self._zero_target = np.zeros(3, dtype=np.float32)
+
+    def plan(
+        self, prefix_h: np.ndarray, text_emb: np.ndarray | None, target_h: np.ndarray | None,
+        seed: int = 0,
+    ) -> np.ndarray:
+        """``(prefix_len, 36)`` heading-frame prefix → ``(chunk_len, 36)`` float64 future."""
+        prefix = _checked("prefix_h", prefix_h, (self.prefix_len, FRAME_DIM))
+        text = self._zero_text if text_emb is None else _checked(
+            "text_emb", text_emb, (self.text_dim,))
+        target = self._zero_target if target_h is None else _checked("target_h", target_h, (3,))
+        out = self._sample(prefix, text, target, text_emb is not None, target_h is not None,
+                           int(seed), self.guidance_text, self.guidance_target)
+        out = np.asarray(out, dtype=np.float64)
+        if out.shape != (self.chunk_len, FRAME_DIM) or not np.all(np.isfinite(out)):
+            raise PlannerError(
+                f"planner output: shape {out.shape} (expected ({self.chunk_len}, {FRAME_DIM})), "
+                f"{int(np.sum(~np.isfinite(out)))} non-finite values"
+            )
+        return out
+
+
+class ModelTracker:
+    """A :class:`~rbfm_sdk.interfaces.Tracker` over a :data:`StepFn` and an observation
+    builder. Non-finite outputs are passed on: the runtime's safety filter refuses them."""
+
+    def __init__(
+        self, step: StepFn, builder: ObservationBuilder, *, kp_nm_per_rad: np.ndarray,
+        kd_nm_s_per_rad: np.ndarray,
+    ) -> None:
+        self._step = step
+        self._obs = builder
+        self.goal_offsets = builder.spec.goal_offsets
+        self.kp_nm_per_rad = np.array(kp_nm_per_rad, dtype=np.float64)
+        self.kd_nm_s_per_rad = np.array(kd_nm_s_per_rad, dtype=np.float64)
+        self.kp_nm_per_rad.flags.writeable = False
+        self.kd_nm_s_per_rad.flags.writeable = False
+
+    @property
+    def observation(self) -> ObservationBuilder:
+        return self._obs
+
+    def reset(self, state: RobotState, root: RootPose) -> None:
+        self._obs.reset(state)
+
+    def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
+        """Joint targets ``(n,)`` rad for goal frames ``goals_w`` ``(N, 36)`` (world)."""
+        obs = self._obs
+        obs.observe(state, root, goals_w)
+        action = self._step(obs.proprio, obs.actions, obs.goals)
+        obs.record_action(action)
+        return obs.default_q + obs.action_scale * obs.last_action
+
+
+def _checked(name: str, value: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float32)
+    if arr.shape != shape:
+        raise PlannerError(f"planner input {name}: shape {arr.shape}, expected {shape}")
+    if not np.all(np.isfinite(arr)):
+        raise PlannerError(f"planner input {name}: {int(np.sum(~np.isfinite(arr)))} non-finite")
+    return arr
+
+
+def torch_sample_fn(module: Callable) -> SampleFn:
+    """A :data:`SampleFn` calling a torch planner sampler (eager or TorchScript)."""
+    import torch
+
+    def sample(prefix, text, target, has_text, has_target, seed, w_text, w_target):
+        with torch.inference_mode():
+            out = module(torch.from_numpy(prefix), torch.from_numpy(text),
+                         torch.from_numpy(target), has_text, has_target, seed, w_text, w_target)
+        return out.numpy()
+
+    return sample
+
+
+def torch_step_fn(module: Callable) -> StepFn:
+    """A :data:`StepFn` calling a torch tracker (eager or TorchScript)."""
+    import torch
+
+    def step(proprio, actions, goals):
+        with torch.inference_mode():
+            out = module(torch.from_numpy(proprio).unsqueeze(0),
+                         torch.from_numpy(actions).unsqueeze(0),
+                         torch.from_numpy(goals).unsqueeze(0))
+        return out[0].numpy()
+
+    return step

@@ -1,0 +1,85 @@
+"""Checkpoint files: ``torch.save`` of a plain dict, always read with ``weights_only=True``.
+
+Layout (version 1)::
+
+    {"format": "rbfm-planner" | "rbfm-tracker", "version": 1,
+     "config": PlannerConfig/TrackerConfig.to_dict(), "state_dict": {name: tensor}}
+
+The training recipe writes these with :func:`save_checkpoint`; ``rbfm-sdk export`` reads
+them with :func:`load_planner_checkpoint` / :func:`load_tracker_checkpoint`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from rbfm_sdk.errors import BundleError
+from rbfm_sdk.models.planner import PlannerConfig, PlannerNet, PlannerSampler, build_planner
+from rbfm_sdk.models.tracker import TrackerConfig, TrackerNet, build_tracker
+
+CHECKPOINT_VERSION = 1
+KINDS = ("planner", "tracker")
+
+
+def save_checkpoint(
+    path: str | Path, kind: str, config: PlannerConfig | TrackerConfig, model: nn.Module,
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Write ``model``'s weights (a :class:`PlannerNet`, :class:`PlannerSampler` or
+    :class:`TrackerNet`) with its config. ``extra`` holds plain metadata (step, loss...)."""
+    if kind not in KINDS:
+        raise ValueError(f"checkpoint kind {kind!r}; valid: {', '.join(KINDS)}")
+    if isinstance(model, PlannerSampler):
+        model = model.net
+    state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    payload = {"format": f"rbfm-{kind}", "version": CHECKPOINT_VERSION,
+               "config": config.to_dict(), "state_dict": state, "extra": dict(extra or {})}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(payload, path)
+    return path
+
+
+def read_checkpoint(path: str | Path, kind: str) -> tuple[dict, dict]:
+    """``(config dict, state_dict)`` of a checkpoint of ``kind``; errors name the file."""
+    path = Path(path)
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise BundleError(f"{path}: checkpoint not found") from None
+    except Exception as exc:  # unpickling refused or corrupt file
+        raise BundleError(f"{path}: not a loadable checkpoint ({exc})") from exc
+    if not isinstance(payload, dict) or payload.get("format") != f"rbfm-{kind}":
+        got = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise BundleError(f"{path}: format = {got!r}, expected 'rbfm-{kind}'")
+    if payload.get("version") != CHECKPOINT_VERSION:
+        raise BundleError(
+            f"{path}: version = {payload.get('version')!r}; this SDK reads {CHECKPOINT_VERSION}"
+        )
+    return payload["config"], payload["state_dict"]
+
+
+def load_planner_checkpoint(path: str | Path) -> tuple[PlannerConfig, PlannerSampler]:
+    config, state = read_checkpoint(path, "planner")
+    cfg = PlannerConfig.from_dict(config, f"{path}: config")
+    return cfg, _load(path, build_planner(cfg), state)
+
+
+def load_tracker_checkpoint(path: str | Path) -> tuple[TrackerConfig, TrackerNet]:
+    config, state = read_checkpoint(path, "tracker")
+    cfg = TrackerConfig.from_dict(config, f"{path}: config")
+    return cfg, _load(path, build_tracker(cfg), state)
+
+
+def _load(path: str | Path, model: Any, state: dict) -> Any:
+    target = model.net if isinstance(model, PlannerSampler) else model
+    assert isinstance(target, PlannerNet | TrackerNet)
+    try:
+        target.load_state_dict(state)
+    except RuntimeError as exc:
+        raise BundleError(f"{path}: weights do not match the config: {exc}") from exc
+    return model
