@@ -12,12 +12,15 @@ Two tables feed it, one file each, no meshes:
 >>> model.nu, model.opt.timestep                    # 29 PD actuators, 2 ms
 (29, 0.002)
 
-Actuator ``i`` (SDK order) is the motor driver's PD law, evaluated by MuJoCo at every physics
-step: ``tau = clip(ctrl + bias1·q + bias2·dq, ±tau_max)`` with ``gain = 1`` and
-``biasprm = [0, −kp, −kd]``, so ``ctrl = kp·q* + kd·dq* + tau_ff`` gives
-``tau = kp(q* − q) + kd(dq* − dq) + tau_ff``. With ``integrator = implicitfast`` the ``−kd·dq``
-term is integrated implicitly (stable with kd 8 on the light wrist links). The model is built
-with the config's standby gains; the emulator rewrites ``actuator_biasprm`` per command.
+Actuator ``i`` (SDK order) is the motor driver's PD law. The stiffness part is an affine
+``general`` actuator (gain 1, ``biasprm = [0, −kp, 0]``, so ``ctrl = kp·q* + kd·dq* + tau_ff``);
+the ``−kd·dq`` part is joint damping (``dof_damping = damping + kd``), which ``implicitfast``
+integrates implicitly in every case. (An actuator bias ``−kd·dq`` loses its implicit term
+whenever the force range saturates — MuJoCo 4.0 — and then limit-cycles on the light wrist links
+at 2 ms: kd·dt/I ≈ 4 > 2.) The model is built with the config's standby gains and a static
+``forcerange = ±tau_max``; the emulator (:mod:`rbfm_sdk.hal.mujoco_backend`) rewrites the
+gains per command and shifts the force range by ``kd·dq`` at every physics step, so the
+*total* driver torque is clamped to ``±tau_max`` exactly as a motor driver clamps it.
 
 Sensors, in this order (the layout unitree_mujoco's SDK bridge reads): ``jointpos`` ×29,
 ``jointvel`` ×29, ``jointactuatorfrc`` ×29, then ``imu_quat`` / ``imu_gyro`` / ``imu_acc`` on
@@ -254,7 +257,8 @@ def _add_hinge(body: mujoco.MjsBody, b: BodySpec, j: Any) -> None:
     body.add_joint(
         name=b.joint, type=mujoco.mjtJoint.mjJNT_HINGE, axis=list(b.axis or (0, 0, 1)),
         range=[j.q_min_rad, j.q_max_rad], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
-        armature=j.armature_kg_m2, damping=j.damping_nm_s_per_rad, frictionloss=j.frictionloss_nm,
+        armature=j.armature_kg_m2, damping=j.damping_nm_s_per_rad + j.kd_nm_s_per_rad,
+        frictionloss=j.frictionloss_nm,
     )
 
 
@@ -312,7 +316,7 @@ def _add_actuators(spec: mujoco.MjSpec, robot: RobotConfig) -> None:
         gain = np.zeros(10)
         gain[0] = 1.0
         bias = np.zeros(10)
-        bias[1], bias[2] = -j.kp_nm_per_rad, -j.kd_nm_s_per_rad
+        bias[1] = -j.kp_nm_per_rad  # the -kd·dq part is joint damping (module docstring)
         spec.add_actuator(
             name=j.name.removesuffix("_joint"), target=j.name,
             trntype=mujoco.mjtTrn.mjTRN_JOINT, gaintype=mujoco.mjtGain.mjGAIN_FIXED,

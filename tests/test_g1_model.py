@@ -146,7 +146,11 @@ def test_passive_joint_parameters_and_torque_limits_come_from_the_config(model, 
     dof = model.jnt_dofadr[1:]
     np.testing.assert_allclose(model.dof_armature[dof], robot.array("armature_kg_m2"))
     np.testing.assert_allclose(model.dof_frictionloss[dof], robot.array("frictionloss_nm"))
-    np.testing.assert_allclose(model.dof_damping[dof], robot.array("damping_nm_s_per_rad"))
+    # joint damping = the motor's own viscous loss + the driver's kd (see g1_model)
+    np.testing.assert_allclose(model.dof_damping[dof],
+                               robot.array("damping_nm_s_per_rad") + robot.kd)
+    np.testing.assert_allclose(model.actuator_biasprm[:, :3],
+                               np.stack([0 * robot.kp, -robot.kp, 0 * robot.kp], 1))
     np.testing.assert_allclose(model.jnt_range[1:], np.stack([robot.q_min, robot.q_max], 1))
     assert np.all(model.jnt_limited[1:] == 1)
     np.testing.assert_allclose(model.actuator_forcerange, np.stack([-robot.tau_max,

@@ -1,0 +1,494 @@
+"""The ``mujoco`` backend: the G1 emulator (the SDK's default backend).
+
+The motor driver's law ``tau = clip(kp(q* − q) + kd(dq* − dq) + tau_ff, ±tau_max)`` is evaluated
+by MuJoCo at **every physics step**: one affine ``general`` actuator per joint (gain 1,
+``biasprm = [0, −kp, −kd]``, ``forcerange = ±tau_max``), and a command writes
+``actuator_biasprm`` and ``ctrl = kp·q* + kd·dq* + tau_ff`` (see :mod:`rbfm_sdk.g1_model`).
+With ``implicitfast`` the damping term is integrated implicitly, so kd 8 on a wrist link is
+stable where an explicit PD at 500 Hz is not.
+
+Physics rate: 2 ms (500 Hz) by default. It is the G1's low-level command rate used by
+unitree_rl_gym's MuJoCo deploy (sim dt 0.002), ≥ 200 Hz as in the paper, gives 10 PD updates per
+20 ms control tick, and keeps the stiffest joint (ankle pitch, kp 300 on ~0.008 kg·m² incl.
+armature, ω·dt ≈ 0.4) well inside the stable range; 5 ms also works (``timestep_s``).
+
+Modes: **lockstep** (default; ``advance(dt_s)`` moves simulated time, deterministic for a given
+seed, ``clock_s()`` is simulated time) or **real time** (``lockstep=False``: a thread paces
+physics to ``time.monotonic()``; :meth:`MujocoBackend.realtime_stats` reports the real-time
+factor and step lateness). Before the first command the motors are in damping mode.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import os
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.errors import ConfigError, HalError
+from rbfm_sdk.g1_model import DEFAULT_BODIES, ROOT_BODY, build_model, load_body_table
+from rbfm_sdk.hal.base import BackendOptions, RobotBackend
+from rbfm_sdk.hal.types import Fault, JointCommand, RobotState, RootPose
+
+_THERMAL_TAU_S = 120.0  # first-order motor thermal time constant (simple model, not measured)
+_THERMAL_RISE_C = 60.0  # steady-state rise above ambient at sustained peak torque
+
+
+@dataclass(frozen=True, kw_only=True)
+class ElasticBand:
+    """A virtual rope from ``anchor_m`` (world) to ``body``'s centre of mass, as in Unitree's
+    simulator: force ``k·(d − L) − c·v`` along the rope, pulling only when ``d > L``."""
+
+    body: str = "torso_link"
+    anchor_m: tuple[float, float, float] = (0.0, 0.0, 3.0)
+    rest_length_m: float = 0.0
+    stiffness_n_per_m: float = 200.0
+    damping_n_s_per_m: float = 100.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class MujocoOptions(BackendOptions):
+    """Emulator options. Noise values are standard deviations; latencies round to steps."""
+
+    timestep_s: float = 0.002
+    lockstep: bool = True
+    elastic_band: ElasticBand | None = None
+    q_noise_rad: float = 0.0
+    dq_noise_rad_s: float = 0.0
+    gyro_noise_rad_s: float = 0.0
+    accel_noise_m_s2: float = 0.0
+    quat_noise_rad: float = 0.0
+    state_latency_s: float = 0.0
+    command_latency_s: float = 0.0
+    seed: int = 0
+    initial_q_rad: Sequence[float] | None = None  # default: the config's standing pose
+    initial_root_pos_m: Sequence[float] | None = None  # default: the config's
+    initial_root_quat_wxyz: Sequence[float] | None = None
+    ambient_temp_c: float = 35.0
+    thermal_model: bool = True
+    viewer: bool = False  # the passive viewer (needs a DISPLAY)
+    body_table: str = DEFAULT_BODIES
+
+    def __post_init__(self) -> None:
+        if not 0 < self.timestep_s <= 0.005:
+            raise ConfigError(f"mujoco.timestep_s = {self.timestep_s}: must be in (0, 0.005] "
+                              "(physics at >= 200 Hz)")
+        for name in ("q_noise_rad", "dq_noise_rad_s", "gyro_noise_rad_s", "accel_noise_m_s2",
+                     "quat_noise_rad", "state_latency_s", "command_latency_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"mujoco.{name} = {value}: must be a finite number >= 0")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RealtimeStats:
+    """Real-time mode pacing: ``factor`` = simulated / wall seconds; lateness of each physics
+    step's start against its wall-clock schedule (s)."""
+
+    wall_s: float
+    sim_s: float
+    factor: float
+    steps: int
+    late_p50_s: float
+    late_p99_s: float
+    late_max_s: float
+    resyncs: int  # times the thread fell > 50 ms behind and gave up catching up
+
+
+@dataclass
+class _Push:
+    body_id: int
+    force_n: np.ndarray
+    end_step: int
+
+
+class MujocoBackend(RobotBackend):
+    """The emulator. ``model``/``data`` are public for inspection (lock them in real time)."""
+
+    name = "mujoco"
+    Options = MujocoOptions
+    options: MujocoOptions
+
+    def __init__(self, robot: RobotConfig, options: MujocoOptions | None = None) -> None:
+        super().__init__(robot, options)
+        self.lockstep = self.options.lockstep
+        self.commands_sent = 0  # commands that reached the emulated motors
+        self.last_command: JointCommand | None = None
+        self.model: Any = None
+        self.data: Any = None
+        self.lock = threading.RLock()
+        self._q0 = self._initial_q()
+        self._steps = 0
+        self._pushes: list[_Push] = []
+        self._pending: collections.deque[tuple[int, JointCommand]] = collections.deque()
+        self._history: collections.deque[tuple[int, np.ndarray]] = collections.deque()
+        self._dirty = True
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._thread_error: BaseException | None = None
+        self._late = np.zeros(1 << 16)
+        self._rt: dict[str, float] = {}
+        self._viewer: Any = None
+        self._renderer: Any = None
+
+    # ------------------------------------------------------------------ lifecycle hooks
+
+    def _connect(self) -> None:
+        o = self.options
+        self.model = build_model(self.robot, load_body_table(o.body_table), timestep_s=o.timestep_s)
+        self.data = mujoco.MjData(self.model)
+        self._rng = np.random.default_rng(o.seed)
+        self._temp = np.full(self.robot.n_joints, o.ambient_temp_c)
+        self._lat_cmd = int(round(o.command_latency_s / o.timestep_s))
+        self._lat_state = int(round(o.state_latency_s / o.timestep_s))
+        self._band_body = self._body_id(o.elastic_band.body) if o.elastic_band else -1
+        self._passive_damping = self.robot.array("damping_nm_s_per_rad")
+        self._kd = np.zeros(self.robot.n_joints)
+        self._pelvis = self._body_id(ROOT_BODY)
+        self.reset(self._q0, o.initial_root_pos_m, o.initial_root_quat_wxyz)
+        self._apply(JointCommand.damping(self.robot, self._q0))
+        if o.viewer:
+            self._open_viewer()
+        if not o.lockstep:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._realtime_loop, name="mujoco-realtime",
+                                            daemon=True)
+            self._thread.start()
+
+    def _close(self, was_connected: bool) -> None:
+        if self.data is not None and was_connected:
+            with self.lock:  # the last thing the motors get is damping
+                self._pending.clear()
+                self._apply(JointCommand.damping(self.robot, self.data.qpos[7:].copy()))
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        for res in (self._viewer, self._renderer):
+            if res is not None:
+                res.close()
+        self._viewer = self._renderer = None
+
+    # ------------------------------------------------------------------ time
+
+    def clock_s(self) -> float:
+        if not self.lockstep:
+            return time.monotonic()
+        return self._steps * self.options.timestep_s
+
+    def advance(self, dt_s: float) -> None:
+        """Step physics by ``dt_s`` (a whole number of ``timestep_s``); lockstep only."""
+        self._require_connected("advance")
+        if not self.lockstep:
+            raise HalError("mujoco: advance() is for lockstep mode; in real-time mode "
+                           "(lockstep=False) the physics thread moves time")
+        n = int(round(dt_s / self.options.timestep_s))
+        if n < 0 or abs(n * self.options.timestep_s - dt_s) > 1e-9:
+            raise HalError(f"mujoco: advance({dt_s}) is not a whole number of "
+                           f"timestep_s = {self.options.timestep_s}")
+        with self.lock:
+            self._run_steps(n)
+        self._sync_viewer()
+
+    def _run_steps(self, n: int) -> None:
+        m, d = self.model, self.data
+        for _ in range(n):
+            if self._pushes or self._pending or self._band_body >= 0:
+                self._due_events()
+            self._clamp()
+            mujoco.mj_step(m, d)
+            self._steps += 1
+            if self._lat_state > 0:
+                self._record_history()
+        if self._pending:
+            self._due_events()
+        self._heat(n * self.options.timestep_s)
+        self._dirty = True
+
+    def _clamp(self) -> None:
+        """Shift the actuator force range by the implicit damping torque ``kd·dq`` so that the
+        total driver torque ``actuator − kd·dq`` stays within ``±tau_max`` (see g1_model)."""
+        kdv = self._kd * self.data.qvel[6:]
+        self.model.actuator_forcerange[:, 0] = kdv - self.robot.tau_max
+        self.model.actuator_forcerange[:, 1] = kdv + self.robot.tau_max
+
+    def _due_events(self) -> None:
+        while self._pending and self._pending[0][0] <= self._steps:
+            self._apply(self._pending.popleft()[1])
+        xfrc = self.data.xfrc_applied
+        xfrc[:] = 0.0
+        self._pushes = [p for p in self._pushes if p.end_step > self._steps]
+        for p in self._pushes:
+            xfrc[p.body_id, :3] += p.force_n
+        if self._band_body >= 0:
+            xfrc[self._band_body, :3] += self._band_force()
+
+    def _band_force(self) -> np.ndarray:
+        band = self.options.elastic_band
+        assert band is not None
+        rope = np.asarray(band.anchor_m) - self.data.xipos[self._band_body]
+        dist = float(np.linalg.norm(rope))
+        if dist <= band.rest_length_m or dist < 1e-9:
+            return np.zeros(3)
+        u = rope / dist
+        vel = np.zeros(6)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY,
+                                 self._band_body, vel, 0)
+        along = float(u @ vel[3:])
+        return (band.stiffness_n_per_m * (dist - band.rest_length_m)
+                - band.damping_n_s_per_m * along) * u
+
+    def _heat(self, dt_s: float) -> None:
+        if not self.options.thermal_model:
+            return
+        load = (self.data.actuator_force / self.robot.tau_max) ** 2
+        target = self.options.ambient_temp_c + _THERMAL_RISE_C * load
+        self._temp += (target - self._temp) * (dt_s / _THERMAL_TAU_S)
+
+    # ------------------------------------------------------------------ commands
+
+    def _write_command(self, command: JointCommand) -> None:
+        self._check_thread()
+        with self.lock:
+            if self._lat_cmd > 0:
+                self._pending.append((self._steps + self._lat_cmd, command))
+            else:
+                self._apply(command)
+
+    def _apply(self, command: JointCommand) -> None:
+        kp = np.asarray(command.kp_nm_per_rad)
+        kd = np.asarray(command.kd_nm_s_per_rad)
+        self.model.actuator_biasprm[:, 1] = -kp
+        self.model.dof_damping[6:] = self._passive_damping + kd  # the -kd·dq part, implicit
+        self._kd = kd.copy()
+        self.data.ctrl[:] = kp * command.q_rad + kd * command.dq_rad_s + command.tau_ff_nm
+        self.last_command = command
+        self.commands_sent += 1
+        self._dirty = True
+
+    def push(self, body_name: str, force_n: Sequence[float], duration_s: float) -> None:
+        """Apply ``force_n`` (3,) N, world frame, at ``body_name``'s centre of mass for
+        ``duration_s`` from now (e.g. 100 N for 0.1 s on ``torso_link``)."""
+        self._require_connected("push")
+        force = np.asarray(force_n, dtype=np.float64)
+        if force.shape != (3,) or not np.all(np.isfinite(force)):
+            raise HalError(f"mujoco.push: force_n must be 3 finite numbers (N), got {force_n!r}")
+        if not duration_s > 0:
+            raise HalError(f"mujoco.push: duration_s = {duration_s}: must be > 0")
+        steps = max(1, int(round(duration_s / self.options.timestep_s)))
+        with self.lock:
+            self._pushes.append(_Push(self._body_id(body_name), force, self._steps + steps))
+
+    # ------------------------------------------------------------------ state
+
+    def _read_state(self) -> RobotState:
+        self._check_thread()
+        with self.lock:
+            if self._lat_state > 0 and self._history:
+                raw = self._delayed()
+            else:
+                raw = self._raw()
+        return self._state(raw)
+
+    def _raw(self) -> np.ndarray:
+        """[step, qpos, qvel, sensordata] at the current step (sensors fresh)."""
+        if self._dirty:
+            self._clamp()
+            mujoco.mj_forward(self.model, self.data)
+            self._dirty = False
+        d = self.data
+        return np.concatenate([[self._steps], d.qpos, d.qvel, d.sensordata, self._kd])
+
+    def _record_history(self) -> None:
+        self._history.append((self._steps, self._raw()))
+        while len(self._history) > self._lat_state + 1:
+            self._history.popleft()
+
+    def _delayed(self) -> np.ndarray:
+        target = self._steps - self._lat_state
+        for step, raw in self._history:
+            if step >= target:
+                return raw
+        return self._history[-1][1]
+
+    def _state(self, raw: np.ndarray) -> RobotState:
+        n, o, rng = self.robot.n_joints, self.options, self._rng
+        nq, nv = self.model.nq, self.model.nv
+        qpos, qvel, sens = raw[1:1 + nq], raw[1 + nq:1 + nq + nv], raw[1 + nq + nv:-n]
+        kd = raw[-n:]
+        quat = sens[3 * n:3 * n + 4]
+        if o.quat_noise_rad > 0:
+            quat = _perturb(quat, rng.normal(0.0, o.quat_noise_rad, 3))
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, qpos[3:7])
+        hot = self._temp > self.robot.safety.motor_temp_enter_c
+        stamp = time.monotonic() if not self.lockstep else raw[0] * o.timestep_s
+        return RobotState(
+            timestamp_s=float(stamp),
+            q_rad=sens[:n] + _noise(rng, o.q_noise_rad, n),
+            dq_rad_s=sens[n:2 * n] + _noise(rng, o.dq_noise_rad_s, n),
+            tau_est_nm=sens[2 * n:3 * n] - kd * sens[n:2 * n],  # actuator + implicit kd part
+            imu_quat_wxyz=quat,
+            gyro_rad_s=sens[3 * n + 4:3 * n + 7] + _noise(rng, o.gyro_noise_rad_s, 3),
+            accel_m_s2=sens[3 * n + 7:3 * n + 10] + _noise(rng, o.accel_noise_m_s2, 3),
+            motor_temp_c=self._temp.copy(),
+            faults=Fault.OVER_TEMPERATURE if hot.any() else Fault.NONE,
+            fault_joints=tuple(int(i) for i in np.flatnonzero(hot)),
+            root=RootPose(pos_m=qpos[:3].copy(), quat_wxyz=qpos[3:7].copy(),
+                          lin_vel_m_s=qvel[:3].copy(),
+                          ang_vel_rad_s=rot.reshape(3, 3) @ qvel[3:6], ground_truth=True),
+        )
+
+    # ------------------------------------------------------------------ reset / helpers
+
+    def reset(self, q_rad: Sequence[float] | None = None,
+              root_pos_m: Sequence[float] | None = None,
+              root_quat_wxyz: Sequence[float] | None = None) -> None:
+        """Put the robot at rest in pose ``q_rad`` (default: the initial pose) with the pelvis
+        at ``root_pos_m``/``root_quat_wxyz`` (default: the config's). Time keeps running."""
+        if self.data is None:
+            raise HalError("mujoco: reset() before connect()")
+        q = self._q0 if q_rad is None else self._checked_q(q_rad, "reset.q_rad")
+        pos = np.asarray(self.robot.initial_root_pos_m if root_pos_m is None else root_pos_m,
+                         dtype=np.float64)
+        quat = np.asarray(self.robot.initial_root_quat_wxyz if root_quat_wxyz is None
+                          else root_quat_wxyz, dtype=np.float64)
+        if pos.shape != (3,) or quat.shape != (4,) or not np.isfinite(quat).all():
+            raise HalError("mujoco.reset: root_pos_m must be (3,) and root_quat_wxyz (4,)")
+        with self.lock:
+            self.data.qpos[:] = np.concatenate([pos, quat / np.linalg.norm(quat), q])
+            self.data.qvel[:] = 0.0
+            self.data.qacc_warmstart[:] = 0.0
+            self._pushes.clear()
+            self._history.clear()
+            self._dirty = True
+
+    def _initial_q(self) -> np.ndarray:
+        if self.options.initial_q_rad is None:
+            return self.robot.default_q.copy()
+        return self._checked_q(self.options.initial_q_rad, "mujoco.initial_q_rad")
+
+    def _checked_q(self, q_rad: Sequence[float], what: str) -> np.ndarray:
+        q = np.asarray(q_rad, dtype=np.float64)
+        r = self.robot
+        if q.shape != (r.n_joints,):
+            raise ConfigError(f"{what}: shape {q.shape}, expected ({r.n_joints},) in SDK order")
+        bad = ~np.isfinite(q) | (q < r.q_min) | (q > r.q_max)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ConfigError(f"{what}[{i}] ({r.joint_names[i]}) = {q[i]:.6g}: outside "
+                              f"[{r.q_min[i]:.6g}, {r.q_max[i]:.6g}]")
+        return q
+
+    def _body_id(self, name: str) -> int:
+        bid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if bid <= 0:
+            valid = [self.model.body(i).name for i in range(1, self.model.nbody)]
+            raise HalError(f"mujoco: no body {name!r}; valid: {', '.join(valid)}")
+        return bid
+
+    def _check_thread(self) -> None:
+        if self._thread_error is not None:
+            raise HalError(f"mujoco: the real-time physics thread died: "
+                           f"{self._thread_error!r}") from self._thread_error
+
+    # ------------------------------------------------------------------ real time
+
+    def _realtime_loop(self) -> None:
+        dt = self.options.timestep_s
+        start = time.monotonic()
+        t0, k, resyncs = start, 0, 0
+        try:
+            while not self._stop.is_set():
+                due = t0 + (k + 1) * dt
+                now = time.monotonic()
+                if now < due:
+                    time.sleep(due - now)
+                    now = time.monotonic()
+                late = now - due
+                self._late[k % len(self._late)] = late
+                if late > 0.05:  # hopelessly behind: stop trying to catch up
+                    t0 += late
+                    resyncs += 1
+                with self.lock:
+                    self._run_steps(1)
+                k += 1
+                self._rt = {"wall": time.monotonic() - start, "steps": k, "resyncs": resyncs}
+                self._sync_viewer()
+        except BaseException as exc:  # surfaced by the next read/write
+            self._thread_error = exc
+
+    def realtime_stats(self) -> RealtimeStats:
+        """Pacing so far (real-time mode only)."""
+        if self.lockstep:
+            raise HalError("mujoco: realtime_stats() needs lockstep=False")
+        rt = dict(self._rt)
+        steps = int(rt.get("steps", 0))
+        late = self._late[:min(steps, len(self._late))]
+        pct = np.percentile(late, [50, 99]) if steps else np.zeros(2)
+        sim = steps * self.options.timestep_s
+        wall = float(rt.get("wall", 0.0))
+        return RealtimeStats(wall_s=wall, sim_s=sim, factor=sim / wall if wall > 0 else 0.0,
+                             steps=steps, late_p50_s=float(pct[0]), late_p99_s=float(pct[1]),
+                             late_max_s=float(late.max()) if steps else 0.0,
+                             resyncs=int(rt.get("resyncs", 0)))
+
+    # ------------------------------------------------------------------ viewing
+
+    def _open_viewer(self) -> None:
+        if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+            raise HalError("mujoco.viewer = True needs a display (DISPLAY is not set); "
+                           "use render_frame() with MUJOCO_GL=egl for headless video")
+        import mujoco.viewer
+
+        self._viewer = mujoco.viewer.launch_passive(self.model, self.data)
+        self._viewer_synced = 0.0
+
+    def _sync_viewer(self) -> None:
+        if self._viewer is not None and time.monotonic() - self._viewer_synced > 1 / 60:
+            with self.lock:
+                self._viewer.sync()
+            self._viewer_synced = time.monotonic()
+
+    def render_frame(self, width: int = 320, height: int = 240) -> np.ndarray:
+        """An offscreen RGB frame (height, width, 3) uint8 from a camera tracking the pelvis.
+        Needs a GL backend: set ``MUJOCO_GL=egl`` (or osmesa) before mujoco is imported."""
+        self._require_connected("render_frame")
+        try:
+            if self._renderer is None or (self._renderer.width, self._renderer.height) != (
+                    width, height):
+                self._renderer = mujoco.Renderer(self.model, height, width)
+                self._camera = mujoco.MjvCamera()
+                self._camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+                self._camera.trackbodyid = self._pelvis
+                self._camera.distance, self._camera.azimuth, self._camera.elevation = 3.0, 135, -15
+            with self.lock:
+                if self._dirty:
+                    mujoco.mj_forward(self.model, self.data)
+                    self._dirty = False
+                self._renderer.update_scene(self.data, camera=self._camera)
+            return self._renderer.render()
+        except Exception as exc:
+            raise HalError(f"mujoco.render_frame: no GL context ({exc}); set MUJOCO_GL=egl "
+                           "or osmesa before importing mujoco") from exc
+
+
+def _noise(rng: np.random.Generator, std: float, n: int) -> np.ndarray | float:
+    return rng.normal(0.0, std, n) if std > 0 else 0.0
+
+
+def _perturb(quat: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
+    dq = np.zeros(4)
+    mujoco.mju_axisAngle2Quat(dq, rotvec / (np.linalg.norm(rotvec) + 1e-300),
+                              float(np.linalg.norm(rotvec)))
+    out = np.zeros(4)
+    mujoco.mju_mulQuat(out, quat, dq)
+    return out
