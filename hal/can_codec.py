@@ -1,0 +1,210 @@
+"""MIT-mode ("Mini-Cheetah") CAN frames: command and reply pack/unpack, special frames.
+
+Layout (bgkatz/motorcontrol ``can.c``; bit widths p 16, v 12, kp 12, kd 12, t 12; byte 0 first):
+
+command, host → motor, arbitration id = motor id, DLC 8::
+
+    p[15:8] p[7:0] v[11:4] v[3:0]|kp[11:8] kp[7:0] kd[11:4] kd[3:0]|t[11:8] t[7:0]
+
+reply, motor → host, arbitration id = the bus's master id, DLC 8 — the CubeMars AK variant
+(bgkatz's 6-byte reply plus temperature and error code)::
+
+    id  p[15:8] p[7:0] v[11:4] v[3:0]|t[11:8] t[7:0] temp_c+40 error
+
+Quantisation: ``x`` is clamped into ``[lo, hi]`` and mapped linearly onto ``0 .. 2**bits-1``.
+We round to nearest where bgkatz truncates: the motor decodes the integer the same way either
+way, and rounding halves the worst error to half a step, ``(hi-lo)/(2**bits-1)/2``.
+
+Two forms of each codec: scalar (pure Python, one frame, used per frame by the motor bank) and
+vectorised (numpy over all joints into a preallocated ``(n, 8)`` uint8 buffer, used by the
+backend's tick). Tests check they agree.
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import NamedTuple
+
+import numpy as np
+
+from rbfm_sdk.errors import HalError
+from rbfm_sdk.hal.can_config import MitRanges
+
+P_BITS, V_BITS, KP_BITS, KD_BITS, T_BITS = 16, 12, 12, 12, 12
+TEMP_OFFSET_C = 40  # reply byte 6 = temperature in °C + 40 (decodes to -40 .. 215 °C)
+SPECIAL_PREFIX = b"\xff" * 7
+
+
+class Special(enum.IntEnum):
+    """Special frames: bytes 0..6 = 0xFF, byte 7 = the code (bgkatz ``stm32f4xx_it.c``)."""
+
+    ENABLE = 0xFC  # enter motor mode
+    DISABLE = 0xFD  # exit motor mode
+    ZERO = 0xFE  # set the current position as zero
+
+
+class MotorErrorCode(enum.IntEnum):
+    """Reply byte 7, CubeMars AK-series MIT-mode feedback (0 = healthy)."""
+
+    NONE = 0
+    MOTOR_OVER_TEMPERATURE = 1
+    OVER_CURRENT = 2
+    OVER_VOLTAGE = 3
+    UNDER_VOLTAGE = 4
+    ENCODER = 5
+    MOSFET_OVER_TEMPERATURE = 6
+    MOTOR_LOCKED = 7
+
+
+OVER_TEMPERATURE_CODES = (MotorErrorCode.MOTOR_OVER_TEMPERATURE,
+                          MotorErrorCode.MOSFET_OVER_TEMPERATURE)
+
+
+class CanFrameError(HalError):
+    """A frame could not be encoded or decoded (wrong DLC, unknown id, out of range)."""
+
+
+class MitCommand(NamedTuple):
+    q_rad: float
+    dq_rad_s: float
+    kp_nm_per_rad: float
+    kd_nm_s_per_rad: float
+    tau_ff_nm: float
+
+
+class MitReply(NamedTuple):
+    motor_id: int
+    q_rad: float
+    dq_rad_s: float
+    tau_nm: float
+    temp_c: int
+    error: int
+
+
+def step(lo: float, hi: float, bits: int) -> float:
+    """One quantisation step of a ``bits``-wide field over ``[lo, hi]``."""
+    return (hi - lo) / ((1 << bits) - 1)
+
+
+def special_frame(code: Special) -> bytes:
+    return SPECIAL_PREFIX + bytes([code])
+
+
+def special_code(data: bytes | bytearray) -> Special | None:
+    """The special code of ``data`` if it is a special frame, else None."""
+    if len(data) == 8 and data[:7] == SPECIAL_PREFIX and data[7] in Special._value2member_map_:
+        return Special(data[7])
+    return None
+
+
+# --------------------------------------------------------------------------- scalar
+
+
+def to_uint(x: float, lo: float, hi: float, bits: int) -> int:
+    span = (1 << bits) - 1
+    x = min(max(x, lo), hi)
+    return int(round((x - lo) * (span / (hi - lo))))
+
+
+def to_float(u: int, lo: float, hi: float, bits: int) -> float:
+    return u * ((hi - lo) / ((1 << bits) - 1)) + lo
+
+
+def encode_command(r: MitRanges, c: MitCommand) -> bytes:
+    """One command frame's 8 data bytes; values are clamped into ``r`` first."""
+    for name, value in zip(MitCommand._fields, c, strict=True):
+        if value != value or value in (float("inf"), float("-inf")):
+            raise CanFrameError(f"MIT command {name} = {value}: not a finite number")
+    p = to_uint(c.q_rad, *r.position_rad, P_BITS)
+    v = to_uint(c.dq_rad_s, *r.velocity_rad_s, V_BITS)
+    kp = to_uint(c.kp_nm_per_rad, *r.kp_nm_per_rad, KP_BITS)
+    kd = to_uint(c.kd_nm_s_per_rad, *r.kd_nm_s_per_rad, KD_BITS)
+    t = to_uint(c.tau_ff_nm, *r.torque_nm, T_BITS)
+    data = bytes([p >> 8, p & 0xFF, v >> 4, ((v & 0xF) << 4) | (kp >> 8), kp & 0xFF,
+                  kd >> 4, ((kd & 0xF) << 4) | (t >> 8), t & 0xFF])
+    if data[:7] == SPECIAL_PREFIX:
+        raise CanFrameError("MIT command would read as a special frame (all fields at max)")
+    return data
+
+
+def decode_command(r: MitRanges, data: bytes | bytearray) -> MitCommand:
+    if len(data) != 8:
+        raise CanFrameError(f"MIT command: DLC {len(data)}, expected 8")
+    p = (data[0] << 8) | data[1]
+    v = (data[2] << 4) | (data[3] >> 4)
+    kp = ((data[3] & 0xF) << 8) | data[4]
+    kd = (data[5] << 4) | (data[6] >> 4)
+    t = ((data[6] & 0xF) << 8) | data[7]
+    return MitCommand(to_float(p, *r.position_rad, P_BITS), to_float(v, *r.velocity_rad_s, V_BITS),
+                      to_float(kp, *r.kp_nm_per_rad, KP_BITS),
+                      to_float(kd, *r.kd_nm_s_per_rad, KD_BITS), to_float(t, *r.torque_nm, T_BITS))
+
+
+def encode_reply(r: MitRanges, reply: MitReply) -> bytes:
+    """One reply frame (CubeMars 8-byte variant); q, dq, tau clamped into ``r``."""
+    if not 0 <= reply.motor_id <= 0xFF or not 0 <= reply.error <= 0xFF:
+        raise CanFrameError(f"MIT reply: motor id {reply.motor_id} / error {reply.error} "
+                            "must fit a byte")
+    p = to_uint(reply.q_rad, *r.position_rad, P_BITS)
+    v = to_uint(reply.dq_rad_s, *r.velocity_rad_s, V_BITS)
+    t = to_uint(reply.tau_nm, *r.torque_nm, T_BITS)
+    temp = min(max(int(round(reply.temp_c)) + TEMP_OFFSET_C, 0), 255)
+    return bytes([reply.motor_id, p >> 8, p & 0xFF, v >> 4, ((v & 0xF) << 4) | (t >> 8),
+                  t & 0xFF, temp, reply.error])
+
+
+def decode_reply(r: MitRanges, data: bytes | bytearray) -> MitReply:
+    if len(data) != 8:
+        raise CanFrameError(f"MIT reply: DLC {len(data)}, expected 8")
+    p = (data[1] << 8) | data[2]
+    v = (data[3] << 4) | (data[4] >> 4)
+    t = ((data[4] & 0xF) << 8) | data[5]
+    return MitReply(data[0], to_float(p, *r.position_rad, P_BITS),
+                    to_float(v, *r.velocity_rad_s, V_BITS), to_float(t, *r.torque_nm, T_BITS),
+                    data[6] - TEMP_OFFSET_C, data[7])
+
+
+# --------------------------------------------------------------------------- vectorised
+
+
+def to_uints(x: np.ndarray, rng: np.ndarray, bits: int) -> np.ndarray:
+    """``x`` (n,) against ranges ``rng`` (n, 2) → int64 (n,), clamped and rounded."""
+    lo, hi = rng[:, 0], rng[:, 1]
+    scaled = (np.clip(x, lo, hi) - lo) * (((1 << bits) - 1) / (hi - lo))
+    return np.rint(scaled).astype(np.int64)
+
+
+def to_floats(u: np.ndarray, rng: np.ndarray, bits: int) -> np.ndarray:
+    lo, hi = rng[:, 0], rng[:, 1]
+    return u * ((hi - lo) / ((1 << bits) - 1)) + lo
+
+
+def encode_commands(rng: dict[str, np.ndarray], q: np.ndarray, dq: np.ndarray, kp: np.ndarray,
+                    kd: np.ndarray, tau: np.ndarray, out: np.ndarray) -> None:
+    """Pack n commands into ``out`` (n, 8) uint8; ``rng`` from ``CanMap.range_arrays()``."""
+    for name, x in (("q", q), ("dq", dq), ("kp", kp), ("kd", kd), ("tau", tau)):
+        if not np.all(np.isfinite(x)):
+            raise CanFrameError(f"MIT command {name}: non-finite value at joint "
+                                f"{int(np.flatnonzero(~np.isfinite(x))[0])}")
+    p = to_uints(q, rng["position_rad"], P_BITS)
+    v = to_uints(dq, rng["velocity_rad_s"], V_BITS)
+    kpi = to_uints(kp, rng["kp_nm_per_rad"], KP_BITS)
+    kdi = to_uints(kd, rng["kd_nm_s_per_rad"], KD_BITS)
+    t = to_uints(tau, rng["torque_nm"], T_BITS)
+    out[:, 0], out[:, 1] = p >> 8, p & 0xFF
+    out[:, 2], out[:, 3], out[:, 4] = v >> 4, ((v & 0xF) << 4) | (kpi >> 8), kpi & 0xFF
+    out[:, 5], out[:, 6], out[:, 7] = kdi >> 4, ((kdi & 0xF) << 4) | (t >> 8), t & 0xFF
+    if np.any(np.all(out[:, :7] == 0xFF, axis=1)):
+        raise CanFrameError("MIT command would read as a special frame (all fields at max)")
+
+
+def decode_replies(rng: dict[str, np.ndarray], data: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Unpack n replies from ``data`` (n, 8) uint8 → q, dq, tau, temp_c, error (each (n,))."""
+    d = data.astype(np.int64)
+    p = (d[:, 1] << 8) | d[:, 2]
+    v = (d[:, 3] << 4) | (d[:, 4] >> 4)
+    t = ((d[:, 4] & 0xF) << 8) | d[:, 5]
+    return (to_floats(p, rng["position_rad"], P_BITS), to_floats(v, rng["velocity_rad_s"], V_BITS),
+            to_floats(t, rng["torque_nm"], T_BITS), (d[:, 6] - TEMP_OFFSET_C).astype(np.float64),
+            d[:, 7])
