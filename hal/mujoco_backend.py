@@ -153,6 +153,8 @@ class MujocoBackend(RobotBackend):
         self._passive_damping = self.robot.array("damping_nm_s_per_rad")
         self._kd = np.zeros(self.robot.n_joints)
         self._pelvis = self._body_id(ROOT_BODY)
+        self._sole_geoms = np.array([i for i in range(self.model.ngeom)
+                                     if "_sole_" in (self.model.geom(i).name or "")])
         self.reset(self._q0, o.initial_root_pos_m, o.initial_root_quat_wxyz)
         self._apply(JointCommand.damping(self.robot, self._q0))
         if o.viewer:
@@ -353,23 +355,38 @@ class MujocoBackend(RobotBackend):
               root_pos_m: Sequence[float] | None = None,
               root_quat_wxyz: Sequence[float] | None = None) -> None:
         """Put the robot at rest in pose ``q_rad`` (default: the initial pose) with the pelvis
-        at ``root_pos_m``/``root_quat_wxyz`` (default: the config's). Time keeps running."""
+        at ``root_pos_m``/``root_quat_wxyz``. The default orientation is the config's; the
+        default position is the config's x, y with the height that puts the lowest sole point
+        on the floor (0.7842 m in the default pose). Time keeps running."""
         if self.data is None:
             raise HalError("mujoco: reset() before connect()")
         q = self._q0 if q_rad is None else self._checked_q(q_rad, "reset.q_rad")
-        pos = np.asarray(self.robot.initial_root_pos_m if root_pos_m is None else root_pos_m,
-                         dtype=np.float64)
         quat = np.asarray(self.robot.initial_root_quat_wxyz if root_quat_wxyz is None
                           else root_quat_wxyz, dtype=np.float64)
-        if pos.shape != (3,) or quat.shape != (4,) or not np.isfinite(quat).all():
-            raise HalError("mujoco.reset: root_pos_m must be (3,) and root_quat_wxyz (4,)")
+        pos = np.asarray(self.robot.initial_root_pos_m if root_pos_m is None else root_pos_m,
+                         dtype=np.float64)
+        if pos.shape != (3,) or quat.shape != (4,) or not np.isfinite([*pos, *quat]).all():
+            raise HalError("mujoco.reset: root_pos_m must be 3 and root_quat_wxyz 4 finite "
+                           f"numbers, got {root_pos_m!r}, {root_quat_wxyz!r}")
+        quat = quat / np.linalg.norm(quat)
         with self.lock:
-            self.data.qpos[:] = np.concatenate([pos, quat / np.linalg.norm(quat), q])
+            if root_pos_m is None:
+                pos = pos.copy()
+                pos[2] = self._feet_on_floor_z(q, quat)
+            self.data.qpos[:] = np.concatenate([pos, quat, q])
             self.data.qvel[:] = 0.0
             self.data.qacc_warmstart[:] = 0.0
             self._pushes.clear()
             self._history.clear()
             self._dirty = True
+
+    def _feet_on_floor_z(self, q: np.ndarray, quat: np.ndarray) -> float:
+        """Pelvis height at which the lowest sole sphere touches the floor plane z = 0."""
+        d = self.data
+        d.qpos[:] = np.concatenate([[0.0, 0.0, 0.0], quat, q])
+        mujoco.mj_kinematics(self.model, d)
+        soles = self._sole_geoms
+        return float(-(d.geom_xpos[soles, 2] - self.model.geom_size[soles, 0]).min())
 
     def _initial_q(self) -> np.ndarray:
         if self.options.initial_q_rad is None:

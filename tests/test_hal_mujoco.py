@@ -162,6 +162,8 @@ def test_reset_puts_the_robot_at_rest_in_a_pose(robot):
         np.testing.assert_allclose(s.q_rad, q, atol=1e-12)
         np.testing.assert_allclose(s.root.pos_m, [1.0, 2.0, 0.8])
         assert np.all(s.dq_rad_s == 0) and s.timestamp_s == pytest.approx(t)
+        sim.reset(q)  # default root position: feet on the floor
+        assert sim.read_state().root.pos_m[2] == pytest.approx(0.79186, abs=1e-4)  # fact sheet
         bad = robot.default_q.copy()
         bad[3] = 3.0
         with pytest.raises(ConfigError, match=r"reset.q_rad\[3\] \(left_knee_joint\) = 3"):

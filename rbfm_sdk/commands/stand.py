@@ -1,0 +1,71 @@
+"""``rbfm-sdk stand``: ramp to the default pose with ruckig, hold it with PD, end in damping."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+HELP = "bring the robot to the default standing pose (jerk-limited ramp), hold it, then damp"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--hal", default="mujoco", metavar="BACKEND",
+                        help="HAL backend (default: mujoco, the emulator)")
+    parser.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
+    parser.add_argument("--duration", type=float, default=60.0, metavar="S",
+                        help="seconds from the first tick, ramp included (default: 60)")
+    parser.add_argument("--realtime", action="store_true",
+                        help="emulator: physics paced to the wall clock (default: lockstep)")
+    parser.add_argument("--initial-pose", choices=("zero", "default"), default="zero",
+                        help="simulated backends: pose to start from (default: zero, all "
+                             "joints 0, feet on the floor, so the ramp has work to do)")
+    parser.add_argument("--gantry", action="store_true",
+                        help="emulator: hang the robot on an elastic band (as Unitree's sim)")
+    parser.add_argument("--max-vel", type=float, default=None, metavar="RAD_S",
+                        help="ramp velocity limit (default: 1.0 rad/s)")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help="run directory for summary.json + stand_ticks.npz "
+                             "(default: runs/stand-<time>)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from rbfm_sdk.config import load_robot_config
+    from rbfm_sdk.errors import ConfigError
+    from rbfm_sdk.hal import backend_class, create_backend
+    from rbfm_sdk.stand import StandConfig, run_stand
+
+    robot = load_robot_config(args.robot)
+    valid = {f.name for f in dataclasses.fields(backend_class(args.hal).Options)}
+    wanted: dict[str, object] = {}
+    if args.initial_pose == "zero":
+        wanted["initial_q_rad"] = np.zeros(robot.n_joints)
+    if args.realtime:
+        if "lockstep" not in valid:
+            raise ConfigError(f"--realtime: backend {args.hal!r} has no lockstep option")
+        wanted["lockstep"] = False
+    if args.gantry:
+        if "elastic_band" not in valid:
+            raise ConfigError(f"--gantry: backend {args.hal!r} has no elastic band")
+        from rbfm_sdk.hal.mujoco_backend import ElasticBand
+
+        wanted["elastic_band"] = ElasticBand()
+    options = {k: v for k, v in wanted.items() if k in valid}
+    config = StandConfig(duration_s=args.duration,
+                         **({"max_vel_rad_s": args.max_vel} if args.max_vel else {}))
+    out = args.out or f"runs/stand-{time.strftime('%Y%m%d-%H%M%S')}"
+    with create_backend(args.hal, robot, **options) as backend:
+        summary = run_stand(backend, config, out)
+    z = summary.min_pelvis_height_m
+    print(f"stand on {summary.backend} ({'lockstep' if summary.lockstep else 'real time'}): "
+          f"{summary.duration_s:.2f} s in {summary.wall_s:.2f} s wall, ramp {summary.ramp_s:.2f} s")
+    print(f"  min pelvis height {'n/a' if z is None else f'{z:.4f} m'}, falls {summary.falls}, "
+          f"final max joint error {summary.final_max_joint_error_rad:.4f} rad "
+          f"({summary.final_worst_joint}), max tilt {summary.max_tilt_rad:.3f} rad")
+    if summary.realtime_factor is not None:
+        print(f"  real-time factor {summary.realtime_factor:.3f}, late ticks {summary.late_ticks}")
+    print(f"  ended in damping: {summary.ended_in_damping} ({summary.stop_reason}); "
+          f"wrote {out}/summary.json")
+    return 0 if summary.falls == 0 else 1

@@ -1,0 +1,67 @@
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from rbfm_sdk.cli import main
+from rbfm_sdk.errors import HalTimeoutError
+from rbfm_sdk.hal import create_backend
+from rbfm_sdk.hal.mock import MockBackend, MockFault
+from rbfm_sdk.stand import StandConfig, run_stand
+
+
+def test_g1_stands_up_from_the_zero_pose_in_lockstep(robot, tmp_path):
+    sim = create_backend("mujoco", robot, initial_q_rad=np.zeros(robot.n_joints))
+    with sim:
+        summary = run_stand(sim, StandConfig(duration_s=5.0), tmp_path)
+        assert np.all(sim.last_command.kp_nm_per_rad == 0)  # damping, still connected
+    assert summary.falls == 0 and summary.stop_reason == "duration reached"
+    assert summary.ticks == 250 and summary.duration_s == pytest.approx(5.0)
+    assert summary.ramp_s == pytest.approx(1.42, abs=0.2)  # elbows 0 -> 0.97 at 1 rad/s
+    assert summary.min_pelvis_height_m > 0.75
+    assert summary.final_max_joint_error_rad < 0.1
+    assert summary.ended_in_damping
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert on_disk["min_pelvis_height_m"] == pytest.approx(summary.min_pelvis_height_m)
+    ticks = np.load(tmp_path / "stand_ticks.npz")
+    assert ticks["q_cmd_rad"].shape == (250, robot.n_joints)
+    np.testing.assert_allclose(ticks["q_cmd_rad"][0], 0.0, atol=0.01)  # the ramp starts at q0
+    np.testing.assert_allclose(ticks["q_cmd_rad"][-1], robot.default_q)
+
+
+def test_a_fall_stops_the_stand_and_damps(robot, tmp_path):
+    mock = MockBackend(robot)
+    mock.inject(MockFault.FALL, at_read=10, count=100)
+    with mock:
+        summary = run_stand(mock, StandConfig(duration_s=2.0), tmp_path)
+        last = mock.commands[-1]
+    assert summary.falls == 1 and summary.stop_reason == "fell"
+    assert summary.fell_at_s == pytest.approx(10 * robot.control_dt_s)
+    assert np.all(last.kp_nm_per_rad == 0) and summary.ended_in_damping
+
+
+def test_an_error_still_damps_and_writes_the_summary(robot, tmp_path):
+    mock = MockBackend(robot)
+    mock.inject(MockFault.READ_TIMEOUT, at_read=5)
+    with mock:
+        with pytest.raises(HalTimeoutError):
+            run_stand(mock, StandConfig(duration_s=2.0), tmp_path)
+        assert np.all(mock.commands[-1].kp_nm_per_rad == 0)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["stop_reason"].startswith("error: HalTimeoutError")
+    assert summary["ticks"] == 5 and summary["ended_in_damping"]
+
+
+def test_cli_stand_writes_a_run_directory(tmp_path, capsys):
+    rc = main(["stand", "--hal", "mock", "--duration", "0.5", "--out", str(tmp_path / "run")])
+    assert rc == 0
+    assert "falls 0" in capsys.readouterr().out
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["ticks"] == 25
+
+
+def test_cli_refuses_realtime_on_a_lockstep_only_backend(tmp_path, capsys):
+    rc = main(["stand", "--hal", "mock", "--realtime", "--out", str(tmp_path)])
+    assert rc == 2
+    assert "--realtime: backend 'mock' has no lockstep option" in capsys.readouterr().err
