@@ -10,7 +10,6 @@ import pytest
 from rbfm_sdk.hal import Fault, JointCommand
 from rbfm_sdk.hal.mock import MockBackend, MockFault
 from rbfm_sdk.runtime.safety import Mode, Supervisor, SupervisorConfig
-from tests.fixtures.ramps import FixtureLinearRamp
 
 
 class Harness:
@@ -20,8 +19,7 @@ class Harness:
         self.robot = robot
         self.events: list[tuple] = []
         self.sup = Supervisor(robot, SupervisorConfig(starvation_damping_s=0.2),
-                              emit=lambda kind, tick, **f: self.events.append((kind, tick, f)),
-                              ramp_factory=lambda r: FixtureLinearRamp(r, 0.05))
+                              emit=lambda kind, tick, **f: self.events.append((kind, tick, f)))
         self.mock = MockBackend(robot, MockBackend.Options(**mock_kw))
         self.mock.connect()
         self.k = -1
@@ -63,13 +61,15 @@ def to_active(h: Harness, ticks: int = 40) -> None:
 
 def test_lifecycle_passive_ramp_hold_active_stopping_damping(robot):
     q0 = robot.default_q.copy()
-    q0[15] += 0.4  # left shoulder pitch away from the default: the ramp takes 8 ticks
+    q0[15] += 0.4  # left shoulder pitch away from the default pose
     h = Harness(robot, initial_q_rad=q0)
     assert h.tick() is Mode.RAMP
-    ramp_ticks = 1
+    ramp_q = [h.last.q_rad[15]]
     while h.tick() is Mode.RAMP:
-        ramp_ticks += 1
-    assert ramp_ticks == 8 - 1  # 0.4 / 0.05 steps, the 8th lands in HOLD
+        ramp_q.append(h.last.q_rad[15])
+    # the ruckig ramp: monotone, jerk-limited (more than a few ticks), ends on the default
+    assert len(ramp_q) > 10 and np.all(np.diff(ramp_q) <= 1e-12)
+    assert np.max(np.abs(np.diff(ramp_q))) <= 1.0 * 0.02 + 1e-9  # JointRamp's 1 rad/s
     assert h.sup.mode is Mode.HOLD
     assert np.allclose(h.last.q_rad, robot.default_q)
     assert np.array_equal(h.last.kp_nm_per_rad, robot.kp)  # standby gains

@@ -120,6 +120,7 @@ class Supervisor:
         self._ramp_q = robot.default_q.copy()
         self._ramp_done = False
         self._stop_requested = False
+        self.on_hold: Callable[[], None] | None = None  # e.g. clear the chunk buffer
 
     # ------------------------------------------------------------------ transitions
 
@@ -169,6 +170,12 @@ class Supervisor:
         self._start_ramp_from_last(state)
         self._hold_since = self.tick
         self._to(Mode.HOLD, reason)
+        if self.on_hold is not None:
+            self.on_hold()  # a later ACTIVE starts from a fresh plan, never an old one
+
+    def tracker_failed(self, detail: str) -> None:
+        """The tracker raised or returned a wrong shape: a fault, like non-finite output."""
+        self._fault(FaultKind.NON_FINITE_ACTION, detail)
 
     @property
     def wants_plans(self) -> bool:

@@ -1,0 +1,300 @@
+"""The 50 Hz control loop (paper §3.2; appendix "Additional Details").
+
+One tick::
+
+    read HAL → measured 36-dim frame into the state history
+             → replies from the planner into the chunk buffer
+             → reference for tick k + the tracker's goal window (tracker.goal_offsets)
+             → tracker → safety filter → HAL write
+             → post a replan request if due → telemetry
+
+The loop never waits for the planner (in lockstep it waits only for a reply whose modelled
+arrival tick has come — simulated time stands still meanwhile). Buffers on this path are
+preallocated; the only per-tick allocations are the small command arrays the HAL keeps.
+No string formatting or logging happens per tick; rare things become telemetry events.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.errors import CommandError, HalError
+from rbfm_sdk.hal.base import RobotBackend
+from rbfm_sdk.hal.types import JointCommand, RobotState, RootPose
+from rbfm_sdk.interfaces import Tracker
+from rbfm_sdk.motion import FRAME_DIM, JOINTS, PREFIX_LEN, ROOT_POS, ROOT_QUAT
+from rbfm_sdk.runtime.chunks import ChunkBuffer
+from rbfm_sdk.runtime.clock import Clock
+from rbfm_sdk.runtime.commands import CommandState
+from rbfm_sdk.runtime.replan import Delivery, Replanner
+from rbfm_sdk.runtime.safety import Mode, Supervisor
+from rbfm_sdk.runtime.telemetry import RunRecorder
+
+RootSource = Callable[[RobotState], RootPose]
+
+
+class StateHistory:
+    """The last ``n`` measured frames ``(n, 36)`` in a ring; until ``n`` were measured the
+    oldest one is repeated."""
+
+    def __init__(self, n: int = PREFIX_LEN) -> None:
+        self._ring = np.zeros((n, FRAME_DIM))
+        self._n = n
+        self.count = 0
+
+    def push(self, frame: np.ndarray) -> None:
+        if self.count == 0:
+            self._ring[:] = frame
+        self._ring[self.count % self._n] = frame
+        self.count += 1
+
+    def snapshot(self) -> np.ndarray:
+        """Oldest first (a new array: it travels to the planner)."""
+        start = self.count % self._n if self.count >= self._n else 0
+        if self.count < self._n:
+            out = np.empty_like(self._ring)
+            out[: self._n - self.count] = self._ring[0]
+            out[self._n - self.count:] = self._ring[: self.count]
+            return out
+        return np.roll(self._ring, -start, axis=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LoopStatus:
+    """A snapshot for a console status line (read from another thread)."""
+
+    tick: int
+    mode: str
+    run_time_s: float
+    remaining: int
+    replans: int
+    misses: int
+    lateness_ms: float
+    text: str | None
+    faults: int
+
+
+class ControlLoop:
+    """Runs the tick above on ``clock`` until stopped. Parts are built by the caller (see
+    :mod:`rbfm_sdk.runtime.runner` and ``examples/embed_runtime.py``)."""
+
+    def __init__(
+        self,
+        robot: RobotConfig,
+        backend: RobotBackend,
+        clock: Clock,
+        tracker: Tracker,
+        replanner: Replanner,
+        supervisor: Supervisor,
+        buffer: ChunkBuffer,
+        recorder: RunRecorder,
+        commands: CommandState,
+        *,
+        root_source: RootSource | None = None,
+        auto_engage: bool = True,
+        linger_ticks: int = 10,
+        stop_timeout_s: float = 5.0,
+    ) -> None:
+        self.robot, self.backend, self.clock = robot, backend, clock
+        self.tracker, self.replanner, self.sup = tracker, replanner, supervisor
+        self.buffer, self.rec, self.commands = buffer, recorder, commands
+        self.root_source = root_source
+        self.auto_engage = auto_engage
+        self.linger_ticks = linger_ticks
+        self.stop_timeout_s = stop_timeout_s
+        self.history = StateHistory(PREFIX_LEN)
+        supervisor.on_hold = buffer.clear
+        self._offsets = tuple(int(o) for o in tracker.goal_offsets)
+        self._goals = np.zeros((len(self._offsets), FRAME_DIM))
+        self._ref = np.zeros(FRAME_DIM)
+        self._frame = np.zeros(FRAME_DIM)
+        self._frame[ROOT_POS] = robot.initial_root_pos_m
+        self._frame[ROOT_QUAT] = robot.initial_root_quat_wxyz
+        self._pushes: list[tuple[float, Callable[[], None]]] = []
+        self._stop_reason: str | None = None
+        self._stop_tick = -1
+        self._damping_since = -1
+        self._state: RobotState | None = None
+        self._read_errors = 0
+        self.tick = -1
+        self.done = False
+        self.on_tick: Callable[[int], None] | None = None  # e.g. a video recorder
+
+    # ------------------------------------------------------------------ control
+
+    def at(self, t_s: float, action: Callable[[], None]) -> None:
+        """Run ``action`` at the first tick at or after run time ``t_s`` (e.g. a push)."""
+        self._pushes.append((t_s, action))
+        self._pushes.sort(key=lambda p: p[0])
+
+    def stop(self, reason: str) -> None:
+        """Ask for a controlled stop (STOPPING → DAMPING); safe from other threads."""
+        if self._stop_reason is None:
+            self._stop_reason = reason
+
+    def status(self) -> LoopStatus:
+        return LoopStatus(tick=self.tick, mode=self.sup.mode.name, run_time_s=self.clock.now_s(),
+                          remaining=self.buffer.remaining_after(self.tick),
+                          replans=self.replanner.requests, misses=self.clock.misses,
+                          lateness_ms=1e3 * self.clock.lateness_s, text=self.commands.text,
+                          faults=self.sup.faults)
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Tick until the run is over: after ``duration_s`` (or a stop), the supervisor
+        ramps down and damps; the loop ends ``linger_ticks`` into DAMPING."""
+        self.clock.start()
+        while not self.done:
+            self.step(duration_s)
+
+    # ------------------------------------------------------------------ one tick
+
+    def step(self, duration_s: float | None = None) -> None:
+        k = self.clock.wait()
+        t_wall = time.monotonic()
+        t0 = time.perf_counter()
+        self.tick = k
+        sup = self.sup
+        sup.begin_tick(k)
+        now_run_s = self.clock.now_s()
+        self._housekeeping(k, now_run_s, duration_s)
+        state = self._read()
+        fresh = sup.check_state(state, self.backend.clock_s())
+        if fresh:
+            assert state is not None
+            self._measure(state)
+            self.history.push(self._frame)
+            if sup.mode is Mode.PASSIVE and self.auto_engage and self._stop_reason is None:
+                sup.engage(state)
+        self._receive(k, state)
+        have_ref = self.buffer.take(k, self._ref)
+        sup.update_reference(have_ref, state)
+        q_track, tracker_s = None, 0.0
+        if sup.mode is Mode.ACTIVE and fresh and state is not None:
+            q_track, tracker_s = self._track(state)
+        cmd = sup.command(state, fresh, q_track, self.tracker.kp_nm_per_rad,
+                          self.tracker.kd_nm_s_per_rad)
+        self._write(cmd, state)
+        if sup.wants_plans and fresh:
+            remaining = self.buffer.remaining_after(k)
+            if self.replanner.due(k, remaining, self.commands.seq):
+                self.replanner.submit(k, self.history.snapshot(), self.commands.text,
+                                      self.commands.target_w, self.commands.seq)
+        self.rec.record(tick=k, t_wall_s=t_wall, mode=int(sup.mode),
+                        lateness_s=self.clock.lateness_s,
+                        compute_s=time.perf_counter() - t0, tracker_s=tracker_s,
+                        measured=self._frame, reference=self._ref if have_ref else None,
+                        command_q=cmd.q_rad, remaining=self.buffer.remaining_after(k),
+                        cmd_seq=self.buffer.used_tag, n_predictions=self.buffer.used_n,
+                        clamped=sup.clamped)
+        if self.on_tick is not None:
+            self.on_tick(k)
+        self._check_done(k)
+
+    def _housekeeping(self, k: int, now_s: float, duration_s: float | None) -> None:
+        while self._pushes and self._pushes[0][0] <= now_s:
+            _, action = self._pushes.pop(0)
+            action()
+            self.rec.emit("push", k)
+        if self.commands.poll(now_s, k):
+            self.rec.emit("command", k, seq=self.commands.seq, text=self.commands.text,
+                          target=None if self.commands.target_w is None
+                          else self.commands.target_w.tolist(),
+                          received_s=self.commands.last_received_s)
+        if self.commands.stop_requested:
+            self.stop("stop command")
+        if duration_s is not None and now_s >= duration_s:
+            self.stop("duration reached")
+        if self._stop_reason is not None and self._stop_tick < 0:
+            self._stop_tick = k
+            self.sup.request_stop(self._stop_reason, self._state)
+
+    def _read(self) -> RobotState | None:
+        try:
+            state = self.backend.read_state()
+        except HalError as exc:  # HalTimeoutError included: the supervisor judges staleness
+            self._read_errors += 1
+            if self._read_errors == 1:
+                self.rec.emit("hal_read_error", self.tick, error=str(exc))
+            return None
+        if self._read_errors:
+            self.rec.emit("hal_read_recovered", self.tick, errors=self._read_errors)
+            self._read_errors = 0
+        self._state = state
+        return state
+
+    def _root(self, state: RobotState) -> RootPose:
+        if state.root is not None:
+            return state.root
+        if self.root_source is not None:
+            return self.root_source(state)
+        return RootPose(pos_m=self._frame[ROOT_POS].copy(), quat_wxyz=state.imu_quat_wxyz,
+                        lin_vel_m_s=np.zeros(3), ang_vel_rad_s=np.zeros(3), ground_truth=False)
+
+    def _measure(self, state: RobotState) -> None:
+        root = self._root(state)
+        self._frame[ROOT_POS] = root.pos_m
+        self._frame[ROOT_QUAT] = root.quat_wxyz
+        self._frame[JOINTS] = state.q_rad
+
+    def _receive(self, k: int, state: RobotState | None) -> None:
+        delivery, failure = self.replanner.collect(k)
+        if failure is not None:
+            self.sup.planner_failed(failure, state)
+        if delivery is not None:
+            self._deliver(k, delivery)
+
+    def _deliver(self, k: int, d: Delivery) -> None:
+        r = d.reply
+        assert r.chunk_w is not None
+        if not self.sup.wants_plans:
+            self.rec.emit("replan", k, seq=r.seq, k0=r.k0, latency_s=d.latency_s,
+                          latency_ticks=d.latency_ticks, compute_s=r.compute_s,
+                          dropped=0, used=0, overlapped=0, discarded=True,
+                          warmup=r.seq == 1, cmd_seq=r.cmd_seq)
+            return
+        res = self.buffer.insert(r.chunk_w, r.k0 + 1, now_tick=k, tag=r.cmd_seq)
+        self.rec.emit("replan", k, seq=r.seq, k0=r.k0, latency_s=d.latency_s,
+                      latency_ticks=d.latency_ticks, compute_s=r.compute_s,
+                      encode_s=r.encode_s, dropped=res.dropped_late, used=res.used,
+                      overlapped=res.overlapped, warmup=r.seq == 1, cmd_seq=r.cmd_seq)
+
+    def _track(self, state: RobotState) -> tuple[np.ndarray | None, float]:
+        root = self._root(state)
+        if self.sup.entered_active:
+            self.tracker.reset(state, root)
+        self.buffer.window(self.tick, self._offsets, self._goals)
+        t = time.perf_counter()
+        try:
+            q = np.asarray(self.tracker.act(state, root, self._goals), dtype=np.float64)
+        except Exception as exc:  # a tracker failure must not crash the loop
+            self.sup.tracker_failed(f"{type(exc).__name__}: {exc}")
+            return None, time.perf_counter() - t
+        if q.shape != (self.robot.n_joints,):
+            self.sup.tracker_failed(f"tracker returned shape {q.shape}")
+            return None, time.perf_counter() - t
+        return q, time.perf_counter() - t
+
+    def _write(self, cmd: JointCommand, state: RobotState | None) -> None:
+        try:
+            self.backend.write_command(cmd)
+        except (CommandError, HalError) as exc:
+            self.sup.write_failed(f"{type(exc).__name__}: {exc}")
+            try:
+                self.backend.write_command(JointCommand.damping(
+                    self.robot, None if state is None else state.q_rad))
+            except (CommandError, HalError):
+                pass
+
+    def _check_done(self, k: int) -> None:
+        if self.sup.terminal:
+            if self._damping_since < 0:
+                self._damping_since = k
+            if k - self._damping_since >= self.linger_ticks:
+                self.done = True
+        if self._stop_tick >= 0 and (k - self._stop_tick) * self.clock.dt_s > self.stop_timeout_s:
+            self.done = True

@@ -1,0 +1,181 @@
+"""When to ask the planner, and what to do with its answers (paper §3.2 "Asynchronous
+Replanning"): the loop-side half of the planner worker.
+
+* A request is due when fewer than ``n_buf`` unexecuted frames remain (or the command
+  changed), the worker is ready and nothing is in flight (one request in flight).
+* Real time: replies are polled without blocking and delivered on the tick they arrive.
+* Lockstep: planner latency is modelled in ticks so runs are deterministic — a reply is
+  delivered at tick ``k0 + d`` with ``d`` fixed, or measured from the reply's compute
+  time (``ceil(compute_s / dt)``); the loop blocks on the worker at that tick if needed
+  (simulated time does not move meanwhile).
+* Failures — an error reply, no reply within ``timeout_s``, a worker that failed to load
+  or died — are returned as a failure string for the supervisor; the loop goes on.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from rbfm_sdk.runtime.planner_worker import PlannerWorker, PlanReply, PlanRequest
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReplanConfig:
+    """``lockstep_latency_ticks``: fixed modelled latency ``d`` (≥ 1), or ``None`` to use
+    the measured compute time. ``retry_ticks``: wait after a failure before asking again."""
+
+    n_buf: int = 10
+    timeout_s: float = 1.0
+    startup_timeout_s: float = 120.0
+    lockstep_latency_ticks: int | None = 3
+    replan_on_command: bool = True
+    retry_ticks: int = 5
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.n_buf < 1:
+            raise ValueError(f"ReplanConfig.n_buf = {self.n_buf}: must be >= 1")
+        if self.lockstep_latency_ticks is not None and self.lockstep_latency_ticks < 1:
+            raise ValueError(f"ReplanConfig.lockstep_latency_ticks = "
+                             f"{self.lockstep_latency_ticks}: must be >= 1 (or None: measured)")
+        if not self.timeout_s > 0:
+            raise ValueError(f"ReplanConfig.timeout_s = {self.timeout_s}: must be > 0")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Delivery:
+    """A reply ready for the chunk buffer at this tick (``latency_s``: submit → arrival)."""
+
+    reply: PlanReply
+    latency_s: float
+    latency_ticks: int
+
+
+class Replanner:
+    """See the module docstring. ``lockstep`` selects the latency model."""
+
+    def __init__(self, worker: PlannerWorker, config: ReplanConfig, *, dt_s: float,
+                 lockstep: bool) -> None:
+        self.worker = worker
+        self.config = config
+        self.dt_s = dt_s
+        self.lockstep = lockstep
+        self.seq = 0
+        self.requests = 0
+        self.failures = 0
+        self.late_replies = 0  # replies to requests already given up on (timeouts)
+        self.dead = False
+        self._in_flight: tuple[int, int, float] | None = None  # (seq, k0, submit monotonic)
+        self._held: tuple[PlanReply, int] | None = None  # lockstep: (reply, deliver tick)
+        self._retry_at = -1
+        self._started_s = time.monotonic()
+        self._cmd_seq_planned = -1
+
+    @property
+    def in_flight(self) -> bool:
+        return self._in_flight is not None
+
+    def due(self, k: int, remaining: int, cmd_seq: int) -> bool:
+        if self.dead or self._in_flight is not None or k < self._retry_at:
+            return False
+        if not self.worker.ready:
+            return False
+        if remaining < self.config.n_buf:
+            return True
+        return self.config.replan_on_command and cmd_seq != self._cmd_seq_planned
+
+    def submit(self, k0: int, prefix_w: np.ndarray, text: str | None,
+               target_w: np.ndarray | None, cmd_seq: int) -> PlanRequest:
+        self.seq += 1
+        req = PlanRequest(seq=self.seq, k0=k0, prefix_w=prefix_w, text=text,
+                          target_w=None if target_w is None else np.array(target_w),
+                          cmd_seq=cmd_seq, seed=self.config.seed + self.seq)
+        self.worker.submit(req)
+        self.requests += 1
+        self._cmd_seq_planned = cmd_seq
+        self._in_flight = (self.seq, k0, time.monotonic())
+        return req
+
+    def collect(self, k: int) -> tuple[Delivery | None, str | None]:
+        """This tick's delivery (or ``None``) and failure (or ``None``)."""
+        if self.dead:
+            return None, None
+        failure = self._check_worker()
+        if failure is not None:
+            return None, failure
+        if self._in_flight is None:
+            if self.worker.poll(0.0) is not None:  # keeps start-up messages flowing
+                self.late_replies += 1  # an abandoned request answered late: discard
+            return None, None
+        return self._collect_lockstep(k) if self.lockstep else self._collect_realtime(k)
+
+    def _check_worker(self) -> str | None:
+        if self.worker.load_error is not None:
+            self.dead = True
+            return f"planner failed to load: {self.worker.load_error.splitlines()[0]}"
+        if not self.worker.alive:
+            self.dead = True
+            code = getattr(self.worker, "exitcode", None)
+            return f"planner worker died (exit code {code})"
+        if not self.worker.ready:
+            self.worker.poll(0.0)
+            if time.monotonic() - self._started_s > self.config.startup_timeout_s:
+                self.dead = True
+                return f"planner not ready after {self.config.startup_timeout_s} s"
+        return None
+
+    def _collect_realtime(self, k: int) -> tuple[Delivery | None, str | None]:
+        assert self._in_flight is not None
+        seq, k0, t_submit = self._in_flight
+        reply = self._receive(seq, 0.0)
+        if reply is None:
+            if time.monotonic() - t_submit > self.config.timeout_s:
+                self._in_flight = None
+                return None, self._fail(k, f"no reply within {self.config.timeout_s} s")
+            return None, None
+        self._in_flight = None
+        if reply.error is not None:
+            return None, self._fail(k, reply.error)
+        return Delivery(reply=reply, latency_s=reply.received_s - t_submit,
+                        latency_ticks=k - k0), None
+
+    def _collect_lockstep(self, k: int) -> tuple[Delivery | None, str | None]:
+        assert self._in_flight is not None
+        seq, k0, t_submit = self._in_flight
+        if self._held is None:
+            fixed = self.config.lockstep_latency_ticks
+            if fixed is not None and k < k0 + fixed:
+                return None, None
+            reply = self._receive(seq, self.config.timeout_s)
+            if reply is None:
+                self._in_flight = None
+                return None, self._fail(k, f"no reply within {self.config.timeout_s} s")
+            d = fixed if fixed is not None else max(1, math.ceil(reply.compute_s / self.dt_s))
+            self._held = (reply, k0 + d)
+        reply, deliver_at = self._held
+        if k < deliver_at:
+            return None, None
+        self._held = None
+        self._in_flight = None
+        if reply.error is not None:
+            return None, self._fail(k, reply.error)
+        return Delivery(reply=reply, latency_s=reply.compute_s, latency_ticks=k - k0), None
+
+    def _receive(self, seq: int, timeout_s: float) -> PlanReply | None:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            reply = self.worker.poll(max(0.0, deadline - time.monotonic()))
+            if reply is None:
+                return None
+            if reply.seq == seq:
+                return reply
+            self.late_replies += 1  # an abandoned request answered late: discard
+
+    def _fail(self, k: int, detail: str) -> str:
+        self.failures += 1
+        self._retry_at = k + self.config.retry_ticks
+        return detail

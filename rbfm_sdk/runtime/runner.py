@@ -1,0 +1,301 @@
+"""Assemble and run the closed loop from one :class:`RunConfig`.
+
+>>> with Runtime(RunConfig(hal="mujoco", duration_s=10, text="walk forward")) as rt:
+...     summary = rt.run()
+
+The runtime owns the HAL backend, the planner worker, the command channel and the run
+directory; leaving the ``with`` block closes them all (the HAL sends damping) and writes
+the run directory, also on exceptions, Ctrl-C or SIGTERM (see :meth:`Runtime.run`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from rbfm_sdk.config import RobotConfig, load_robot_config
+from rbfm_sdk.errors import BundleError, ConfigError
+from rbfm_sdk.hal import create_backend
+from rbfm_sdk.hal.base import RobotBackend
+from rbfm_sdk.interfaces import Planner, TextEncoder, Tracker
+from rbfm_sdk.runtime.chunks import ChunkBuffer, EnsembleConfig
+from rbfm_sdk.runtime.clock import Clock, StepClock, WallClock
+from rbfm_sdk.runtime.commands import CommandServer, CommandState, parse_script
+from rbfm_sdk.runtime.loop import ControlLoop
+from rbfm_sdk.runtime.planner_worker import PlannerWorker, make_worker
+from rbfm_sdk.runtime.replan import ReplanConfig, Replanner
+from rbfm_sdk.runtime.safety import Supervisor, SupervisorConfig
+from rbfm_sdk.runtime.telemetry import RunRecorder
+
+DEMO_BUNDLE = Path(__file__).resolve().parent.parent / "bundles" / "demo"
+
+
+class ModelSource(Protocol):
+    """Where the models come from. Picklable: ``load_planner`` runs in the planner worker
+    (its own process by default), ``load_tracker`` in the loop's process."""
+
+    def load_planner(self) -> tuple[Planner, TextEncoder | None]: ...
+
+    def load_tracker(self) -> Tracker: ...
+
+
+@dataclass(frozen=True, kw_only=True)
+class BundleModels:
+    """The planner, tracker and text encoder of a bundle directory. ``preload_text``:
+    load the text encoder with the planner (else on the first text command)."""
+
+    path: str
+    robot: str = "g1_29dof"
+    engine: str = "torchscript"
+    preload_text: bool = True
+
+    def _load(self, warmup: bool) -> tuple[Any, Any, Any]:
+        from rbfm_sdk.bundle import load_bundle
+
+        return load_bundle(self.path, load_robot_config(self.robot), self.engine, warmup=warmup)
+
+    def load_planner(self) -> tuple[Planner, TextEncoder | None]:
+        from rbfm_sdk.text import MODEL_NAME, MiniLMTextEncoder
+
+        planner, _, manifest = self._load(warmup=True)
+        name = manifest.text_encoder.get("name")
+        if name != MODEL_NAME:
+            raise BundleError(f"bundle {self.path}: text encoder {name!r} is not available "
+                              f"here (this SDK ships {MODEL_NAME})")
+        encoder = MiniLMTextEncoder()
+        if self.preload_text:
+            encoder.encode("stand still")  # load it now, not on the first command
+        return planner, encoder
+
+    def load_tracker(self) -> Tracker:
+        return self._load(warmup=False)[1]
+
+
+def resolve_bundle(path: str | None, *, preload_text: bool = True) -> BundleModels:
+    """The bundle at ``path`` or the shipped demo bundle, with a clear error if absent."""
+    p = Path(path) if path else DEMO_BUNDLE
+    if not (p / "manifest.json").is_file():
+        raise BundleError(
+            f"no model bundle at {p} (manifest.json missing). Make one with "
+            f"`rbfm-sdk export --planner CKPT --tracker CKPT --out {p}` "
+            f"or pass --bundle DIR")
+    return BundleModels(path=str(p), preload_text=preload_text)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Push:
+    """A push at run time ``t_s``: ``force_n`` (world, N) on ``body`` for ``duration_s``."""
+
+    t_s: float
+    body: str = "torso_link"
+    force_n: tuple[float, float, float] = (100.0, 0.0, 0.0)
+    duration_s: float = 0.1
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunConfig:
+    """Everything one run needs. ``port=None``: no live command channel; 0: any free port.
+    ``out_dir=None``: keep telemetry in memory only."""
+
+    hal: str = "mujoco"
+    hal_options: dict[str, Any] = field(default_factory=dict)
+    robot: str = "g1_29dof"
+    lockstep: bool = True
+    duration_s: float = 10.0
+    text: str | None = None
+    script: str | None = None
+    target_w: tuple[float, float, float] | None = None
+    worker: str = "process"
+    torch_threads: int = 1
+    ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)
+    replan: ReplanConfig = field(default_factory=ReplanConfig)
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    pushes: tuple[Push, ...] = ()
+    port: int | None = None
+    out_dir: str | None = None
+    video: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.duration_s > 0:
+            raise ConfigError(f"RunConfig.duration_s = {self.duration_s}: must be > 0")
+        if self.worker not in ("process", "thread"):
+            raise ConfigError(f"RunConfig.worker = {self.worker!r}: valid: process, thread")
+
+
+class Runtime:
+    """Builds the parts of a run from a :class:`RunConfig` (``models`` defaults to the
+    demo bundle; ``backend`` to ``create_backend(config.hal, ...)``)."""
+
+    def __init__(self, config: RunConfig, models: ModelSource | None = None, *,
+                 backend: RobotBackend | None = None, robot: RobotConfig | None = None) -> None:
+        self.config = config
+        self.robot = robot if robot is not None else load_robot_config(config.robot)
+        self.models = models if models is not None else resolve_bundle(None)
+        self._backend_given = backend
+        self.backend: RobotBackend | None = None
+        self.worker: PlannerWorker | None = None
+        self.server: CommandServer | None = None
+        self.loop: ControlLoop | None = None
+        self.recorder = RunRecorder(config.out_dir, dt_s=self.robot.control_dt_s,
+                                    capacity=int(config.duration_s / self.robot.control_dt_s)
+                                    + 500)
+        self.summary: dict[str, Any] | None = None
+        self._video: Any = None
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def __enter__(self) -> Runtime:
+        try:
+            self._open()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _open(self) -> None:
+        c, r = self.config, self.robot
+        self.worker = make_worker(c.worker, self.models, torch_threads=c.torch_threads)
+        self.worker.start()  # the planner loads in parallel with everything below
+        tracker = self.models.load_tracker()
+        self.backend = self._backend_given or self._make_backend()
+        self.backend.connect()
+        commands = CommandState(text=c.text, target_w=c.target_w,
+                                schedule=parse_script(c.script) if c.script else None)
+        if c.port is not None:
+            self.server = CommandServer(commands, c.port)
+            self.server.start()
+        clock = self._make_clock()
+        sup = Supervisor(r, c.supervisor, emit=self.recorder.emit)
+        replanner = Replanner(self.worker, c.replan, dt_s=r.control_dt_s,
+                              lockstep=isinstance(clock, StepClock))
+        self.loop = ControlLoop(r, self.backend, clock, tracker, replanner, sup,
+                                ChunkBuffer(c.ensemble), self.recorder, commands)
+        for p in c.pushes:
+            self.loop.at(p.t_s, self._push_action(p))
+        if c.video:
+            from rbfm_sdk.runtime.video import VideoRecorder
+
+            self._video = VideoRecorder(self.backend, c.video, fps=25)
+            self.loop.on_tick = self._video.on_tick
+        self.recorder.meta.update(self._meta())
+        self._warm_up_tracker(tracker)
+        t0 = time.monotonic()
+        self.worker.wait_ready(c.replan.startup_timeout_s)
+        self.recorder.meta["planner_load_s"] = round(time.monotonic() - t0, 3)
+
+    def _warm_up_tracker(self, tracker: Tracker) -> None:
+        """A few tracker calls on the first real state, so that first-call compilation
+        does not land on a tick; the tracker is reset again when ACTIVE starts."""
+        assert self.backend is not None and self.loop is not None
+        state = self.backend.read_state()
+        root = self.loop._root(state)
+        self.loop._measure(state)
+        goals = np.tile(self.loop._frame, (len(tracker.goal_offsets), 1))
+        tracker.reset(state, root)
+        for _ in range(3):
+            tracker.act(state, root, goals)
+
+    def _make_backend(self) -> RobotBackend:
+        c = self.config
+        opts = dict(c.hal_options)
+        if c.hal == "mujoco":
+            opts.setdefault("lockstep", c.lockstep)
+        return create_backend(c.hal, self.robot, **opts)
+
+    def _make_clock(self) -> Clock:
+        assert self.backend is not None
+        dt = self.robot.control_dt_s
+        if self.config.lockstep:
+            if not self.backend.lockstep:
+                raise ConfigError(f"--lockstep needs a simulated backend; {self.backend.name} "
+                                  f"runs in real time (use --realtime)")
+            return StepClock(self.backend, dt)
+        # real time: a backend that is still lockstep (e.g. mock) is paced by the wall clock
+        return WallClock(dt, on_tick=self.backend.advance if self.backend.lockstep else None)
+
+    def _push_action(self, p: Push):
+        def act() -> None:
+            push = getattr(self.backend, "push", None)
+            if push is None:
+                raise ConfigError(f"--push: backend {self.config.hal!r} cannot push")
+            push(p.body, p.force_n, p.duration_s)
+        return act
+
+    def _meta(self) -> dict[str, Any]:
+        c = self.config
+        return {"hal": c.hal, "lockstep": c.lockstep, "worker": c.worker,
+                "ensemble": c.ensemble.mode.value, "act_m": c.ensemble.act_m,
+                "n_buf": c.replan.n_buf, "lockstep_latency_ticks": c.replan.lockstep_latency_ticks,
+                "text": c.text, "script": c.script, "duration_s": c.duration_s,
+                "models": type(self.models).__name__,
+                "port": None if self.server is None else self.server.port,
+                "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+
+    # ------------------------------------------------------------------ running
+
+    def run(self) -> dict[str, Any]:
+        """Run until the loop ends; a first KeyboardInterrupt asks for a controlled stop
+        (STOPPING → DAMPING), a second one ends at once. Returns the run summary."""
+        loop = self.loop
+        assert loop is not None, "use Runtime as a context manager"
+        loop.clock.start()
+        interrupted = False
+        try:
+            while not loop.done:
+                try:
+                    loop.step(self.config.duration_s)
+                except KeyboardInterrupt:
+                    if interrupted:
+                        raise
+                    interrupted = True
+                    loop.stop("interrupted")
+        finally:
+            self.summary = self._finish()
+        return self.summary
+
+    def _finish(self) -> dict[str, Any]:
+        loop = self.loop
+        extra: dict[str, Any] = {}
+        if loop is not None:
+            rp = loop.replanner
+            extra = {"final_mode": loop.sup.mode.name, "deadline_misses": loop.clock.misses,
+                     "skipped_ticks": loop.clock.skipped_ticks, "planner_requests": rp.requests,
+                     "late_replies": rp.late_replies, "planner_dead": rp.dead,
+                     "commands_applied": len(loop.commands.applied),
+                     "commands_malformed": 0 if self.server is None else self.server.malformed}
+        return self.recorder.finish(extra)
+
+    def close(self) -> None:
+        """Close everything (idempotent): command channel, planner worker, video, HAL
+        (which sends damping), then write the run directory."""
+        for part in (self.server, self.worker, self._video):
+            if part is not None:
+                try:
+                    part.close()
+                except Exception:
+                    pass
+        self.server = self.worker = self._video = None
+        if self.backend is not None:
+            self.backend.close()
+        if self.summary is None and self.loop is not None:
+            self.summary = self._finish()
+
+
+def run_once(config: RunConfig, models: ModelSource | None = None) -> dict[str, Any]:
+    """Build, run and close a runtime; return its summary."""
+    with Runtime(config, models) as rt:
+        return rt.run()
+
+
+def first_tick_reflecting(arrays: dict[str, np.ndarray], cmd_seq: int) -> int | None:
+    """Index (into the per-tick arrays) of the first executed tick whose reference blends a
+    prediction planned with command ``cmd_seq`` or later, or ``None``."""
+    hits = np.flatnonzero(arrays["cmd_seq"] >= cmd_seq)
+    return int(hits[0]) if hits.size else None
