@@ -219,8 +219,8 @@ def _check_robot(m: BundleManifest, robot: RobotConfig) -> list[str]:
         arr = getattr(m, key)
         if arr.shape != (n,) or not np.all(np.isfinite(arr)):
             problems.append(f"action.{key}: shape {arr.shape} / finite, expected ({n},) finite")
-    if any(p.startswith("action.") for p in problems):
-        return problems
+    if any(p.startswith(("action.", "robot.joint_names")) for p in problems):
+        return problems  # per-joint values can only be judged against matching joints
     for i, name in enumerate(robot.joint_names):
         q0, lo, hi = m.default_q_rad[i], robot.q_min[i], robot.q_max[i]
         if not lo <= q0 <= hi:

@@ -1,0 +1,130 @@
+"""``rbfm-sdk inspect BUNDLE``: the manifest in human form plus a timed smoke inference."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+import numpy as np
+
+HELP = "show a model bundle's manifest and run a timed smoke inference"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bundle", metavar="BUNDLE", help="bundle directory")
+    parser.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
+    parser.add_argument("--engine", default="torchscript", help="engine to load the models on")
+    parser.add_argument("--runs", type=int, default=20, help="planner calls to time")
+    parser.add_argument("--text", default=None,
+                        help="encode this command with the real text encoder for the smoke "
+                             "plan (default: a fixed unit vector, no encoder needed)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument("--no-smoke", action="store_true", help="only print the manifest")
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from rbfm_sdk.bundle import load_bundle, read_manifest
+    from rbfm_sdk.config import load_robot_config
+
+    robot = load_robot_config(args.robot)
+    if args.no_smoke:
+        print(format_manifest(read_manifest(args.bundle, robot)))
+        return 0
+    torch.set_num_threads(args.threads)
+    planner, tracker, manifest = load_bundle(args.bundle, robot, engine=args.engine)
+    print(format_manifest(manifest))
+    print(f"\nsmoke inference ({args.engine}, {args.threads} thread(s)):")
+    for line in smoke(planner, tracker, manifest, robot, args.runs, args.text):
+        print(f"  {line}")
+    return 0
+
+
+def format_manifest(m: Any) -> str:
+    raw = m.raw
+    p, t, obs = m.planner, m.tracker, m.obs
+    terms = ", ".join(f"{x.name}×{x.scale:g}" for x in obs.proprio)
+    lines = [
+        f"bundle          {m.path}",
+        f"schema          {m.schema_version}, created {m.created_utc}",
+        f"robot           {m.robot_id}, {len(m.joint_names)} joints "
+        f"({m.joint_names[0]} … {m.joint_names[-1]}), {m.fps} Hz",
+        f"motion          frame {p.frame_dim}, prefix {p.prefix_len}, chunk {p.chunk_len} "
+        f"({raw['motion']['planner_frame']})",
+        f"planner         {p.n_layers} layers, d {p.d_model}, {p.n_heads} heads, "
+        f"{p.n_text_tokens} text tokens; DDIM {p.sample_steps}/{p.train_steps} steps; "
+        f"CFG text {p.guidance_text:g}, target {p.guidance_target:g}",
+        f"  normalisation std range [{m.state_std.min():.3g}, {m.state_std.max():.3g}]",
+        f"tracker         {t.n_layers} layers, d {t.d_model}, {t.n_heads} heads, "
+        f"SwiGLU {t.ffn_hidden}; history L {obs.history_len} ({2 * obs.history_len} tokens)",
+        f"  proprio       {obs.proprio_dim}-d: {terms}",
+        f"  goals         offsets {list(obs.goal_offsets)} ticks, {obs.goal_dim}-d "
+        f"({obs.goal_frame}: {obs.goal_features})",
+        f"action          {raw['action']['semantics']}",
+        f"  action_scale  [{m.action_scale.min():g}, {m.action_scale.max():g}]; "
+        f"kp [{m.kp_nm_per_rad.min():g}, {m.kp_nm_per_rad.max():g}] N·m/rad; "
+        f"kd [{m.kd_nm_s_per_rad.min():g}, {m.kd_nm_s_per_rad.max():g}] N·m·s/rad",
+        f"text encoder    {m.text_encoder['name']} ({m.text_encoder['dim']}-d, pip "
+        f"{m.text_encoder['package']})",
+        f"  licence       {m.text_encoder['licence_note']}",
+        "files",
+    ]
+    for name, entry in m.files.items():
+        lines.append(f"  {name:<14} {entry['bytes'] / 1e6:8.2f} MB  sha256 {entry['sha256'][:16]}")
+    lines.append("engines         " + ", ".join(
+        f"{k} ({v['planner']}, {v['tracker']})" for k, v in m.engines.items()))
+    lines.append("parity          " + ", ".join(
+        f"{k} {v:.1e}" for k, v in raw["parity"]["max_relative_error"].items()))
+    lines.append("versions        " + ", ".join(f"{k} {v}" for k, v in raw["versions"].items()))
+    return "\n".join(lines)
+
+
+def smoke(planner: Any, tracker: Any, m: Any, robot: Any, runs: int,
+          text: str | None) -> list[str]:
+    """Time the planner on a standing prefix and the tracker on standing goals."""
+    from rbfm_sdk.hal.types import RobotState, RootPose
+
+    n = robot.n_joints
+    stand = np.concatenate([[0.0, 0.0, robot.initial_root_pos_m[2], 1.0, 0.0, 0.0, 0.0],
+                            robot.default_q])
+    prefix = np.tile(stand, (planner.prefix_len, 1))
+    if text is None:
+        emb = np.full(planner.text_dim, 1.0 / np.sqrt(planner.text_dim))
+    else:
+        from rbfm_sdk.text import MiniLMTextEncoder
+
+        emb = MiniLMTextEncoder().encode(text)
+    plan_s, chunk = [], None
+    for i in range(max(1, runs)):
+        t0 = time.perf_counter()
+        chunk = planner.plan(prefix, emb, np.array([1.0, 0.0, 0.0]), seed=i)
+        plan_s.append(time.perf_counter() - t0)
+    assert chunk is not None
+    qn = np.linalg.norm(chunk[:, 3:7], axis=1)
+    state = RobotState(
+        timestamp_s=0.0, q_rad=robot.default_q.copy(), dq_rad_s=np.zeros(n),
+        tau_est_nm=np.zeros(n), imu_quat_wxyz=np.array([1.0, 0.0, 0.0, 0.0]),
+        gyro_rad_s=np.zeros(3), accel_m_s2=np.array([0.0, 0.0, 9.81]),
+        motor_temp_c=np.full(n, 30.0))
+    root = RootPose(pos_m=stand[0:3].copy(), quat_wxyz=stand[3:7].copy(),
+                    lin_vel_m_s=np.zeros(3), ang_vel_rad_s=np.zeros(3), ground_truth=True)
+    goals = np.tile(stand, (len(tracker.goal_offsets), 1))
+    tracker.reset(state, root)
+    act_s, q = [], robot.default_q
+    for _ in range(max(1, runs) * 25):
+        t0 = time.perf_counter()
+        q = tracker.act(state, root, goals)
+        act_s.append(time.perf_counter() - t0)
+    return [
+        f"planner chunk  p50 {_ms(plan_s, 50)} ms  p99 {_ms(plan_s, 99)} ms over {len(plan_s)} "
+        f"calls; output {chunk.shape}, finite {bool(np.all(np.isfinite(chunk)))}, "
+        f"|quat| in [{qn.min():.6f}, {qn.max():.6f}]",
+        f"tracker step   p50 {_ms(act_s, 50)} ms  p99 {_ms(act_s, 99)} ms over {len(act_s)} "
+        f"calls; max |q_target - default_q| {np.max(np.abs(q - robot.default_q)):.3f} rad",
+    ]
+
+
+def _ms(samples: list[float], pct: float) -> str:
+    return f"{np.percentile(samples, pct) * 1e3:.3f}"

@@ -1,0 +1,173 @@
+"""``load_bundle``: the Protocols it returns, and one clear message per problem (corrupted
+file, wrong joint order, wrong schema version, fps, engine), all in one BundleError."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from rbfm_sdk.bundle import load_bundle, read_manifest
+from rbfm_sdk.cli import main
+from rbfm_sdk.config import config_path, parse_robot_config
+from rbfm_sdk.errors import BundleError
+from rbfm_sdk.hal.types import RobotState, RootPose
+from rbfm_sdk.interfaces import Planner, Tracker
+from tests.test_export import TINY_PLANNER, TINY_TRACKER, make_tiny_bundle
+
+
+@pytest.fixture(scope="module")
+def pristine(robot, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("bundles") / "tiny"
+    make_tiny_bundle(robot, out)
+    return out
+
+
+@pytest.fixture
+def bundle(pristine, tmp_path) -> Path:
+    return Path(shutil.copytree(pristine, tmp_path / "bundle"))
+
+
+def _robot_variant(edit) -> object:
+    raw = yaml.safe_load(config_path("g1_29dof").read_text())
+    edit(raw)
+    return parse_robot_config(raw, source="variant.yaml")
+
+
+def _edit_manifest(bundle: Path, edit) -> None:
+    path = bundle / "manifest.json"
+    m = json.loads(path.read_text())
+    edit(m)
+    path.write_text(json.dumps(m))
+
+
+def _problems(exc: pytest.ExceptionInfo) -> list[str]:
+    return [line[4:] for line in str(exc.value).splitlines() if line.startswith("  - ")]
+
+
+def test_load_returns_working_planner_and_tracker(robot, bundle):
+    planner, tracker, manifest = load_bundle(bundle, robot)
+    assert isinstance(planner, Planner) and isinstance(tracker, Tracker)
+    assert (planner.prefix_len, planner.chunk_len, planner.text_dim) == (20, 40, 384)
+    assert manifest.planner == TINY_PLANNER and manifest.tracker == TINY_TRACKER
+    stand = np.concatenate([[0, 0, 0.78, 1, 0, 0, 0], robot.default_q])
+    chunk = planner.plan(np.tile(stand, (20, 1)), None, np.array([1.0, 0.5, 0.0]), seed=3)
+    assert chunk.shape == (40, 36) and chunk.dtype == np.float64
+    np.testing.assert_allclose(np.linalg.norm(chunk[:, 3:7], axis=1), 1.0, rtol=1e-6)
+    np.testing.assert_array_equal(
+        chunk, planner.plan(np.tile(stand, (20, 1)), None, np.array([1.0, 0.5, 0.0]), seed=3))
+    n = robot.n_joints
+    state = RobotState(timestamp_s=0.0, q_rad=robot.default_q.copy(), dq_rad_s=np.zeros(n),
+                       tau_est_nm=np.zeros(n), imu_quat_wxyz=np.array([1.0, 0, 0, 0]),
+                       gyro_rad_s=np.zeros(3), accel_m_s2=np.zeros(3), motor_temp_c=np.zeros(n))
+    root = RootPose(pos_m=stand[:3].copy(), quat_wxyz=stand[3:7].copy(), lin_vel_m_s=np.zeros(3),
+                    ang_vel_rad_s=np.zeros(3), ground_truth=True)
+    tracker.reset(state, root)
+    q = tracker.act(state, root, np.tile(stand, (len(tracker.goal_offsets), 1)))
+    assert q.shape == (n,) and np.all(np.isfinite(q))
+    np.testing.assert_array_equal(tracker.kp_nm_per_rad, robot.kp)
+    with pytest.raises(Exception, match="planner input prefix_h: shape"):
+        planner.plan(np.zeros((19, 36)), None, None)
+
+
+def test_corrupted_file_is_named(robot, bundle):
+    data = bytearray((bundle / "tracker.pt").read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (bundle / "tracker.pt").write_bytes(bytes(data))
+    with pytest.raises(BundleError) as info:
+        load_bundle(bundle, robot)
+    (problem,) = _problems(info)
+    assert problem.startswith("tracker.pt: sha256 mismatch (manifest ")
+    assert problem.endswith("the file is corrupted or was modified")
+
+
+def test_missing_file_is_named(robot, bundle):
+    (bundle / "planner.pt").unlink()
+    with pytest.raises(BundleError, match="planner.pt: listed in the manifest but missing"):
+        load_bundle(bundle, robot)
+
+
+def test_wrong_joint_order_names_each_joint(bundle):
+    def swap(raw):
+        raw["joints"][3], raw["joints"][4] = raw["joints"][4], raw["joints"][3]
+
+    with pytest.raises(BundleError) as info:
+        load_bundle(bundle, _robot_variant(swap))
+    assert _problems(info) == [
+        "robot.joint_names[3]: bundle has 'left_knee_joint' where variant.yaml has "
+        "'left_ankle_pitch_joint' (joint order must be the SDK motor order)",
+        "robot.joint_names[4]: bundle has 'left_ankle_pitch_joint' where variant.yaml has "
+        "'left_knee_joint' (joint order must be the SDK motor order)",
+    ]
+
+
+def test_wrong_schema_version_is_named(robot, bundle):
+    _edit_manifest(bundle, lambda m: m.update(schema_version=2))
+    with pytest.raises(BundleError) as info:
+        load_bundle(bundle, robot)
+    assert _problems(info) == ["manifest.json: schema_version = 2; this SDK reads 1 "
+                               "(re-export the bundle with this SDK)"]
+
+
+def test_all_problems_are_collected_into_one_error(bundle):
+    _edit_manifest(bundle, lambda m: m.update(schema_version=0))
+    (bundle / "planner.pt").write_bytes(b"not a model")
+
+    def other_robot(raw):
+        raw["robot_id"] = "unitree_h1"
+        raw["control_dt_s"] = 0.01
+
+    with pytest.raises(BundleError) as info:
+        read_manifest(bundle, _robot_variant(other_robot))
+    problems = _problems(info)
+    assert str(info.value).startswith(f"bundle {bundle} rejected (5 problems):")
+    assert problems[0].startswith("manifest.json: schema_version = 0")
+    assert problems[1].startswith("planner.pt: sha256 mismatch")
+    assert problems[2] == ("robot.robot_id: bundle is for 'unitree_g1_29dof_rev_1_0', "
+                           "variant.yaml is 'unitree_h1'")
+    assert problems[3].startswith("robot.fps = 50: variant.yaml runs at 100 Hz")
+    assert problems[4].startswith("tracker.obs.fps = 50: variant.yaml runs at 100 Hz")
+    assert len(problems) == 5
+
+
+def test_dimension_and_action_problems_name_the_field(robot, bundle):
+    def edit(m):
+        m["planner"]["state_std"] = m["planner"]["state_std"][:35]
+        m["action"]["default_q_rad"][3] = 9.0
+        m["action"]["kd_nm_s_per_rad"][0] = -1.0
+
+    _edit_manifest(bundle, edit)
+    with pytest.raises(BundleError) as info:
+        read_manifest(bundle, robot)
+    assert _problems(info) == [
+        "planner.state_std length = 35, expected 36",
+        "action.kd_nm_s_per_rad[0] (left_hip_pitch_joint) = -1.0: must be >= 0",
+        "action.default_q_rad[3] (left_knee_joint) = 9: outside [-0.087267, 2.8798] of "
+        "g1_29dof.yaml",
+    ]
+
+
+def test_engine_and_missing_bundle_errors(robot, bundle, tmp_path):
+    with pytest.raises(BundleError, match="has no 'onnx' models; it has: torchscript"):
+        load_bundle(bundle, robot, engine="onnx")
+    with pytest.raises(BundleError, match="unknown engine 'tensorrt'; valid: torchscript, onnx"):
+        _edit_manifest(bundle, lambda m: m["engines"].update(tensorrt=m["engines"]["torchscript"]))
+        load_bundle(bundle, robot, engine="tensorrt")
+    with pytest.raises(BundleError, match=r"not a bundle \(manifest.json is missing\)"):
+        load_bundle(tmp_path / "nowhere", robot)
+
+
+def test_cli_inspect_prints_manifest_and_smoke_timing(bundle, capsys):
+    assert main(["inspect", str(bundle), "--runs", "2"]) == 0
+    out = capsys.readouterr().out
+    for text in ("schema          1", "unitree_g1_29dof_rev_1_0, 29 joints", "Apache-2.0",
+                 "q_target_rad = default_q_rad + action_scale * a", "planner chunk  p50",
+                 "tracker step   p50", "finite True", "|quat| in [1.000000, 1.000000]"):
+        assert text in out
+    (bundle / "tracker.pt").write_bytes(b"x")
+    assert main(["inspect", str(bundle), "--no-smoke"]) == 2
+    assert "tracker.pt: sha256 mismatch" in capsys.readouterr().err

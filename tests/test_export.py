@@ -1,0 +1,167 @@
+"""``export_bundle`` / ``rbfm-sdk export``: real TorchScript round trips, parity, refusal,
+checkpoints loaded with ``weights_only=True``, the manifest contents."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from rbfm_sdk.bundle import load_bundle, sha256_file
+from rbfm_sdk.cli import main
+from rbfm_sdk.errors import BundleError
+from rbfm_sdk.exporters.bundle_writer import ExportResult, export_bundle, relative_error
+from rbfm_sdk.exporters.torchscript import TorchScriptFormat
+from rbfm_sdk.models.adapters import torch_sample_fn, torch_step_fn
+from rbfm_sdk.models.checkpoint import (
+    load_planner_checkpoint,
+    load_tracker_checkpoint,
+    save_checkpoint,
+)
+from rbfm_sdk.models.planner import PlannerConfig, build_planner
+from rbfm_sdk.models.tracker import TrackerConfig, build_tracker
+
+TINY_PLANNER = PlannerConfig(n_layers=1, d_model=32, n_heads=2, sample_steps=2)
+TINY_TRACKER = TrackerConfig(n_layers=1, d_model=16, n_heads=2)
+
+
+def tiny_models(seed: int = 0):
+    torch.manual_seed(seed)
+    planner = build_planner(TINY_PLANNER)
+    planner.net.set_normalization(torch.linspace(-1, 1, 36), torch.linspace(0.5, 2, 36))
+    return planner, build_tracker(TINY_TRACKER)
+
+
+def make_tiny_bundle(robot, out: Path, seed: int = 0, **kwargs) -> ExportResult:
+    planner, tracker = tiny_models(seed)
+    return export_bundle(planner=planner, planner_cfg=TINY_PLANNER, tracker=tracker,
+                         tracker_cfg=TINY_TRACKER, robot=robot, out_dir=out, **kwargs)
+
+
+def test_export_writes_hashed_files_and_a_complete_manifest(robot, tmp_path):
+    result = make_tiny_bundle(robot, tmp_path / "b")
+    files = sorted(p.name for p in (tmp_path / "b").iterdir())
+    assert files == ["manifest.json", "planner.pt", "tracker.pt"]
+    assert [p.name for p in tmp_path.iterdir()] == ["b"]  # no temporary left behind
+    m = json.loads((tmp_path / "b" / "manifest.json").read_text())
+    assert m == result.manifest
+    assert m["schema_version"] == 1
+    assert m["robot"]["joint_names"] == list(robot.joint_names) and m["robot"]["fps"] == 50
+    assert (m["motion"]["prefix_len"], m["motion"]["chunk_len"]) == (20, 40)
+    assert m["planner"]["config"] == TINY_PLANNER.to_dict()
+    np.testing.assert_allclose(m["planner"]["state_std"], np.linspace(0.5, 2, 36), rtol=1e-6)
+    assert m["tracker"]["obs"]["goal_offsets"] == list(TINY_TRACKER.obs.goal_offsets)
+    assert m["action"]["semantics"] == "q_target_rad = default_q_rad + action_scale * a"
+    assert m["action"]["kp_nm_per_rad"] == list(robot.kp)
+    assert m["text_encoder"]["dim"] == 384 and "Apache-2.0" in m["text_encoder"]["licence_note"]
+    assert m["versions"]["torch"] == torch.__version__
+    for name in ("planner.pt", "tracker.pt"):
+        assert m["files"][name]["sha256"] == sha256_file(tmp_path / "b" / name)
+    assert set(result.parity) == {"torchscript/planner.pt", "torchscript/tracker.pt"}
+    assert all(err <= 1e-5 for err in result.parity.values())
+
+
+def test_torchscript_round_trip_reproduces_eager(robot, tmp_path):
+    planner, tracker = tiny_models(3)
+    fmt = TorchScriptFormat()
+    fmt.save_planner(planner, TINY_PLANNER, tmp_path / "planner.pt")
+    fmt.save_tracker(tracker, TINY_TRACKER.obs, tmp_path / "tracker.pt")
+    loaded_p = fmt.load_planner(tmp_path / "planner.pt", TINY_PLANNER)
+    loaded_t = fmt.load_tracker(tmp_path / "tracker.pt", TINY_TRACKER.obs)
+    eager_p, eager_t = torch_sample_fn(planner), torch_step_fn(tracker)
+    rng = np.random.default_rng(0)
+    for has_text, has_target in ((False, False), (True, True), (False, True)):
+        args = (rng.normal(size=(20, 36)).astype(np.float32),
+                rng.normal(size=384).astype(np.float32),
+                rng.normal(size=3).astype(np.float32), has_text, has_target, 11, 2.5, 1.5)
+        assert relative_error(loaded_p(*args), eager_p(*args)) <= 1e-5
+    obs = TINY_TRACKER.obs
+    args = (rng.normal(size=(obs.history_len, obs.proprio_dim)).astype(np.float32),
+            rng.normal(size=(obs.history_len - 1, 29)).astype(np.float32),
+            rng.normal(size=(obs.n_goals, obs.goal_dim)).astype(np.float32))
+    assert relative_error(loaded_t(*args), eager_t(*args)) <= 1e-5
+
+
+class _DriftingTorchScript(TorchScriptFormat):
+    """A format whose written planner differs from the eager one (a broken exporter)."""
+
+    def save_planner(self, sampler, cfg, path):
+        drifted = build_planner(cfg)
+        drifted.net.load_state_dict(sampler.net.state_dict())
+        with torch.no_grad():
+            drifted.net.out_proj.bias.add_(0.01)
+        super().save_planner(drifted, cfg, path)
+
+
+def test_export_refuses_a_bundle_that_fails_parity(robot, tmp_path):
+    with pytest.raises(BundleError) as info:
+        make_tiny_bundle(robot, tmp_path / "b", formats=(_DriftingTorchScript(),))
+    msg = str(info.value)
+    assert "parity check against eager failed, bundle not written" in msg
+    assert "torchscript planner.pt: max relative error" in msg and "> 1e-05" in msg
+    assert "tracker.pt" not in msg  # only the broken file is named
+    assert list(tmp_path.iterdir()) == []  # nothing written, temporary removed
+
+
+def test_export_refuses_to_overwrite_unless_asked(robot, tmp_path):
+    make_tiny_bundle(robot, tmp_path / "b")
+    with pytest.raises(BundleError, match="already exists"):
+        make_tiny_bundle(robot, tmp_path / "b")
+    before = sha256_file(tmp_path / "b" / "planner.pt")
+    make_tiny_bundle(robot, tmp_path / "b", seed=1, overwrite=True)
+    assert sha256_file(tmp_path / "b" / "planner.pt") != before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b"]
+
+
+def test_checkpoints_round_trip_and_cli_export(robot, tmp_path, capsys):
+    planner, tracker = tiny_models(5)
+    save_checkpoint(tmp_path / "p.ckpt", "planner", TINY_PLANNER, planner, extra={"step": 7})
+    save_checkpoint(tmp_path / "t.ckpt", "tracker", TINY_TRACKER, tracker)
+    cfg, loaded = load_planner_checkpoint(tmp_path / "p.ckpt")
+    assert cfg == TINY_PLANNER
+    torch.testing.assert_close(loaded.net.state_std, planner.net.state_std)
+    assert load_tracker_checkpoint(tmp_path / "t.ckpt")[0] == TINY_TRACKER
+    rc = main(["export", "--planner", str(tmp_path / "p.ckpt"), "--tracker",
+               str(tmp_path / "t.ckpt"), "--out", str(tmp_path / "bundle")])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "parity torchscript/planner.pt" in out and "random-init" not in out
+    planner_b, _, manifest = load_bundle(tmp_path / "bundle", robot, warmup=False)
+    assert manifest.planner == TINY_PLANNER
+    prefix = np.tile(np.linspace(-1, 1, 36), (20, 1))
+    want = torch_sample_fn(planner)(prefix.astype(np.float32), np.zeros(384, np.float32),
+                                    np.ones(3, np.float32), False, True, 2, 2.5, 1.5)
+    got = planner_b.plan(prefix, None, np.ones(3), seed=2)
+    assert relative_error(got, want) <= 1e-5
+
+
+def test_checkpoint_errors_name_the_file(tmp_path):
+    torch.save({"format": "rbfm-tracker", "version": 1}, tmp_path / "t.ckpt")
+    with pytest.raises(BundleError, match=r"t\.ckpt: format = 'rbfm-tracker', expected "
+                                          r"'rbfm-planner'"):
+        load_planner_checkpoint(tmp_path / "t.ckpt")
+    # weights_only=True refuses arbitrary pickled objects
+    torch.save({"format": "rbfm-planner", "obj": _DriftingTorchScript()}, tmp_path / "x.ckpt")
+    with pytest.raises(BundleError, match=r"x\.ckpt: not a loadable checkpoint"):
+        load_planner_checkpoint(tmp_path / "x.ckpt")
+    planner, _ = tiny_models()
+    save_checkpoint(tmp_path / "p.ckpt", "planner", PlannerConfig(n_layers=2, d_model=32,
+                                                                   n_heads=2), planner)
+    with pytest.raises(BundleError, match=r"p\.ckpt: weights do not match the config"):
+        load_planner_checkpoint(tmp_path / "p.ckpt")
+
+
+def test_cli_export_random_init_and_usage_error(tmp_path, capsys):
+    assert main(["export", "--out", str(tmp_path / "x")]) == 2
+    assert "needs --planner and --tracker checkpoints, or --random-init" in (
+        capsys.readouterr().err)
+    assert main(["export", "--random-init", "--size", "demo", "--out",
+                 str(tmp_path / "demo")]) == 0
+    out = capsys.readouterr().out
+    assert "random-init planner and tracker (demo size" in out
+    manifest = json.loads((tmp_path / "demo" / "manifest.json").read_text())
+    assert manifest["planner"]["config"] == PlannerConfig.demo().to_dict()
+    assert manifest["tracker"]["config"] == TrackerConfig.demo().to_dict()
