@@ -100,6 +100,7 @@ class CanBackend(RobotBackend):
         self._timeout_s = o.reply_timeout_s or (0.25 if o.lockstep else 0.005)
         n = robot.n_joints
         self._rng = self.map.range_arrays()
+        self._encoder = codec.CommandEncoder(self._rng)
         self._kp_max = self._rng["kp_nm_per_rad"][:, 1]
         self._kd_max = self._rng["kd_nm_s_per_rad"][:, 1]
         self._slot_by_id = [{m.can_id: m.joint_index for m in self.map.motors_on(lg)}
@@ -119,6 +120,7 @@ class CanBackend(RobotBackend):
         self._time_s = 0.0
         self._state_time_s = -np.inf
         self._seq = 0
+        self._waiting = 0  # replies still expected on the bus being gathered
         self.bank: Any = None  # the in-process MotorBank when ``emulator`` is set
         self.commands_sent = 0
         self.fault_messages: tuple[str, ...] = ()
@@ -205,8 +207,8 @@ class CanBackend(RobotBackend):
         self.commands_sent += 1
 
     def _encode(self, c: JointCommand) -> None:
-        codec.encode_commands(self._rng, c.q_rad, c.dq_rad_s, c.kp_nm_per_rad,
-                              c.kd_nm_s_per_rad, c.tau_ff_nm, self._tx)
+        self._encoder.encode(c.q_rad, c.dq_rad_s, c.kp_nm_per_rad, c.kd_nm_s_per_rad,
+                             c.tau_ff_nm, self._tx)
 
     def _read_state(self) -> RobotState:
         if self.clock_s() - self._state_time_s > self.options.state_max_age_s:
@@ -261,8 +263,8 @@ class CanBackend(RobotBackend):
     def _gather(self) -> None:
         deadline = time.perf_counter() + self._timeout_s
         for b, bus in enumerate(self._buses):
-            joints = self._joints_on[b]
-            while not self._got[joints].all():
+            self._waiting = len(self._joints_on[b])
+            while self._waiting:
                 # past the deadline, still take what has already arrived (timeout 0)
                 msg = bus.recv(timeout=max(deadline - time.perf_counter(), 0.0))
                 if msg is None:
@@ -313,7 +315,9 @@ class CanBackend(RobotBackend):
                         f"({self.robot.joint_names[j]}) has DLC {len(data)}, expected 8")
         else:
             self._rx[j] = np.frombuffer(data, np.uint8)
-            self._got[j] = True
+            if not self._got[j]:
+                self._got[j] = True
+                self._waiting -= 1
 
     def _decode(self) -> None:
         got = self._got

@@ -78,6 +78,7 @@ class _Motor:
     silent: bool = False
     corrupt: BankFault | None = None
     error_code: int = 0
+    reply: Any = None  # the motor's reply can.Message, reused
 
 
 class MotorBank:
@@ -297,8 +298,15 @@ class MotorBank:
             data[0] = max(self._motors[ch]) + 1
         elif m.corrupt is BankFault.BAD_POSITION:
             data[1] = data[2] = 0
-        self._buses[ch].send(can.Message(arbitration_id=self._master[ch], data=data,
-                                         is_extended_id=False))
+        if len(data) != 8:  # a corrupted short frame
+            self._buses[ch].send(can.Message(arbitration_id=self._master[ch], data=data,
+                                             is_extended_id=False))
+            return
+        if m.reply is None:
+            m.reply = can.Message(arbitration_id=self._master[ch], data=bytearray(8),
+                                  is_extended_id=False)
+        m.reply.data[:] = data  # one Message per motor, reused (send copies or serialises it)
+        self._buses[ch].send(m.reply)
 
     @staticmethod
     def _wrapped_error(s: RobotState, j: int) -> int:

@@ -179,23 +179,49 @@ def to_floats(u: np.ndarray, rng: np.ndarray, bits: int) -> np.ndarray:
     return u * ((hi - lo) / ((1 << bits) - 1)) + lo
 
 
+class CommandEncoder:
+    """Packs n commands per tick into a preallocated ``(n, 8)`` uint8 buffer; the five fields
+    are quantised in one stacked pass (``rng`` from ``CanMap.range_arrays()``)."""
+
+    KEYS = ("position_rad", "velocity_rad_s", "kp_nm_per_rad", "kd_nm_s_per_rad", "torque_nm")
+    NAMES = ("q", "dq", "kp", "kd", "tau")
+
+    def __init__(self, rng: dict[str, np.ndarray]) -> None:
+        bits = np.array([P_BITS, V_BITS, KP_BITS, KD_BITS, T_BITS])[:, None]
+        self.lo = np.stack([rng[k][:, 0] for k in self.KEYS])  # (5, n)
+        self.hi = np.stack([rng[k][:, 1] for k in self.KEYS])
+        self.scale = ((1 << bits) - 1) / (self.hi - self.lo)
+        n = self.lo.shape[1]
+        self._x = np.empty((5, n))
+        self._u = np.empty((5, n), np.int64)
+
+    def encode(self, q: np.ndarray, dq: np.ndarray, kp: np.ndarray, kd: np.ndarray,
+               tau: np.ndarray, out: np.ndarray) -> None:
+        x = self._x
+        x[0], x[1], x[2], x[3], x[4] = q, dq, kp, kd, tau
+        if not np.all(np.isfinite(x)):
+            field, joint = np.argwhere(~np.isfinite(x))[0]
+            raise CanFrameError(f"MIT command {self.NAMES[field]}: non-finite value at joint "
+                                f"{joint}")
+        np.clip(x, self.lo, self.hi, out=x)
+        x -= self.lo
+        x *= self.scale
+        np.rint(x, out=x)
+        u = self._u
+        u[:] = x
+        p, v, kpi, kdi, t = u
+        out[:, 0], out[:, 1] = p >> 8, p & 0xFF
+        out[:, 2], out[:, 3], out[:, 4] = v >> 4, ((v & 0xF) << 4) | (kpi >> 8), kpi & 0xFF
+        out[:, 5], out[:, 6], out[:, 7] = kdi >> 4, ((kdi & 0xF) << 4) | (t >> 8), t & 0xFF
+        if (p == 0xFFFF).any() and np.all(out[:, :7] == 0xFF, axis=1).any():
+            raise CanFrameError("MIT command would read as a special frame (all fields at max)")
+
+
 def encode_commands(rng: dict[str, np.ndarray], q: np.ndarray, dq: np.ndarray, kp: np.ndarray,
                     kd: np.ndarray, tau: np.ndarray, out: np.ndarray) -> None:
-    """Pack n commands into ``out`` (n, 8) uint8; ``rng`` from ``CanMap.range_arrays()``."""
-    for name, x in (("q", q), ("dq", dq), ("kp", kp), ("kd", kd), ("tau", tau)):
-        if not np.all(np.isfinite(x)):
-            raise CanFrameError(f"MIT command {name}: non-finite value at joint "
-                                f"{int(np.flatnonzero(~np.isfinite(x))[0])}")
-    p = to_uints(q, rng["position_rad"], P_BITS)
-    v = to_uints(dq, rng["velocity_rad_s"], V_BITS)
-    kpi = to_uints(kp, rng["kp_nm_per_rad"], KP_BITS)
-    kdi = to_uints(kd, rng["kd_nm_s_per_rad"], KD_BITS)
-    t = to_uints(tau, rng["torque_nm"], T_BITS)
-    out[:, 0], out[:, 1] = p >> 8, p & 0xFF
-    out[:, 2], out[:, 3], out[:, 4] = v >> 4, ((v & 0xF) << 4) | (kpi >> 8), kpi & 0xFF
-    out[:, 5], out[:, 6], out[:, 7] = kdi >> 4, ((kdi & 0xF) << 4) | (t >> 8), t & 0xFF
-    if np.any(np.all(out[:, :7] == 0xFF, axis=1)):
-        raise CanFrameError("MIT command would read as a special frame (all fields at max)")
+    """Pack n commands into ``out`` (n, 8) uint8 (one-off; a tick loop keeps a
+    :class:`CommandEncoder`)."""
+    CommandEncoder(rng).encode(q, dq, kp, kd, tau, out)
 
 
 def decode_replies(rng: dict[str, np.ndarray], data: np.ndarray

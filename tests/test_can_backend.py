@@ -18,15 +18,9 @@ from rbfm_sdk.hal.can_bank import BankFault, MotorBank
 from rbfm_sdk.hal.can_config import load_can_map
 from rbfm_sdk.hal.mock import MockBackend
 from rbfm_sdk.runtime.safety import Mode, Supervisor
-from tests.fixtures.ramps import FixtureLinearRamp
 from tests.hal_contract import HalContract
 
 RIGHT_LEG = tuple(range(6, 12))
-
-
-def supervisor(robot, **kw):
-    """The runtime's safety supervisor (with a linear test ramp instead of ruckig)."""
-    return Supervisor(robot, ramp_factory=lambda r: FixtureLinearRamp(r, 0.05), **kw)
 
 
 def unique_channels(n: int = 4) -> tuple[str, ...]:
@@ -82,7 +76,7 @@ def test_state_comes_back_through_the_frames(robot):
 
 def test_silent_motor_is_named_and_becomes_a_stale_fault(robot):
     faults = []
-    sup = supervisor(robot, emit=lambda kind, tick, **f: faults.append(f) if kind == "fault"
+    sup = Supervisor(robot, emit=lambda kind, tick, **f: faults.append(f) if kind == "fault"
                      else None)
     with emulated(robot, reply_timeout_s=0.1) as backend:
         state = tick(backend, robot)
@@ -130,7 +124,7 @@ def test_corrupted_replies_are_refused_and_flagged(robot, fault, flags):
     (codec.MotorErrorCode.MOSFET_OVER_TEMPERATURE, Fault.MOTOR_ERROR | Fault.OVER_TEMPERATURE),
 ])
 def test_motor_error_codes_reach_the_supervisor(robot, code, flags):
-    sup = supervisor(robot)
+    sup = Supervisor(robot)
     with emulated(robot) as backend:
         backend.bank.inject(BankFault.MOTOR_ERROR, joint="waist_yaw_joint", code=int(code))
         state = tick(backend, robot)
@@ -140,7 +134,7 @@ def test_motor_error_codes_reach_the_supervisor(robot, code, flags):
 
 
 def test_error_frame_is_a_bus_error_but_not_fatal(robot):
-    sup = supervisor(robot)
+    sup = Supervisor(robot)
     with emulated(robot) as backend:
         backend.bank.inject(BankFault.ERROR_FRAME, channel=backend.channels[2])
         state = tick(backend, robot)
@@ -150,7 +144,7 @@ def test_error_frame_is_a_bus_error_but_not_fatal(robot):
 
 
 def test_bus_off_damps_and_the_other_buses_get_the_damping_command(robot):
-    sup = supervisor(robot)
+    sup = Supervisor(robot)
     with emulated(robot, reply_timeout_s=0.1) as backend:
         bank = backend.bank
         sup.engage(tick(backend, robot))
