@@ -206,3 +206,19 @@ def test_offscreen_frame(robot):
         frame = sim.render_frame(width=160, height=120)
     assert frame.shape == (120, 160, 3) and frame.dtype == np.uint8
     assert frame.std() > 5  # a scene, not a blank buffer
+
+
+def test_the_integrator_example_drives_both_backends(robot):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "custom_controller.py"
+    spec = importlib.util.spec_from_file_location("custom_controller", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    for name in ("mujoco", "mock"):
+        backend = create_backend(name, robot)
+        with backend:
+            result = example.drive(backend, example.ArmWave(robot), 1.0)
+        assert result["pelvis_height_m"] > 0.75, name
+        assert result["max_tracking_error_rad"] < 0.3, name
