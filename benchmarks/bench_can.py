@@ -5,6 +5,8 @@ Measured in the same run (median and p90 over ``--ticks`` ticks, wall clock, µs
 * **baseline, 1 bus** — bare python-can: 29 frames sent, each echoed by a responder thread,
   29 received; no codec, no bookkeeping.
 * **baseline, 4 buses** — the same split over the motor map's four buses (a responder each).
+* **can: canned replies** — ``CanBackend.write_command`` against responders answering each id
+  with a fixed valid reply: the host side of an exchange (what real motors would cost).
 * **can: one exchange** — ``CanBackend.write_command``: validate, encode 29 MIT commands, send
   them bus by bus, gather and decode 29 replies from the emulated motor bank (mock physics).
 * **can: real-time tick** — ``read_state`` (a poll exchange) + ``write_command``: what the
@@ -33,6 +35,7 @@ import numpy as np
 
 from rbfm_sdk.config import load_robot_config
 from rbfm_sdk.hal import JointCommand, create_backend
+from rbfm_sdk.hal import can_codec as codec
 from rbfm_sdk.hal.can_bank import MotorBank
 from rbfm_sdk.hal.can_config import BITS_PER_FRAME, load_can_map
 from rbfm_sdk.hal.mock import MockBackend
@@ -54,21 +57,31 @@ def _timed(fn: Callable[[], None], ticks: int) -> np.ndarray:
     return out * 1e6
 
 
-def _echo(channel: str, stop: threading.Event) -> None:
+def _echo(channel: str, stop: threading.Event, canned: dict[int, bytes] | None = None) -> None:
+    """Answer every frame at once: its own data echoed, or the canned reply for its id."""
     with can.Bus(interface="virtual", channel=channel) as bus:
         while not stop.is_set():
             msg = bus.recv(timeout=0.05)
             if msg is not None:
-                bus.send(can.Message(arbitration_id=0, data=msg.data, is_extended_id=False))
+                data = msg.data if canned is None else canned[msg.arbitration_id]
+                bus.send(can.Message(arbitration_id=0, data=data, is_extended_id=False))
+
+
+def _responders(channels: tuple[str, ...], canned: list[dict[int, bytes]] | None = None
+                ) -> tuple[threading.Event, list[threading.Thread]]:
+    stop = threading.Event()
+    threads = [threading.Thread(target=_echo, args=(ch, stop, canned[b] if canned else None),
+                                daemon=True) for b, ch in enumerate(channels)]
+    for t in threads:
+        t.start()
+    time.sleep(0.1)  # responders joined their buses
+    return stop, threads
 
 
 def baseline(ticks: int, split: list[int]) -> np.ndarray:
     """Bare python-can: ``split[b]`` frames out on bus b, each echoed back."""
-    channels, stop = _channels(len(split)), threading.Event()
-    threads = [threading.Thread(target=_echo, args=(ch, stop), daemon=True) for ch in channels]
-    for t in threads:
-        t.start()
-    time.sleep(0.1)  # responders joined their buses
+    channels = _channels(len(split))
+    stop, threads = _responders(channels)
     buses = [can.Bus(interface="virtual", channel=ch) for ch in channels]
     msgs = [[can.Message(arbitration_id=i + 1, data=bytearray(8), is_extended_id=False)
              for i in range(n)] for n in split]
@@ -92,10 +105,31 @@ def baseline(ticks: int, split: list[int]) -> np.ndarray:
             bus.shutdown()
 
 
+def host_cost(ticks: int) -> np.ndarray:
+    """``CanBackend.write_command`` against responders that answer each id with a canned,
+    valid reply (no physics, no decoding): the host side of an exchange alone."""
+    robot = load_robot_config()
+    can_map = load_can_map(robot)
+    canned = [{m.can_id: codec.encode_reply(m.ranges, codec.MitReply(
+        m.can_id, float(robot.default_q[m.joint_index]), 0.0, 0.0, 35, 0))
+        for m in can_map.motors_on(lg)} for lg in can_map.channels]
+    channels = _channels(4)
+    stop, threads = _responders(channels, canned)
+    hold = JointCommand.position(robot, robot.default_q)
+    try:
+        with create_backend("can", robot, channels=channels) as backend:
+            return _timed(lambda: backend.write_command(hold), ticks)
+    finally:
+        stop.set()
+        for t in threads:
+            t.join()
+
+
 def can_costs(ticks: int) -> dict[str, np.ndarray]:
     robot = load_robot_config()
     hold = JointCommand.position(robot, robot.default_q)
-    out: dict[str, np.ndarray] = {}
+    out: dict[str, np.ndarray] = {"can: one exchange, canned replies (host side only)":
+                                  host_cost(ticks)}
     channels = _channels(4)
     with MotorBank(robot, MockBackend(robot), channels=channels), \
             create_backend("can", robot, channels=channels, state_max_age_s=0.0) as rt:

@@ -43,15 +43,18 @@ from rbfm_sdk.hal.can_config import DEFAULT_CAN_MAP, SYNC_ID, load_can_map
 from rbfm_sdk.hal.types import Fault, JointCommand, RobotState
 
 INTERFACES = ("virtual", "socketcan")
+CONNECT_TIMEOUT_S = 0.1  # the enable round waits at least this long for every motor
 Q_MARGIN_RAD = 0.1  # a reply further than this outside the joint range is a motor fault
 
 
 @dataclass(frozen=True, kw_only=True)
 class CanOptions(BackendOptions):
     """``channels``: real channel names in the motor map's bus order (empty: the map's own
-    names); ``reply_timeout_s``: the exchange deadline (None: 5 ms, 0.25 s in lockstep, where it
-    only has to catch silent motors); ``emulator``: a lockstep backend name (``mujoco``,
-    ``mock``) to run an in-process :class:`~rbfm_sdk.hal.can_bank.MotorBank` on ``virtual``."""
+    names); ``reply_timeout_s``: the exchange deadline (None: 10 ms — the busiest bus of the
+    shipped map needs 2.6 ms of wire time per exchange at 1 Mbit/s; 0.25 s in lockstep, where it
+    only has to catch silent motors; ``connect()`` waits at least 0.1 s); ``emulator``: a
+    lockstep backend name (``mujoco``, ``mock``) to run an in-process
+    :class:`~rbfm_sdk.hal.can_bank.MotorBank` on ``virtual``."""
 
     interface: str = "virtual"
     channels: tuple[str, ...] = ()
@@ -97,7 +100,7 @@ class CanBackend(RobotBackend):
             raise ConfigError(f"can.channels: {len(self.channels)} given for the "
                               f"{len(self.map.buses)} buses of {self.map.source} "
                               f"({', '.join(self.map.channels)})")
-        self._timeout_s = o.reply_timeout_s or (0.25 if o.lockstep else 0.005)
+        self._timeout_s = o.reply_timeout_s or (0.25 if o.lockstep else 0.010)
         n = robot.n_joints
         self._rng = self.map.range_arrays()
         self._encoder = codec.CommandEncoder(self._rng)
@@ -143,11 +146,12 @@ class CanBackend(RobotBackend):
         self._msgs = [can.Message(arbitration_id=m.can_id, data=bytearray(8),
                                   is_extended_id=False) for m in self.map.motors]
         self._tx[:] = np.frombuffer(codec.special_frame(codec.Special.ENABLE), np.uint8)
-        self._exchange()
+        timeout_s = max(self._timeout_s, CONNECT_TIMEOUT_S)
+        self._exchange(timeout_s=timeout_s)
         missing = [self.robot.joint_names[j] for j in np.flatnonzero(~self._got)]
         if missing:
             raise HalError(f"can: no reply to the enable frame from {', '.join(missing)} within "
-                           f"{self._timeout_s * 1e3:.1f} ms; check power, wiring, ids, bitrate")
+                           f"{timeout_s * 1e3:.1f} ms; check power, wiring, ids, bitrate")
 
     def _check_budget(self) -> None:
         rate = self.EXCHANGES_PER_TICK / self.robot.control_dt_s
@@ -237,7 +241,7 @@ class CanBackend(RobotBackend):
 
     # ------------------------------------------------------------------ the exchange
 
-    def _exchange(self, sync: bytes | None = None) -> None:
+    def _exchange(self, sync: bytes | None = None, timeout_s: float | None = None) -> None:
         """Send every motor its frame in ``_tx`` (or a SYNC on every bus), gather replies."""
         import can
 
@@ -257,11 +261,11 @@ class CanBackend(RobotBackend):
                 self._fault(Fault.BUS_ERROR | Fault.COMMAND_DROPPED, self._joints_on[b],
                             f"{self.channels[b]}: send failed: {exc}")
                 self._check_state(b, bus)
-        self._gather()
+        self._gather(timeout_s or self._timeout_s)
         self._decode()
 
-    def _gather(self) -> None:
-        deadline = time.perf_counter() + self._timeout_s
+    def _gather(self, timeout_s: float) -> None:
+        deadline = time.perf_counter() + timeout_s
         for b, bus in enumerate(self._buses):
             self._waiting = len(self._joints_on[b])
             while self._waiting:
@@ -274,7 +278,7 @@ class CanBackend(RobotBackend):
         if missing.size:
             names = ", ".join(self.robot.joint_names[j] for j in missing)
             self._fault(Fault.MISSING_REPLY | Fault.STALE, missing,
-                        f"no valid reply within {self._timeout_s * 1e3:.1f} ms from {names}")
+                        f"no valid reply within {timeout_s * 1e3:.1f} ms from {names}")
         for b, joints in enumerate(self._joints_on):
             if b in self._bus_off and self._got[joints].all():
                 self._bus_off.discard(b)

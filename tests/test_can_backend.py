@@ -183,7 +183,7 @@ def test_missing_motor_at_connect_refuses_to_start(robot):
         backend = create_backend("can", robot, lockstep=True, channels=channels,
                                  reply_timeout_s=0.05)
         with pytest.raises(HalError, match="no reply to the enable frame from "
-                                           "left_ankle_roll_joint within 50.0 ms"):
+                                           "left_ankle_roll_joint within 100.0 ms"):
             backend.connect()
         assert not backend.connected
 
