@@ -149,6 +149,7 @@ class MujocoBackend(RobotBackend):
         self._temp = np.full(self.robot.n_joints, o.ambient_temp_c)
         self._lat_cmd = int(round(o.command_latency_s / o.timestep_s))
         self._lat_state = int(round(o.state_latency_s / o.timestep_s))
+        self._band = o.elastic_band
         self._band_body = self._body_id(o.elastic_band.body) if o.elastic_band else -1
         self._passive_damping = self.robot.array("damping_nm_s_per_rad")
         self._kd = np.zeros(self.robot.n_joints)
@@ -234,7 +235,7 @@ class MujocoBackend(RobotBackend):
             xfrc[self._band_body, :3] += self._band_force()
 
     def _band_force(self) -> np.ndarray:
-        band = self.options.elastic_band
+        band = self._band
         assert band is not None
         rope = np.asarray(band.anchor_m) - self.data.xipos[self._band_body]
         dist = float(np.linalg.norm(rope))
@@ -288,6 +289,16 @@ class MujocoBackend(RobotBackend):
         steps = max(1, int(round(duration_s / self.options.timestep_s)))
         with self.lock:
             self._pushes.append(_Push(self._body_id(body_name), force, self._steps + steps))
+
+    def set_elastic_band(self, band: ElasticBand | None) -> None:
+        """Hang the robot on ``band`` from now on, or release it (``None``)."""
+        self._require_connected("set_elastic_band")
+        with self.lock:
+            self._band = band
+            self._band_body = self._body_id(band.body) if band is not None else -1
+            if band is None:
+                self.data.xfrc_applied[:] = 0.0
+                self._due_events()
 
     # ------------------------------------------------------------------ state
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rbfm_sdk.errors import ConfigError, HalError
-from rbfm_sdk.hal import JointCommand, create_backend
+from rbfm_sdk.hal import Fault, JointCommand, create_backend
 from rbfm_sdk.hal.mujoco_backend import ElasticBand, MujocoBackend, MujocoOptions
 from tests.hal_contract import HalContract
 
@@ -150,6 +150,32 @@ def test_elastic_band_holds_a_limp_robot(robot):
             sim.advance(2.0)
             heights[band is not None] = sim.read_state().root.pos_m[2]
     assert heights[False] < 0.5 < 0.7 < heights[True]
+
+
+def test_band_can_be_released(robot):
+    with MujocoBackend(robot, MujocoOptions(elastic_band=ElasticBand())) as sim:
+        sim.write_command(JointCommand.damping(robot, robot.default_q))
+        sim.advance(1.0)
+        hanging = sim.read_state().root.pos_m[2]
+        sim.set_elastic_band(None)
+        sim.advance(1.5)
+        dropped = sim.read_state().root.pos_m[2]
+    assert hanging > 0.8 and dropped < 0.5
+
+
+def test_quaternion_noise_keeps_a_unit_quaternion_near_the_truth(robot):
+    with MujocoBackend(robot, MujocoOptions(quat_noise_rad=0.01, seed=1)) as sim:
+        s = sim.read_state()
+    assert np.linalg.norm(s.imu_quat_wxyz) == pytest.approx(1.0)
+    angle = 2 * np.arccos(min(1.0, abs(float(s.imu_quat_wxyz @ s.root.quat_wxyz))))
+    assert 1e-4 < angle < 0.06
+
+
+def test_hot_motors_are_flagged(robot):
+    with MujocoBackend(robot, MujocoOptions(ambient_temp_c=95.0)) as sim:
+        s = sim.read_state()
+    assert Fault.OVER_TEMPERATURE in s.faults
+    assert s.fault_joints == tuple(range(robot.n_joints))
 
 
 def test_reset_puts_the_robot_at_rest_in_a_pose(robot):
