@@ -36,6 +36,7 @@ from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import ConfigError, HalError
 from rbfm_sdk.g1_model import DEFAULT_BODIES, ROOT_BODY, build_model, load_body_table
 from rbfm_sdk.hal.base import BackendOptions, RobotBackend
+from rbfm_sdk.hal.mujoco_realtime import RealtimePacer, RealtimeStats
 from rbfm_sdk.hal.types import Fault, JointCommand, RobotState, RootPose
 
 _THERMAL_TAU_S = 120.0  # first-order motor thermal time constant (simple model, not measured)
@@ -88,21 +89,6 @@ class MujocoOptions(BackendOptions):
                 raise ConfigError(f"mujoco.{name} = {value}: must be a finite number >= 0")
 
 
-@dataclass(frozen=True, kw_only=True)
-class RealtimeStats:
-    """Real-time mode pacing: ``factor`` = simulated / wall seconds; lateness of each physics
-    step's start against its wall-clock schedule (s)."""
-
-    wall_s: float
-    sim_s: float
-    factor: float
-    steps: int
-    late_p50_s: float
-    late_p99_s: float
-    late_max_s: float
-    resyncs: int  # times the thread fell > 50 ms behind and gave up catching up
-
-
 @dataclass
 class _Push:
     body_id: int
@@ -131,11 +117,7 @@ class MujocoBackend(RobotBackend):
         self._pending: collections.deque[tuple[int, JointCommand]] = collections.deque()
         self._history: collections.deque[tuple[int, np.ndarray]] = collections.deque()
         self._dirty = True
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-        self._thread_error: BaseException | None = None
-        self._late = np.zeros(1 << 16)
-        self._rt: dict[str, float] = {}
+        self._pacer: RealtimePacer | None = None
         self._viewer: Any = None
         self._renderer: Any = None
 
@@ -161,20 +143,16 @@ class MujocoBackend(RobotBackend):
         if o.viewer:
             self._open_viewer()
         if not o.lockstep:
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._realtime_loop, name="mujoco-realtime",
-                                            daemon=True)
-            self._thread.start()
+            self._pacer = RealtimePacer(self._realtime_step, o.timestep_s)
+            self._pacer.start()
 
     def _close(self, was_connected: bool) -> None:
         if self.data is not None and was_connected:
             with self.lock:  # the last thing the motors get is damping
                 self._pending.clear()
                 self._apply(JointCommand.damping(self.robot, self.data.qpos[7:].copy()))
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+        if self._pacer is not None:
+            self._pacer.stop()
         for res in (self._viewer, self._renderer):
             if res is not None:
                 res.close()
@@ -424,50 +402,22 @@ class MujocoBackend(RobotBackend):
         return bid
 
     def _check_thread(self) -> None:
-        if self._thread_error is not None:
-            raise HalError(f"mujoco: the real-time physics thread died: "
-                           f"{self._thread_error!r}") from self._thread_error
+        error = self._pacer.error if self._pacer is not None else None
+        if error is not None:
+            raise HalError(f"mujoco: the real-time physics thread died: {error!r}") from error
 
     # ------------------------------------------------------------------ real time
 
-    def _realtime_loop(self) -> None:
-        dt = self.options.timestep_s
-        start = time.monotonic()
-        t0, k, resyncs = start, 0, 0
-        try:
-            while not self._stop.is_set():
-                due = t0 + (k + 1) * dt
-                now = time.monotonic()
-                if now < due:
-                    time.sleep(due - now)
-                    now = time.monotonic()
-                late = now - due
-                self._late[k % len(self._late)] = late
-                if late > 0.05:  # hopelessly behind: stop trying to catch up
-                    t0 += late
-                    resyncs += 1
-                with self.lock:
-                    self._run_steps(1)
-                k += 1
-                self._rt = {"wall": time.monotonic() - start, "steps": k, "resyncs": resyncs}
-                self._sync_viewer()
-        except BaseException as exc:  # surfaced by the next read/write
-            self._thread_error = exc
+    def _realtime_step(self) -> None:
+        with self.lock:
+            self._run_steps(1)
+        self._sync_viewer()
 
     def realtime_stats(self) -> RealtimeStats:
-        """Pacing so far (real-time mode only)."""
-        if self.lockstep:
-            raise HalError("mujoco: realtime_stats() needs lockstep=False")
-        rt = dict(self._rt)
-        steps = int(rt.get("steps", 0))
-        late = self._late[:min(steps, len(self._late))]
-        pct = np.percentile(late, [50, 99]) if steps else np.zeros(2)
-        sim = steps * self.options.timestep_s
-        wall = float(rt.get("wall", 0.0))
-        return RealtimeStats(wall_s=wall, sim_s=sim, factor=sim / wall if wall > 0 else 0.0,
-                             steps=steps, late_p50_s=float(pct[0]), late_p99_s=float(pct[1]),
-                             late_max_s=float(late.max()) if steps else 0.0,
-                             resyncs=int(rt.get("resyncs", 0)))
+        """Pacing so far (real-time mode only): real-time factor and step lateness."""
+        if self._pacer is None:
+            raise HalError("mujoco: realtime_stats() needs lockstep=False (and connect())")
+        return self._pacer.stats()
 
     # ------------------------------------------------------------------ viewing
 
