@@ -1,11 +1,14 @@
 """The ``mujoco`` backend: the G1 emulator (the SDK's default backend).
 
 The motor driver's law ``tau = clip(kp(q* − q) + kd(dq* − dq) + tau_ff, ±tau_max)`` is evaluated
-by MuJoCo at **every physics step**: one affine ``general`` actuator per joint (gain 1,
-``biasprm = [0, −kp, −kd]``, ``forcerange = ±tau_max``), and a command writes
-``actuator_biasprm`` and ``ctrl = kp·q* + kd·dq* + tau_ff`` (see :mod:`rbfm_sdk.g1_model`).
-With ``implicitfast`` the damping term is integrated implicitly, so kd 8 on a wrist link is
-stable where an explicit PD at 500 Hz is not.
+by MuJoCo at **every physics step** (see :mod:`rbfm_sdk.g1_model`): an affine ``general``
+actuator per joint carries ``kp(q* − q) + kd·dq* + tau_ff`` (``biasprm = [0, −kp, 0]``,
+``ctrl = kp·q* + kd·dq* + tau_ff``) and the ``−kd·dq`` term is joint damping, which
+``implicitfast`` integrates implicitly; before every step the actuator's force range is set to
+``±tau_max + kd·dq`` so the *total* torque is clamped to ``±tau_max`` as the driver clamps it.
+(The single-actuator form, ``biasprm = [0, −kp, −kd]``, is implicit only while unsaturated:
+in damping mode a wrist moving at 4 rad/s saturates it and limit-cycles at ±25 N·m.)
+``tau_est_nm`` is that total torque.
 
 Physics rate: 2 ms (500 Hz) by default. It is the G1's low-level command rate used by
 unitree_rl_gym's MuJoCo deploy (sim dt 0.002), ≥ 200 Hz as in the paper, gives 10 PD updates per
