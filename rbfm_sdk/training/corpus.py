@@ -313,10 +313,14 @@ def load_corpus(root: Path | str) -> Corpus:
 
 
 def to_heading_batch(frames: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """Move windows ``(B, T, 36)`` into the heading frame of ``ref`` ``(B, 36)`` (yaw only)."""
+    """Move windows ``(B, T, 36)`` into the heading frame of ``ref`` ``(B, 36)`` (yaw only).
+
+    Quaternions come out with w >= 0, as :func:`rbfm_sdk.training.torch_frames.to_heading`.
+    """
     origin = np.concatenate([ref[:, :2], np.zeros((ref.shape[0], 1))], axis=-1)[:, None, :]
     q_inv = math3d.from_yaw(-math3d.yaw(ref[:, 3:7]))[:, None, :]
     out = np.array(frames, dtype=np.float64, copy=True)
     out[..., 0:3] = math3d.rotate(q_inv, out[..., 0:3] - origin)
-    out[..., 3:7] = math3d.mul(q_inv, out[..., 3:7])
+    q = math3d.mul(q_inv, out[..., 3:7])
+    out[..., 3:7] = np.where(q[..., :1] < 0, -q, q)  # w >= 0 (within ±π of the new heading)
     return out

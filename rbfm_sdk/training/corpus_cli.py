@@ -1,0 +1,65 @@
+"""``rbfm-sdk train corpus``: generate the synthetic corpus or import G1 motion files,
+curate them physically and write a corpus directory with its dataset card."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+HELP = "build a curated motion corpus (synthetic, or imported LAFAN1 CSV / GMR pkl / npz)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, metavar="DIR", help="corpus directory to write")
+    p.add_argument("--hours", type=float, default=0.75,
+                   help="synthetic motion to generate before curation (default 0.75)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--import", dest="files", nargs="+", metavar="FILE",
+                   help="import these files instead of generating (format from the suffix)")
+    p.add_argument("--format", choices=("lafan_csv", "gmr_pkl", "beyondmimic_npz"),
+                   help="force the import format")
+    p.add_argument("--text", action="append", help="label text for imported files "
+                   "(repeatable paraphrases; default: from the file name)")
+    p.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
+
+
+def run(args: argparse.Namespace) -> int:
+    from rbfm_sdk.config import load_robot_config
+
+    robot = load_robot_config(args.robot)
+    t0 = time.monotonic()
+    if args.files:
+        card = _import(args, robot)
+    else:
+        from rbfm_sdk.training.synthetic import build_corpus
+
+        def progress(stage: str, done: int, total: int) -> None:
+            if sys.stdout.isatty():
+                print(f"\r{stage}: {done}/{total}", end="", flush=True)
+
+        card = build_corpus(robot, args.out, hours=args.hours, seed=args.seed,
+                            progress=progress)
+        if sys.stdout.isatty():
+            print()
+    cur = card["curation"]
+    print(f"wrote {args.out}: {card['motions']} motions, {card['hours']:.3f} h, "
+          f"{len(card['actions'])} actions, {card['distinct_texts']} texts "
+          f"({time.monotonic() - t0:.0f} s)")
+    print("curation:", json.dumps({k: cur[k] for k in ("checked", "kept", "rejected",
+                                                         "repaired", "generation_failed")
+                                    if k in cur}))
+    return 0
+
+
+def _import(args: argparse.Namespace, robot) -> dict:  # noqa: ANN001
+    from rbfm_sdk.training.corpus import write_corpus
+    from rbfm_sdk.training.curation import Curator, curation_report
+    from rbfm_sdk.training.importers import import_motion
+
+    curator = Curator(robot)
+    results = [curator.curate(import_motion(f, fmt=args.format, texts=args.text))
+               for f in args.files]
+    kept = [r.motion for r in results if r.motion is not None]
+    return write_corpus(kept, args.out, name="imported", curation=curation_report(results))

@@ -1,0 +1,148 @@
+"""The planner recipe: schedule, heading-frame maths, losses, exact resume, CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from rbfm_sdk import math3d
+from rbfm_sdk.cli import main
+from rbfm_sdk.models.checkpoint import load_planner_checkpoint
+from rbfm_sdk.models.planner import PlannerConfig
+from rbfm_sdk.training import torch_frames as tf
+from rbfm_sdk.training.corpus import Motion, Segment, single_label, to_heading_batch, write_corpus
+from rbfm_sdk.training.planner_recipe import PlannerTrainer, RecipeConfig, hash_encoder
+
+TINY = PlannerConfig(n_layers=1, d_model=32, n_heads=4)
+
+
+def _motion(name: str, n: int, speed: float, turn: float, rng: np.random.Generator) -> np.ndarray:
+    t = np.arange(n) / 50.0
+    yaw = turn * t
+    f = np.zeros((n, 36), np.float32)
+    f[:, 0] = np.cumsum(speed * np.cos(yaw)) / 50.0
+    f[:, 1] = np.cumsum(speed * np.sin(yaw)) / 50.0
+    f[:, 2] = 0.75
+    f[:, 3:7] = math3d.from_yaw(yaw)
+    f[:, 7:] = 0.2 * np.sin(2.0 * t[:, None] + rng.normal(size=29))
+    return f
+
+
+@pytest.fixture(scope="module")
+def corpus_dir(tmp_path_factory):
+    rng = np.random.default_rng(0)
+    out = tmp_path_factory.mktemp("corpus")
+    motions = [single_label(f"walk{i}", _motion("w", 200, 0.6, 0.0, rng), "walk",
+                            ("walk forward", "go ahead"), "test") for i in range(8)]
+    motions += [single_label(f"turn{i}", _motion("t", 200, 0.0, 0.8, rng), "turn",
+                             ("turn left",), "test") for i in range(8)]
+    f = _motion("r", 220, 0.0, 0.0, rng)
+    motions.append(Motion(name="reach", frames=f, source="test", segments=(
+        Segment(start=0, end=220, action="reach", texts=("reach it",), target_w=(0.4, 0.2, 1.0)),
+    )))
+    write_corpus(motions, out, name="tiny")
+    return out
+
+
+def _recipe(**kw) -> RecipeConfig:
+    base = dict(steps=8, batch_size=4, teacher_frac=0.25, decay_frac=0.25, p_gt_min=0.0,
+                ckpt_every=4, log_every=1, val_windows=8, rollout_sample_steps=1)
+    base.update(kw)
+    return RecipeConfig(**base)
+
+
+def test_schedule_warms_up_then_decays_linearly():
+    r = RecipeConfig(steps=1000, teacher_frac=0.3, decay_frac=0.4, p_gt_min=0.5)
+    assert r.p_gt(0) == r.p_gt(300) == 1.0
+    assert r.p_gt(500) == pytest.approx(0.75)
+    assert r.p_gt(700) == r.p_gt(999) == pytest.approx(0.5)
+    assert dataclasses.replace(r, rollout_chunks=1).p_gt(999) == 1.0  # teacher forcing only
+    with pytest.raises(ValueError, match="p_gt_min"):
+        RecipeConfig(p_gt_min=1.5)
+
+
+def test_torch_heading_frames_match_numpy_and_invert():
+    rng = np.random.default_rng(1)
+    frames = rng.normal(size=(3, 5, 36))
+    frames[..., 3:7] = math3d.normalize(math3d.mul(
+        math3d.from_yaw(rng.uniform(-3, 3, size=(3, 5))),
+        math3d.from_axis_angle(np.array([1.0, 0, 0]), rng.uniform(-0.3, 0.3, size=(3, 5)))))
+    ref = frames[:, 2]
+    expect = to_heading_batch(frames, ref)
+    got = tf.to_heading(torch.from_numpy(frames), torch.from_numpy(ref)).numpy()
+    np.testing.assert_allclose(got, expect, atol=1e-9)
+    back = tf.from_heading(torch.from_numpy(got), torch.from_numpy(ref)).numpy()
+    same = np.sign(np.sum(back[..., 3:7] * frames[..., 3:7], axis=-1, keepdims=True))
+    np.testing.assert_allclose(back[..., :3], frames[..., :3], atol=1e-9)
+    np.testing.assert_allclose(back[..., 3:7] * same, frames[..., 3:7], atol=1e-9)
+    p = torch.from_numpy(rng.normal(size=(3, 3)))
+    r = torch.from_numpy(ref)
+    np.testing.assert_allclose(tf.point_from_heading(tf.point_to_heading(p, r), r), p, atol=1e-9)
+
+
+def test_rollout_prefix_is_canonical_and_losses_are_finite(corpus_dir, tmp_path):
+    tr = PlannerTrainer(corpus_dir, tmp_path, _recipe(), TINY, hash_encoder())
+    batch = tr.sampler.sample(4, np.random.default_rng(0))
+    pre = tr._rollout_prefix(batch, 2)
+    assert pre.shape == (4, 20, 36)
+    np.testing.assert_allclose(pre[:, -1, :2].numpy(), 0.0, atol=1e-5)
+    np.testing.assert_allclose(tf.quat_yaw(pre[:, -1, 3:7]).numpy(), 0.0, atol=1e-5)
+    out = tr.losses(batch, 2, torch.tensor([True, False, True, False]), torch.full((4,), 0.05))
+    assert all(torch.isfinite(v) for v in out.values())
+    assert out["loss"] >= out["l_diff"]
+
+
+def test_training_reduces_the_loss(corpus_dir, tmp_path):
+    tr = PlannerTrainer(corpus_dir, tmp_path, _recipe(steps=60, ckpt_every=60, lr=3e-3,
+                                                      lr_warmup_steps=5), TINY, hash_encoder())
+    before = tr.val_loss()
+    tr.run()
+    assert tr.val_loss() < 0.7 * before
+
+
+def test_resume_reproduces_an_uninterrupted_run(corpus_dir, tmp_path):
+    straight = PlannerTrainer(corpus_dir, tmp_path / "a", _recipe(), TINY, hash_encoder())
+    straight.run()
+    first = PlannerTrainer(corpus_dir, tmp_path / "b", _recipe(), TINY, hash_encoder())
+    first.run(minutes=0.0)  # stops (and checkpoints) after one step
+    assert first.step == 1
+    again = PlannerTrainer(corpus_dir, tmp_path / "b", _recipe(), TINY, hash_encoder())
+    again.resume()
+    again.run()
+    for (name, a), (_, b) in zip(straight.net.state_dict().items(),
+                                 again.net.state_dict().items(), strict=True):
+        assert torch.equal(a, b), name
+    rows = again.log.rows()
+    assert [int(r["step"]) for r in rows] == list(range(1, 9))
+    cfg, sampler = load_planner_checkpoint(tmp_path / "b" / "planner.pt")
+    assert cfg == TINY
+    out = sampler(torch.zeros(20, 36) + torch.tensor([0, 0, 0.75, 1] + [0] * 32),
+                  torch.zeros(384), torch.zeros(3), False, False, 0, 1.0, 1.0)
+    assert out.shape == (40, 36) and torch.isfinite(out).all()
+
+
+def test_resume_refuses_a_different_recipe(corpus_dir, tmp_path):
+    PlannerTrainer(corpus_dir, tmp_path, _recipe(), TINY, hash_encoder()).run(minutes=0.0)
+    other = PlannerTrainer(corpus_dir, tmp_path, _recipe(lr=1e-2), TINY, hash_encoder())
+    with pytest.raises(ValueError, match=r"recipe differs .*'lr'"):
+        other.resume()
+
+
+def test_cli_trains_resumes_and_reports_missing_recipes(corpus_dir, tmp_path, capsys,
+                                                        monkeypatch):
+    args = ["train", "planner", "--corpus", str(corpus_dir), "--out", str(tmp_path / "run"),
+            "--steps", "3", "--batch-size", "2", "--ckpt-every", "2", "--size", "tiny",
+            "--text-encoder", "hash"]
+    assert main(args) == 0
+    assert (tmp_path / "run" / "planner.pt").exists()
+    assert main(args) == 2  # refuses to overwrite without --resume
+    assert main(args + ["--resume", "--steps", "3"]) == 0
+    assert "done at step 3" in capsys.readouterr().out
+    from rbfm_sdk.commands import train
+
+    monkeypatch.setitem(train.RECIPES, "tracker", "rbfm_sdk.training._no_such_recipe")
+    assert main(["train", "tracker"]) == 2
+    assert "tracker: not available in this build" in capsys.readouterr().err
