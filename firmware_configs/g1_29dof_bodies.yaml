@@ -184,33 +184,42 @@ sites:
   - {name: imu_in_pelvis, body: pelvis, pos: [0.04525, 0, -0.08339]}
   - {name: imu_in_torso, body: torso_link, pos: [-0.03959, -0.00224, 0.14792]}
 
-# Body envelope (capsules: fromto in the body frame, radius), designed here.
+# Body envelope, designed here: capsules (fromto in the body frame + radius), spheres (centre +
+# radius) and boxes (centre + half sizes). Clear of the floor and of each other in the zero and
+# default poses, so that standing touches the floor with the sole spheres only.
 collision:
   - {body: pelvis, group: trunk, fromto: [0, -0.07, -0.07, 0, 0.07, -0.07], radius: 0.07}
-  - {body: torso_link, group: trunk, fromto: [0, 0, 0.1, 0, 0, 0.3], radius: 0.085}
+  - {body: torso_link, group: trunk, fromto: [0, 0, 0.06, 0, 0, 0.3], radius: 0.085}
   - {body: torso_link, group: trunk, sphere: [0.01, 0, 0.43], radius: 0.075}
+  - {body: left_hip_roll_link, group: left_leg, fromto: [0.01, 0, -0.02, 0.025, 0, -0.1],
+     radius: 0.045}
   - {body: left_hip_yaw_link, group: left_leg, fromto: [-0.01, 0, -0.05, -0.07, 0, -0.16],
      radius: 0.05}
-  - {body: left_knee_link, group: left_leg, fromto: [0, 0, -0.06, 0, 0, -0.24], radius: 0.04}
-  - {body: left_ankle_roll_link, group: left_leg, fromto: [-0.03, 0, -0.005, 0.1, 0, -0.005],
-     radius: 0.015}
+  - {body: left_knee_link, group: left_leg, fromto: [0, 0, -0.03, 0, 0, -0.26], radius: 0.04}
+  - {body: left_ankle_roll_link, group: left_leg, box: [0.035, 0, -0.02],
+     half: [0.085, 0.03, 0.011]}
+  - {body: right_hip_roll_link, group: right_leg, fromto: [0.01, 0, -0.02, 0.025, 0, -0.1],
+     radius: 0.045}
   - {body: right_hip_yaw_link, group: right_leg, fromto: [-0.01, 0, -0.05, -0.07, 0, -0.16],
      radius: 0.05}
-  - {body: right_knee_link, group: right_leg, fromto: [0, 0, -0.06, 0, 0, -0.24], radius: 0.04}
-  - {body: right_ankle_roll_link, group: right_leg, fromto: [-0.03, 0, -0.005, 0.1, 0, -0.005],
-     radius: 0.015}
+  - {body: right_knee_link, group: right_leg, fromto: [0, 0, -0.03, 0, 0, -0.26], radius: 0.04}
+  - {body: right_ankle_roll_link, group: right_leg, box: [0.035, 0, -0.02],
+     half: [0.085, 0.03, 0.011]}
   - {body: left_shoulder_roll_link, group: left_arm, fromto: [0, 0, -0.04, 0, 0.005, -0.1],
      radius: 0.035}
   - {body: left_shoulder_yaw_link, group: left_arm, fromto: [0, 0, -0.01, 0.012, 0, -0.075],
      radius: 0.035}
-  - {body: left_elbow_link, group: left_arm, fromto: [0.02, 0, -0.005, 0.09, 0, -0.009],
+  - {body: left_elbow_link, group: left_arm, fromto: [0.02, 0, -0.005, 0.1, 0.0019, -0.01],
      radius: 0.03}
+  - {body: left_wrist_pitch_link, group: left_arm, fromto: [0, 0, 0, 0.046, 0, 0], radius: 0.028}
   - {body: left_wrist_yaw_link, group: left_arm, fromto: [0.02, 0, 0, 0.1, 0, 0], radius: 0.032}
   - {body: right_shoulder_roll_link, group: right_arm, fromto: [0, 0, -0.04, 0, -0.005, -0.1],
      radius: 0.035}
   - {body: right_shoulder_yaw_link, group: right_arm, fromto: [0, 0, -0.01, 0.012, 0, -0.075],
      radius: 0.035}
-  - {body: right_elbow_link, group: right_arm, fromto: [0.02, 0, -0.005, 0.09, 0, -0.009],
+  - {body: right_elbow_link, group: right_arm, fromto: [0.02, 0, -0.005, 0.1, -0.0019, -0.01],
      radius: 0.03}
+  - {body: right_wrist_pitch_link, group: right_arm, fromto: [0, 0, 0, 0.046, 0, 0],
+     radius: 0.028}
   - {body: right_wrist_yaw_link, group: right_arm, fromto: [0.02, 0, 0, 0.1, 0, 0],
      radius: 0.032}

@@ -283,7 +283,13 @@ def _add_geoms(spec: mujoco.MjSpec, frames: dict[str, Any], table: BodyTable) ->
     for k, c in enumerate(table.collision):
         contype, conaffinity = _mask(c["group"])
         common = dict(name=f"{c['body']}_col{k}", contype=contype, conaffinity=conaffinity,
-                      size=[float(c["radius"]), 0, 0], rgba=[0.7, 0.7, 0.75, 1], mass=0)
+                      rgba=[0.7, 0.7, 0.75, 1], mass=0)
+        if "box" in c:
+            frames[c["body"]].add_geom(type=mujoco.mjtGeom.mjGEOM_BOX,
+                                       pos=[float(v) for v in c["box"]],
+                                       size=[float(v) for v in c["half"]], **common)
+            continue
+        common["size"] = [float(c["radius"]), 0, 0]
         if "sphere" in c:
             frames[c["body"]].add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE,
                                        pos=[float(v) for v in c["sphere"]], **common)

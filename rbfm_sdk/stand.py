@@ -37,6 +37,7 @@ class StandConfig:
     """``duration_s`` counts from the first tick and includes the ramp."""
 
     duration_s: float = 60.0
+    video_fps: float | None = None  # emulator: also write stand.gif (offscreen, MUJOCO_GL=egl)
     max_vel_rad_s: float = DEFAULT_MAX_VEL_RAD_S
     max_acc_rad_s2: float = DEFAULT_MAX_ACC_RAD_S2
     max_jerk_rad_s3: float = DEFAULT_MAX_JERK_RAD_S3
@@ -44,6 +45,8 @@ class StandConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
             raise ValueError(f"StandConfig.duration_s = {self.duration_s}: must be > 0")
+        if self.video_fps is not None and not 0 < self.video_fps <= 50:
+            raise ValueError(f"StandConfig.video_fps = {self.video_fps}: must be in (0, 50]")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -113,6 +116,7 @@ def run_stand(backend: RobotBackend, config: StandConfig | None = None,
     zeros = np.zeros(robot.n_joints)
     falls, fell_at, late, reason = 0, None, 0, "duration reached"
     ramp_s, damped = 0.0, False
+    video = _Video(backend, config.video_fps, dt) if config.video_fps and out_dir else None
     wall0 = time.monotonic()
     state: RobotState | None = None
     try:
@@ -127,6 +131,8 @@ def run_stand(backend: RobotBackend, config: StandConfig | None = None,
             tilt = float(math3d.tilt(state.imu_quat_wxyz))
             q_cmd, dq_cmd, _ = ramp.step()
             log.add(k * dt, state, tilt, q_cmd)
+            if video is not None:
+                video.maybe_grab(k)
             if _fallen(robot, state, tilt):
                 falls, fell_at, reason = 1, k * dt, "fell"
                 break
@@ -147,8 +153,35 @@ def run_stand(backend: RobotBackend, config: StandConfig | None = None,
             out = Path(out_dir)
             out.mkdir(parents=True, exist_ok=True)
             log.save(out / "stand_ticks.npz")
+            if video is not None:
+                video.save(out / "stand.gif")
             (out / "summary.json").write_text(summary.to_json() + "\n")
     return summary
+
+
+class _Video:
+    """Offscreen frames every ``1 / fps`` s, written as an animated GIF (Pillow)."""
+
+    def __init__(self, backend: RobotBackend, fps: float, dt_s: float) -> None:
+        render = getattr(backend, "render_frame", None)
+        if not callable(render):
+            raise ValueError(f"video: backend {backend.name!r} cannot render frames")
+        self.render, self.fps = render, fps
+        self.every = max(1, int(round(1.0 / (fps * dt_s))))
+        self.frames: list[np.ndarray] = []
+
+    def maybe_grab(self, tick: int) -> None:
+        if tick % self.every == 0:
+            self.frames.append(self.render())
+
+    def save(self, path: Path) -> None:
+        if not self.frames:
+            return
+        from PIL import Image  # lazy: only for --video
+
+        images = [Image.fromarray(f) for f in self.frames]
+        images[0].save(path, save_all=True, append_images=images[1:], loop=0,
+                       duration=int(round(1000 / self.fps)))
 
 
 def _wait(backend: RobotBackend, dt: float, deadline: float) -> int:

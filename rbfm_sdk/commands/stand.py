@@ -24,12 +24,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="emulator: hang the robot on an elastic band (as Unitree's sim)")
     parser.add_argument("--max-vel", type=float, default=None, metavar="RAD_S",
                         help="ramp velocity limit (default: 1.0 rad/s)")
+    parser.add_argument("--video-fps", type=float, default=None, metavar="FPS",
+                        help="emulator: also write <out>/stand.gif at FPS (offscreen; needs "
+                             "MUJOCO_GL=egl or osmesa)")
     parser.add_argument("--out", default=None, metavar="DIR",
                         help="run directory for summary.json + stand_ticks.npz "
                              "(default: runs/stand-<time>)")
 
 
 def run(args: argparse.Namespace) -> int:
+    import os
+
+    if args.video_fps and not os.environ.get("DISPLAY"):
+        os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is first imported
     import numpy as np
 
     from rbfm_sdk.config import load_robot_config
@@ -53,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
 
         wanted["elastic_band"] = ElasticBand()
     options = {k: v for k, v in wanted.items() if k in valid}
-    config = StandConfig(duration_s=args.duration,
+    config = StandConfig(duration_s=args.duration, video_fps=args.video_fps,
                          **({"max_vel_rad_s": args.max_vel} if args.max_vel else {}))
     out = args.out or f"runs/stand-{time.strftime('%Y%m%d-%H%M%S')}"
     with create_backend(args.hal, robot, **options) as backend:
