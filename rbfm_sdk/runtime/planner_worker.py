@@ -196,6 +196,7 @@ class ProcessPlannerWorker(PlannerWorker):
         self.torch_threads = torch_threads
         self._proc: Any = None
         self._conn: Connection | None = None
+        self._broken = False
 
     def start(self) -> None:
         ctx = mp.get_context("spawn")
@@ -209,7 +210,10 @@ class ProcessPlannerWorker(PlannerWorker):
 
     def submit(self, req: PlanRequest) -> None:
         assert self._conn is not None, "start() first"
-        self._conn.send(req)
+        try:
+            self._conn.send(req)
+        except (OSError, ValueError):  # the process is gone: ``alive`` reports it
+            self._broken = True
 
     def poll(self, timeout_s: float = 0.0) -> PlanReply | None:
         conn = self._conn
@@ -221,17 +225,21 @@ class ProcessPlannerWorker(PlannerWorker):
                 if reply is not None:
                     return reply
                 timeout_s = 0.0
-        except (EOFError, OSError):
+        except (EOFError, OSError):  # the process is gone: ``alive`` reports it
+            self._broken = True
             return None
         return None
 
     @property
     def alive(self) -> bool:
-        return self._proc is not None and self._proc.is_alive()
+        return self._proc is not None and not self._broken and self._proc.is_alive()
 
     @property
     def exitcode(self) -> int | None:
-        return None if self._proc is None else self._proc.exitcode
+        if self._proc is None:
+            return None
+        self._proc.join(timeout=0.5)  # reap it, if it is going
+        return self._proc.exitcode
 
     def close(self) -> None:
         if self._conn is not None:

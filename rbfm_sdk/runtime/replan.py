@@ -153,7 +153,8 @@ class Replanner:
             reply = self._receive(seq, self.config.timeout_s)
             if reply is None:
                 self._in_flight = None
-                return None, self._fail(k, f"no reply within {self.config.timeout_s} s")
+                dead = self._check_worker()
+                return None, dead or self._fail(k, f"no reply within {self.config.timeout_s} s")
             d = fixed if fixed is not None else max(1, math.ceil(reply.compute_s / self.dt_s))
             self._held = (reply, k0 + d)
         reply, deliver_at = self._held
@@ -168,8 +169,10 @@ class Replanner:
     def _receive(self, seq: int, timeout_s: float) -> PlanReply | None:
         deadline = time.monotonic() + timeout_s
         while True:
-            reply = self.worker.poll(max(0.0, deadline - time.monotonic()))
+            reply = self.worker.poll(min(0.05, max(0.0, deadline - time.monotonic())))
             if reply is None:
+                if time.monotonic() < deadline and self.worker.alive:
+                    continue
                 return None
             if reply.seq == seq:
                 return reply

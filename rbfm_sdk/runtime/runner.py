@@ -124,6 +124,9 @@ class RunConfig:
             raise ConfigError(f"RunConfig.duration_s = {self.duration_s}: must be > 0")
         if self.worker not in ("process", "thread"):
             raise ConfigError(f"RunConfig.worker = {self.worker!r}: valid: process, thread")
+        if self.video and not self.lockstep:
+            raise ConfigError("--video renders ~60 ms a frame on this CPU: use it with "
+                              "--lockstep (a real-time run would miss its deadlines)")
 
 
 class Runtime:

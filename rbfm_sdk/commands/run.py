@@ -1,0 +1,175 @@
+"""``rbfm-sdk run``: the closed loop — planner + tracker on a HAL backend, with commands."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+HELP = "run the closed loop (planner + tracker) on a backend, with text/target commands"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from rbfm_sdk.runtime.commands import DEFAULT_PORT
+
+    parser.add_argument("--hal", default="mujoco", help="backend name (default mujoco)")
+    parser.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
+    parser.add_argument("--bundle", default=None,
+                        help="model bundle directory (default: the shipped demo bundle)")
+    parser.add_argument("--text", default=None, help='text command, e.g. "walk forward"')
+    parser.add_argument("--script", default=None,
+                        help='timed text commands "SECONDS:text;…", '
+                             'e.g. "0:walk forward;5:turn left"')
+    parser.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"),
+                        help="target position (m, world frame)")
+    parser.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--realtime", dest="lockstep", action="store_false",
+                      help="wall-clock 50 Hz deadlines (default)")
+    mode.add_argument("--lockstep", dest="lockstep", action="store_true",
+                      help="step the emulator in lockstep (deterministic, as fast as it goes)")
+    parser.set_defaults(lockstep=False)
+    parser.add_argument("--push", action="append", default=[], metavar="T[:BODY[:FX,FY,FZ[:DUR]]]",
+                        help="push at T s (default torso_link, 100,0,0 N, 0.1 s); repeatable")
+    parser.add_argument("--video", default=None, metavar="OUT.mp4",
+                        help="record a video (lockstep runs only)")
+    parser.add_argument("--worker", choices=("process", "thread"), default="process",
+                        help="where the planner runs (default: its own process)")
+    parser.add_argument("--ensemble", choices=("act", "crossfade", "latest"), default="act",
+                        help="how overlapping chunks blend (default act)")
+    parser.add_argument("--act-m", type=float, default=0.01, help="ACT weight decay m")
+    parser.add_argument("--n-buf", type=int, default=10, help="replan below this many frames")
+    parser.add_argument("--latency-ticks", default="3", metavar="N|measured",
+                        help="lockstep: modelled planner latency in ticks (default 3)")
+    parser.add_argument("--planner-timeout", type=float, default=1.0, help="seconds")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads of the planner")
+    parser.add_argument("--port", type=int, default=DEFAULT_PORT,
+                        help=f"live command port on 127.0.0.1 (default {DEFAULT_PORT}; 0: any)")
+    parser.add_argument("--no-listen", action="store_true", help="no live command channel")
+    parser.add_argument("--out", default=None, help="run directory (default runs/<time>)")
+
+
+def parse_push(spec: str) -> Any:
+    """``T[:BODY[:FX,FY,FZ[:DUR]]]`` → :class:`~rbfm_sdk.runtime.runner.Push`."""
+    from rbfm_sdk.errors import ConfigError
+    from rbfm_sdk.runtime.runner import Push
+
+    parts = spec.split(":")
+    try:
+        t = float(parts[0])
+        body = parts[1] if len(parts) > 1 and parts[1] else "torso_link"
+        force = tuple(float(v) for v in parts[2].split(",")) if len(parts) > 2 else (100.0, 0, 0)
+        dur = float(parts[3]) if len(parts) > 3 else 0.1
+        if len(force) != 3 or len(parts) > 4 or t < 0 or dur <= 0:
+            raise ValueError
+    except (ValueError, IndexError):
+        raise ConfigError(f"--push {spec!r}: expected T[:BODY[:FX,FY,FZ[:DUR]]], "
+                          f"e.g. 3:torso_link:100,0,0:0.1") from None
+    return Push(t_s=t, body=body, force_n=force, duration_s=dur)  # type: ignore[arg-type]
+
+
+def build_config(args: argparse.Namespace) -> Any:
+    from rbfm_sdk.errors import ConfigError
+    from rbfm_sdk.runtime.chunks import EnsembleConfig
+    from rbfm_sdk.runtime.replan import ReplanConfig
+    from rbfm_sdk.runtime.runner import RunConfig
+
+    if args.latency_ticks == "measured":
+        latency = None
+    else:
+        try:
+            latency = int(args.latency_ticks)
+        except ValueError:
+            raise ConfigError(f"--latency-ticks {args.latency_ticks!r}: an integer >= 1 or "
+                              f"'measured'") from None
+    out = args.out or str(Path("runs") / time.strftime("%Y%m%d-%H%M%S"))
+    return RunConfig(
+        hal=args.hal, robot=args.robot, lockstep=args.lockstep, duration_s=args.duration,
+        text=args.text, script=args.script,
+        target_w=tuple(args.target) if args.target else None, worker=args.worker,
+        torch_threads=args.threads,
+        ensemble=EnsembleConfig(mode=args.ensemble, act_m=args.act_m),
+        replan=ReplanConfig(n_buf=args.n_buf, lockstep_latency_ticks=latency,
+                            timeout_s=args.planner_timeout),
+        pushes=tuple(parse_push(p) for p in args.push),
+        port=None if args.no_listen else args.port, out_dir=out, video=args.video)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rbfm_sdk.runtime.runner import Runtime, resolve_bundle
+
+    config = build_config(args)
+    models = resolve_bundle(args.bundle, preload_text=bool(args.text or args.script))
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    with Runtime(config, models) as rt:
+        if rt.server is not None:
+            print(f"rbfm-sdk run: commands on 127.0.0.1:{rt.server.port} "
+                  f"(rbfm-sdk send --port {rt.server.port} \"...\")", file=sys.stderr)
+        status = _StatusLine(rt) if not config.lockstep else None
+        try:
+            summary = rt.run()
+        finally:
+            if status is not None:
+                status.stop()
+    _print_summary(summary, config.out_dir)
+    return 0 if summary.get("falls", 0) == 0 else 1
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+class _StatusLine:
+    """Prints the loop's status on stderr twice a second (a thread: not on the 50 Hz path)."""
+
+    def __init__(self, rt: Any) -> None:
+        self._rt = rt
+        self._stop = threading.Event()
+        self._tty = sys.stderr.isatty()
+        self._thread = threading.Thread(target=self._main, daemon=True)
+        self._thread.start()
+
+    def _main(self) -> None:
+        last = 0.0
+        while not self._stop.wait(0.5):
+            loop = self._rt.loop
+            if loop is None or loop.tick < 0:
+                continue
+            s = loop.status()
+            line = (f"[{s.run_time_s:7.1f} s] {s.mode:<8} tick {s.tick:6d}  buffer {s.remaining:3d}"
+                    f"  replans {s.replans:4d}  misses {s.misses:3d}  late {s.lateness_ms:5.2f} ms"
+                    f"  faults {s.faults}  text {s.text!r}")
+            if self._tty:
+                print("\r" + line, end="", file=sys.stderr, flush=True)
+            elif time.monotonic() - last > 5.0:
+                print(line, file=sys.stderr, flush=True)
+                last = time.monotonic()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+        if self._tty:
+            print(file=sys.stderr)
+
+
+def _print_summary(s: dict[str, Any], out_dir: str | None) -> None:
+    lat, plan, drop = s["lateness_ms"], s["planner_latency_ms"], s["frames_dropped"]
+
+    def f(v: Any) -> str:
+        return "-" if v is None else f"{v:.2f}"
+
+    print(f"run: {s['ticks']} ticks ({s['duration_s']} s), final mode {s.get('final_mode')}")
+    print(f"  deadline misses {s.get('deadline_misses')}  (skipped ticks "
+          f"{s.get('skipped_ticks')}); lateness p50 {f(lat['p50'])} / p99 {f(lat['p99'])} / "
+          f"max {f(lat['max'])} ms")
+    print(f"  replans {s['replans']}; planner latency p50 {f(plan['p50'])} / p99 "
+          f"{f(plan['p99'])} ms; frames dropped per replan {f(drop['per_replan_mean'])} "
+          f"(max {drop['per_replan_max']})")
+    print(f"  faults {s['faults']} {s['fault_kinds']}; falls {s['falls']}; planner failures "
+          f"{s['planner_failures']}; starvations {s['starvations']}")
+    if out_dir:
+        print(f"  run directory: {out_dir}")
