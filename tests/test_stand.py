@@ -65,3 +65,12 @@ def test_cli_refuses_realtime_on_a_lockstep_only_backend(tmp_path, capsys):
     rc = main(["stand", "--hal", "mock", "--realtime", "--out", str(tmp_path)])
     assert rc == 2
     assert "--realtime: backend 'mock' has no lockstep option" in capsys.readouterr().err
+
+
+def test_stand_can_write_an_offscreen_video(robot, tmp_path):
+    from PIL import Image
+
+    with create_backend("mujoco", robot) as sim:
+        run_stand(sim, StandConfig(duration_s=0.4, video_fps=10), tmp_path)
+    with Image.open(tmp_path / "stand.gif") as gif:
+        assert gif.n_frames == 4 and gif.size == (320, 240)
