@@ -127,6 +127,21 @@ def test_lockstep_is_deterministic(robot):
     assert not np.array_equal(_run(robot, 5, **noisy), _run(robot, 6, **noisy))
 
 
+def test_reading_the_state_does_not_perturb_the_physics(robot):
+    def final_qpos(read_every_tick: bool) -> np.ndarray:
+        with MujocoBackend(robot) as sim:
+            for k in range(50):
+                q = robot.default_q.copy()
+                q[22] += 0.5 * np.sin(0.2 * k)  # right shoulder pitch
+                sim.write_command(JointCommand.position(robot, q))
+                sim.advance(robot.control_dt_s)
+                if read_every_tick:
+                    sim.read_state()
+            return sim.data.qpos.copy()
+
+    np.testing.assert_array_equal(final_qpos(True), final_qpos(False))
+
+
 def test_state_and_command_latency(robot):
     opts = MujocoOptions(state_latency_s=0.01, command_latency_s=0.004)
     with MujocoBackend(robot, opts) as sim:
