@@ -349,7 +349,8 @@ class MujocoBackend(RobotBackend):
         """Put the robot at rest in pose ``q_rad`` (default: the initial pose) with the pelvis
         at ``root_pos_m``/``root_quat_wxyz``. The default orientation is the config's; the
         default position is the config's x, y with the height that puts the lowest sole point
-        on the floor (0.7842 m in the default pose). Time keeps running."""
+        on the floor (0.7842 m in the default pose). Pushes and in-flight commands are
+        dropped; the motors keep their current command. Time keeps running."""
         if self.data is None:
             raise HalError("mujoco: reset() before connect()")
         q = self._q0 if q_rad is None else self._checked_q(q_rad, "reset.q_rad")
@@ -369,6 +370,7 @@ class MujocoBackend(RobotBackend):
             self.data.qvel[:] = 0.0
             self.data.qacc_warmstart[:] = 0.0
             self._pushes.clear()
+            self._pending.clear()  # commands still in flight (command latency) are dropped
             self._history.clear()
             self._dirty = True
 
