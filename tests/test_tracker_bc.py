@@ -1,0 +1,85 @@
+"""Demo-tracker training: the privileged teacher balances where plain PD falls; DAgger rolls
+out, labels, trains, checkpoints and resumes; the evaluation applies the paper's failures."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from rbfm_sdk.hal.mujoco_backend import MujocoBackend
+from rbfm_sdk.models.checkpoint import load_tracker_checkpoint
+from rbfm_sdk.models.configs import TrackerConfig
+from rbfm_sdk.training.tracker_bc import TrackerBCConfig, run_episode, train_tracker
+from rbfm_sdk.training.tracker_eval import (
+    PassthroughTracker,
+    TeacherTracker,
+    track_reference,
+)
+
+
+def standing(robot, ticks=150):
+    ref = np.zeros((ticks, 36))
+    ref[:, 0:3] = robot.initial_root_pos_m
+    ref[:, 3] = 1.0
+    ref[:, 7:] = robot.default_q
+    return ref
+
+
+def test_teacher_survives_the_push_that_fells_plain_pd(robot):
+    push = (25, "torso_link", np.array([100.0, 0.0, 0.0]))  # 100 N forward for 0.1 s
+    with MujocoBackend(robot) as backend:
+        plain = track_reference(robot, backend, PassthroughTracker(robot), standing(robot),
+                                push=push)
+        taught = track_reference(robot, backend, TeacherTracker(robot, backend),
+                                 standing(robot), push=push)
+    assert plain.fell and not plain.success
+    assert taught.success and not taught.fell and taught.mpjpe_m < 0.05
+
+
+def test_episode_labels_every_visited_state(robot):
+    spec = TrackerConfig.demo().obs
+    ep = run_episode(robot, standing(robot, 60), spec, rng=np.random.default_rng(0),
+                     cfg=TrackerBCConfig(max_command_latency_s=0.0), push=False)
+    assert ep.labels.shape == (60, robot.n_joints) and not ep.fell
+    assert ep.proprio.shape == (60, spec.history_len, spec.proprio_dim)
+    assert ep.goals.shape == (60, spec.n_goals, spec.goal_dim)
+    # standing still, the teacher corrects only ankles and hips, by less than 0.25 rad
+    legs = [robot.joint_index(f"{s}_{j}_joint") for s in ("left", "right")
+            for j in ("hip_pitch", "ankle_pitch", "ankle_roll")]
+    assert np.abs(ep.labels[-1]).max() < 1.0
+    assert np.abs(np.delete(ep.labels[-1], legs)).max() < 1e-6
+
+
+def test_training_checkpoints_and_resumes(robot, tmp_path):
+    cfg = TrackerBCConfig(iterations=2, episodes_per_iteration=1, episode_s=0.6,
+                          epochs_per_iteration=1, push_prob=0.0)
+    refs = [standing(robot, 40)]
+    train_tracker(robot, refs, tmp_path, cfg=cfg, resume=False, progress=lambda _: None)
+    assert json.loads((tmp_path / "state.json").read_text())["next_iteration"] == 2
+    assert (tmp_path / "curve.png").exists()
+    lines = (tmp_path / "curve.csv").read_text().splitlines()
+    assert len(lines) == 3
+    more = TrackerBCConfig(**{**cfg.__dict__, "iterations": 3})
+    train_tracker(robot, refs, tmp_path, cfg=more, resume=True, progress=lambda _: None)
+    assert len((tmp_path / "curve.csv").read_text().splitlines()) == 4
+    tcfg, net = load_tracker_checkpoint(tmp_path / "tracker.pt")
+    assert tcfg == TrackerConfig.demo()
+
+
+def test_root_relative_mpjpe_ignores_where_the_robot_stands_and_faces(robot):
+    from rbfm_sdk import math3d
+    from rbfm_sdk.training.tracker_eval import _BodyFK
+
+    with MujocoBackend(robot) as backend:
+        fk = _BodyFK(backend.model)
+        ref = standing(robot, 1)[0]
+        moved = ref.copy()
+        moved[0:3] += [1.5, -2.0, 0.0]
+        moved[3:7] = math3d.mul(math3d.from_yaw(2.0), ref[3:7])
+        assert np.allclose(fk.local(ref), fk.local(moved), atol=1e-9)
+        bent = ref.copy()
+        bent[7 + robot.joint_index("left_elbow_joint")] += 0.5
+        err = np.linalg.norm(fk.local(bent) - fk.local(ref), axis=-1)
+        assert err.argmax() == list(fk.ids).index(backend.model.body("left_wrist_yaw_link").id)
+        assert 0.0 < err.max() < 0.2
