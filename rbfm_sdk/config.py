@@ -150,7 +150,7 @@ def config_path(name: str = DEFAULT_ROBOT) -> Path:
         available = sorted(
             p.name.removesuffix(".yaml")
             for p in resources.files("rbfm_sdk.firmware_configs").iterdir()
-            if p.name.endswith(".yaml")
+            if p.name.endswith(".yaml") and "\njoints:" in p.read_text()  # robots, not tables
         )
         raise ConfigError(f"no robot config {name!r}; shipped: {', '.join(available)}")
     return path
