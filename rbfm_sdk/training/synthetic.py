@@ -154,7 +154,7 @@ class SyntheticGenerator:
             upper += w[k, :, None] * p.upper[idx]
             dz += w[k] * p.dz_m[idx]
             pitch += w[k] * p.pitch_rad[idx]
-        cmd *= np.clip(np.arange(n) / 25.0, 0, 1)[:, None]  # start from rest
+        cmd *= np.clip(np.arange(n) / 60.0, 0, 1)[:, None]  # start from rest (1.2 s ramp)
         gait_params = GaitParams(step_s=rng.uniform(0.4, 0.55),
                                  half_width_m=rng.uniform(0.11, 0.125),
                                  swing_height_m=rng.uniform(0.05, 0.09))
@@ -303,10 +303,10 @@ def build_corpus(robot: RobotConfig, out_dir: str, *, hours: float, seed: int = 
     from rbfm_sdk.training.curation import curation_report
 
     target = int(hours * 3600 * FPS)
+    curator = Curator(robot)
     motions, failed = generate_library(
         robot, target, seed, transition_prob=transition_prob,
         progress=None if progress is None else (lambda a, b: progress("generate", a, b)))
-    curator = Curator(robot)
     results = []
     for k, m in enumerate(motions):
         results.append(curator.curate(m))
