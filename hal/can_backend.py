@@ -22,8 +22,12 @@ damps on BUS_OFF / MOTOR_ERROR at once and on STALE when it lasts.
 
 Lockstep (``lockstep=True``, for emulated motors only): ``advance(dt)`` sends a SYNC frame on
 every bus; the motor bank (:mod:`rbfm_sdk.hal.can_bank`) steps its physics once and the motors
-reply with their new state. ``clock_s()`` is then the simulated time. There is no IMU on a motor
-bus: the IMU fields are those of a fixed base (the config's initial orientation, no rotation).
+reply with their new state. ``clock_s()`` is then the simulated time.
+
+There is no IMU on a motor bus: the IMU fields are those of a fixed base (the config's initial
+orientation, no rotation) — except with an in-process ``emulator``, where the IMU fields and the
+ground-truth root pose come from the emulator (standing in for the IMU a robot carries beside
+its motor bus), so the supervisor's fall detection works in emulation.
 """
 
 from __future__ import annotations
@@ -54,7 +58,7 @@ class CanOptions(BackendOptions):
     shipped map needs 2.6 ms of wire time per exchange at 1 Mbit/s; 0.25 s in lockstep, where it
     only has to catch silent motors; ``connect()`` waits at least 0.1 s); ``emulator``: a
     lockstep backend name (``mujoco``, ``mock``) to run an in-process
-    :class:`~rbfm_sdk.hal.can_bank.MotorBank` on ``virtual``."""
+    :class:`~rbfm_sdk.hal.can_bank.MotorBank` on ``virtual``, built with ``emulator_options``."""
 
     interface: str = "virtual"
     channels: tuple[str, ...] = ()
@@ -63,6 +67,7 @@ class CanOptions(BackendOptions):
     state_max_age_s: float = 0.005
     lockstep: bool = False
     emulator: str = ""
+    emulator_options: dict[str, Any] | None = None
     max_bus_load: float = 0.5
     disable_on_close: bool = True
 
@@ -138,7 +143,8 @@ class CanBackend(RobotBackend):
             from rbfm_sdk.hal.can_bank import MotorBank
             from rbfm_sdk.hal.registry import create_backend
 
-            emulator = create_backend(self.options.emulator, self.robot)
+            emulator = create_backend(self.options.emulator, self.robot,
+                                      **(self.options.emulator_options or {}))
             self.bank = MotorBank(self.robot, emulator, can_map=self.map, channels=self.channels,
                                   interface=self.options.interface).start()
         for ch in self.channels:
@@ -218,12 +224,17 @@ class CanBackend(RobotBackend):
         if self.clock_s() - self._state_time_s > self.options.state_max_age_s:
             self._exchange()  # poll: every motor gets its current frame again
         faults, joints = self._take_faults()
-        r = self.robot
+        body = self.bank.body_state() if self.bank is not None else None
+        if body is None:  # a fixed base: no IMU on a motor bus
+            quat, gyro = np.array(self.robot.initial_root_quat_wxyz), np.zeros(3)
+            accel, root = np.array([0.0, 0.0, 9.81]), None
+        else:
+            quat, gyro, accel, root = (body.imu_quat_wxyz.copy(), body.gyro_rad_s.copy(),
+                                       body.accel_m_s2.copy(), body.root)
         return RobotState(
             timestamp_s=self._state_time_s, q_rad=self._q.copy(), dq_rad_s=self._dq.copy(),
-            tau_est_nm=self._tau.copy(), imu_quat_wxyz=np.array(r.initial_root_quat_wxyz),
-            gyro_rad_s=np.zeros(3), accel_m_s2=np.array([0.0, 0.0, 9.81]),
-            motor_temp_c=self._temp.copy(), faults=faults, fault_joints=joints)
+            tau_est_nm=self._tau.copy(), imu_quat_wxyz=quat, gyro_rad_s=gyro, accel_m_s2=accel,
+            motor_temp_c=self._temp.copy(), faults=faults, fault_joints=joints, root=root)
 
     def _take_faults(self) -> tuple[Fault, tuple[int, ...]]:
         faults, joints = self._faults, set(self._fault_joints)

@@ -161,6 +161,12 @@ class MotorBank:
                  tb: TracebackType | None) -> None:
         self.stop()
 
+    def body_state(self) -> RobotState | None:
+        """The wrapped backend's latest state (IMU, ground-truth root): what an IMU beside the
+        motor bus would report; the motors' own values travel in the replies."""
+        with self._lock:
+            return self._state
+
     # ------------------------------------------------------------------ fault injection
 
     def inject(self, fault: BankFault, *, joint: str | None = None, channel: str | None = None,

@@ -226,3 +226,15 @@ def test_options_are_validated(robot):
         create_backend("can", robot, channels=("a", "b"))
     with pytest.raises(HalError, match="runs in real time"):
         create_backend("can", robot).advance(0.02)
+
+
+def test_imu_and_root_come_from_the_emulator_only_when_there_is_one(robot):
+    with emulated(robot) as backend:
+        s = backend.read_state()
+    assert s.root is not None and s.root.ground_truth  # the in-process emulator's body state
+    channels = unique_channels()
+    with MotorBank(robot, MockBackend(robot), channels=channels), \
+            create_backend("can", robot, lockstep=True, channels=channels) as backend:
+        s = backend.read_state()
+    assert s.root is None  # motors only: a fixed base
+    np.testing.assert_array_equal(s.imu_quat_wxyz, robot.initial_root_quat_wxyz)
