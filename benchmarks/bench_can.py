@@ -16,10 +16,11 @@ Measured in the same run (median and p90 over ``--ticks`` ticks, wall clock, µs
 The virtual bus has no wire time; the wire time the map implies on 1 Mbit/s buses is printed
 beside it (busiest bus: motors × 2 frames × 130 bits per exchange). With ``--closed-loop-s``
 it also runs the lockstep closed loop through MuJoCo over CAN against the direct emulator and
-prints the state difference.
+prints the state difference (also against the emulator driven with the command as the motors
+decode it); with ``--faults`` it prints what each injected fault turns into.
 
     python benchmarks/bench_can.py
-    python benchmarks/bench_can.py --ticks 2000 --closed-loop-s 5
+    python benchmarks/bench_can.py --ticks 2000 --closed-loop-s 5 --faults
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ import numpy as np
 from rbfm_sdk.config import load_robot_config
 from rbfm_sdk.hal import JointCommand, create_backend
 from rbfm_sdk.hal import can_codec as codec
-from rbfm_sdk.hal.can_bank import MotorBank
+from rbfm_sdk.hal.can_bank import BankFault, MotorBank
 from rbfm_sdk.hal.can_config import BITS_PER_FRAME, load_can_map
 from rbfm_sdk.hal.mock import MockBackend
 
@@ -173,16 +174,66 @@ def closed_loop(seconds: float) -> dict[str, float]:
     q_c, dq_c, t_c = run(create_backend("can", robot, lockstep=True, emulator="mujoco",
                                         channels=_channels(4)))
     q_d, dq_d, t_d = run(create_backend("mujoco", robot))
+    hold = _decoded(robot, hold)  # the direct emulator driven with what the motors decode
+    q_q, dq_q, _ = run(create_backend("mujoco", robot))
     return {"max |Δq| rad": float(np.abs(q_c - q_d).max()),
             "final |Δq| rad": float(np.abs(q_c[-1] - q_d[-1]).max()),
             "max |Δdq| rad/s": float(np.abs(dq_c - dq_d).max()),
+            "vs decoded command: max |Δq| rad": float(np.abs(q_c - q_q).max()),
+            "vs decoded command: max |Δdq| rad/s": float(np.abs(dq_c - dq_q).max()),
             "wall s (can)": t_c, "wall s (direct)": t_d}
+
+
+def _decoded(robot, command: JointCommand) -> JointCommand:
+    can_map = load_can_map(robot)
+    frames = np.zeros((robot.n_joints, 8), np.uint8)
+    codec.encode_commands(can_map.range_arrays(), command.q_rad, command.dq_rad_s,
+                          command.kp_nm_per_rad, command.kd_nm_s_per_rad, command.tau_ff_nm,
+                          frames)
+    d = np.array([codec.decode_command(m.ranges, frames[m.joint_index].tobytes())
+                  for m in can_map.motors])
+    return JointCommand(q_rad=np.clip(d[:, 0], robot.q_min, robot.q_max), dq_rad_s=d[:, 1],
+                        kp_nm_per_rad=d[:, 2], kd_nm_s_per_rad=d[:, 3], tau_ff_nm=d[:, 4])
+
+
+def faults() -> list[str]:
+    """Inject each bank fault into a lockstep loop; what the next state and the supervisor
+    say."""
+    from rbfm_sdk.runtime.safety import Supervisor
+
+    robot = load_robot_config()
+    hold = JointCommand.position(robot, robot.default_q)
+    cases = [(BankFault.SILENT, {"joint": "left_knee_joint"}),
+             (BankFault.SHORT_REPLY, {"joint": "right_elbow_joint"}),
+             (BankFault.WRONG_ID, {"joint": "right_elbow_joint"}),
+             (BankFault.BAD_POSITION, {"joint": "right_elbow_joint"}),
+             (BankFault.MOTOR_ERROR, {"joint": "waist_yaw_joint"}),
+             (BankFault.ERROR_FRAME, {"channel": 2}), (BankFault.BUS_OFF, {"channel": 1})]
+    lines = []
+    for fault, where in cases:
+        with create_backend("can", robot, lockstep=True, emulator="mock", reply_timeout_s=0.1,
+                            channels=_channels(4)) as backend:
+            sup = Supervisor(robot)
+            backend.write_command(hold)
+            backend.advance(robot.control_dt_s)
+            sup.check_state(backend.read_state(), backend.clock_s())
+            if "channel" in where:
+                where = {"channel": backend.channels[where["channel"]]}
+            backend.bank.inject(fault, **where)
+            backend.write_command(hold)
+            backend.advance(robot.control_dt_s)
+            s = backend.read_state()
+            sup.check_state(s, backend.clock_s())
+            lines.append(f"{fault.value:13s} faults={s.faults!r} joints={s.fault_joints} "
+                         f"supervisor={sup.mode.name} | {'; '.join(backend.fault_messages)}")
+    return lines
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--ticks", type=int, default=1000)
     p.add_argument("--closed-loop-s", type=float, default=0.0)
+    p.add_argument("--faults", action="store_true", help="also print the fault-injection results")
     args = p.parse_args()
     robot = load_robot_config()
     can_map = load_can_map(robot)
@@ -203,6 +254,10 @@ def main() -> None:
     print(f"wire time per exchange on the busiest 1 Mbit/s bus ({max(split)} motors): "
           f"{wire * 1e3:.2f} ms; bus load at 50 Hz x 2 exchanges: "
           + ", ".join(f"{k} {v:.0%}" for k, v in load.items()))
+    if args.faults:
+        print("fault injection (mock physics; the state after one faulty tick):")
+        for line in faults():
+            print("  " + line)
     if args.closed_loop_s > 0:
         res = closed_loop(args.closed_loop_s)
         print(f"closed loop, hold the default pose {args.closed_loop_s:g} s, MuJoCo over CAN vs "

@@ -241,7 +241,7 @@ class CanBackend(RobotBackend):
         for b in self._bus_off:
             faults |= Fault.BUS_OFF
             joints.update(int(j) for j in self._joints_on[b])
-        self.fault_messages = tuple(self._messages)
+        self.fault_messages = tuple(dict.fromkeys(self._messages))  # each once, in order
         self._faults, self._fault_joints, self._messages = Fault.NONE, set(), []
         return faults, tuple(sorted(joints))
 
