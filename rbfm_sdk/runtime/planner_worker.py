@@ -276,6 +276,10 @@ class ThreadPlannerWorker(PlannerWorker):
 
     def _main(self) -> None:
         try:
+            if self.torch_threads > 0:  # process-wide: the tracker shares these threads
+                import torch
+
+                torch.set_num_threads(self.torch_threads)
             server = _Server(*self.source.load_planner())
         except Exception as exc:
             self._outbox.put(("load_error", f"{type(exc).__name__}: {exc}"))

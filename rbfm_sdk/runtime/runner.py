@@ -10,6 +10,7 @@ the run directory, also on exceptions, Ctrl-C or SIGTERM (see :meth:`Runtime.run
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -110,7 +111,8 @@ class RunConfig:
     script: str | None = None
     target_w: tuple[float, float, float] | None = None
     worker: str = "process"
-    torch_threads: int = 1
+    torch_threads: int = 1  # the planner's
+    loop_torch_threads: int = 1  # the tracker's, in the loop's process (0: leave as is)
     ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)
     replan: ReplanConfig = field(default_factory=ReplanConfig)
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
@@ -167,8 +169,11 @@ class Runtime:
         self.worker = make_worker(c.worker, self.models, torch_threads=c.torch_threads)
         self.worker.start()  # the planner loads in parallel with everything below
         tracker = self.models.load_tracker()
+        if c.loop_torch_threads > 0 and "torch" in sys.modules:
+            import torch  # the tracker's intra-op threads: more only steal the loop's core
+
+            torch.set_num_threads(c.loop_torch_threads)
         self.backend = self._backend_given or self._make_backend()
-        self.backend.connect()
         commands = CommandState(text=c.text, target_w=c.target_w,
                                 schedule=parse_script(c.script) if c.script else None)
         if c.port is not None:
@@ -188,10 +193,12 @@ class Runtime:
             self._video = VideoRecorder(self.backend, c.video, fps=25)
             self.loop.on_tick = self._video.on_tick
         self.recorder.meta.update(self._meta())
-        self._warm_up_tracker(tracker)
         t0 = time.monotonic()
         self.worker.wait_ready(c.replan.startup_timeout_s)
         self.recorder.meta["planner_load_s"] = round(time.monotonic() - t0, 3)
+        # connect last: a real-time backend starts living (physics, bus) on connect
+        self.backend.connect()
+        self._warm_up_tracker(tracker)
 
     def _warm_up_tracker(self, tracker: Tracker) -> None:
         """A few tracker calls on the first real state, so that first-call compilation
