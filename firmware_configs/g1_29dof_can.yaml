@@ -20,6 +20,11 @@
 # read_state, the command at write_command): 29 motors on one 1 Mbit/s bus would be ~75 % load,
 # so the joints are split over four buses by limb (at most 10 motors, ~26 % each at 50 Hz).
 # The backend refuses to connect above CanOptions.max_bus_load.
+#
+# SocketCAN set-up per bus (bitrate is set here, not by the SDK; the default txqueuelen of 10
+# drops frames when a bus's 10 commands go out back to back):
+#   ip link set can0 type can bitrate 1000000 restart-ms 100 && ip link set can0 txqueuelen 1000
+#   ip link set can0 up
 schema_version: 1
 robot_id: unitree_g1_29dof_rev_1_0
 
