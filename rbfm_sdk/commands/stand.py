@@ -6,12 +6,13 @@ import argparse
 import dataclasses
 import time
 
+from rbfm_sdk.commands._hal_args import add_hal_arguments, backend_options
+
 HELP = "bring the robot to the default standing pose (jerk-limited ramp), hold it, then damp"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--hal", default="mujoco", metavar="BACKEND",
-                        help="HAL backend (default: mujoco, the emulator)")
+    add_hal_arguments(parser)
     parser.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
     parser.add_argument("--duration", type=float, default=60.0, metavar="S",
                         help="seconds from the first tick, ramp included (default: 60)")
@@ -59,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
         from rbfm_sdk.hal.mujoco_backend import ElasticBand
 
         wanted["elastic_band"] = ElasticBand()
-    options = {k: v for k, v in wanted.items() if k in valid}
+    options = backend_options(args, wanted)
     config = StandConfig(duration_s=args.duration, video_fps=args.video_fps,
                          **({"max_vel_rad_s": args.max_vel} if args.max_vel else {}))
     out = args.out or f"runs/stand-{time.strftime('%Y%m%d-%H%M%S')}"
