@@ -4,6 +4,13 @@ latency and fault handling (issue 3 "Must show").
     python benchmarks/bench_runtime.py                       # modest defaults (~2 min)
     python benchmarks/bench_runtime.py --lockstep-s 60 --realtime-s 300
 
+Columns: sim_s / wall_s run length; misses = deadlines missed (a tick's work overran the
+next deadline), skip = ticks skipped after them; late99/lateMax = tick start lateness (ms);
+tick99 = tick compute time p99 (ms); plan50/plan99 = request → reply as seen by the loop
+(ms, real time: includes up to one tick of polling); comp50/comp99 = planner time inside
+the worker (ms); drop = frames dropped per replan (already executed on arrival); starv =
+ticks the buffer ran dry (HOLD); the first, warm-up reply is left out of the latencies.
+
 Sections (each prints the figures it measured, with the configuration):
 
 1. lockstep   — MuJoCo in lockstep, planner in its own process (modelled latency 3 ticks).
@@ -73,12 +80,14 @@ def row(name: str, s: dict, wall_s: float) -> str:
     return (f"{name:<22} {s['duration_s']:7.1f} {wall_s:7.1f} {s['deadline_misses']:6d} "
             f"{s['skipped_ticks']:6d} {fmt(lat['p99'], 3):>8} {fmt(lat['max'], 3):>8} "
             f"{fmt(s['tick_compute_ms']['p99'], 3):>8} {fmt(pl['p50']):>7} {fmt(pl['p99']):>7} "
+            f"{fmt(s['planner_compute_ms']['p50']):>7} {fmt(s['planner_compute_ms']['p99']):>7} "
             f"{s['replans']:6d} {fmt(dr['per_replan_mean']):>6} {s['starvations']:5d} "
             f"{s['falls']:5d} {s['final_mode']:>8}")
 
 
 HEADER = (f"{'run':<22} {'sim_s':>7} {'wall_s':>7} {'misses':>6} {'skip':>6} "
           f"{'late99':>8} {'lateMax':>8} {'tick99':>8} {'plan50':>7} {'plan99':>7} "
+          f"{'comp50':>7} {'comp99':>7} "
           f"{'replan':>6} {'drop':>6} {'starv':>5} {'falls':>5} {'final':>8}")
 
 
@@ -96,19 +105,33 @@ def section_lockstep(models, seconds: float, out: Path) -> None:
     s, wall, _ = run(cfg, models)
     print(HEADER)
     print(row("lockstep/process", s, wall))
+    pc = s["planner_compute_ms"]
+    print(f"   planner compute in the worker: p50 {fmt(pc['p50'])} p99 {fmt(pc['p99'])} ms")
     print("   (lockstep: lateness is 0 by construction; planner latency = worker compute time)")
 
 
-def section_realtime(models, seconds: float, out: Path) -> None:
+def section_realtime(models, seconds: float, baseline_s: float, out: Path,
+                     fifo: int | None) -> None:
     print(f"\n== 2. real time: MuJoCo physics thread, continuous replanning, {seconds} s each ==")
+    print(f"   load average before: {os.getloadavg()}  (2 shared cores)")
     print(HEADER)
-    for worker in ("process", "thread"):
-        cfg = RunConfig(hal="mujoco", lockstep=False, duration_s=seconds,
+    runs = [("mujoco", "process", seconds), ("mujoco", "thread", seconds)]
+    if baseline_s > 0:  # the mock HAL: no physics thread sharing the loop's GIL
+        runs.append(("mock", "process", baseline_s))
+    if fifo is not None:  # the process worker again, the loop's thread under SCHED_FIFO
+        runs.append(("mujoco", "process", seconds))
+    for i, (hal, worker, dur) in enumerate(runs):
+        prio = fifo if fifo is not None and i == len(runs) - 1 else None
+        name = f"realtime/{hal}/{worker}" + ("/fifo" if prio is not None else "")
+        cfg = RunConfig(hal=hal, lockstep=False, duration_s=dur,
                         script="0:wave right hand;10:raise both arms;20:walk forward",
-                        worker=worker, out_dir=str(out / f"realtime_{worker}"))
-        s, wall, _ = run(cfg, models)
-        print(row(f"realtime/{worker}", s, wall), flush=True)
-    print(f"   load average now: {os.getloadavg()}  (2 shared cores)")
+                        worker=worker, rt_priority=prio,
+                        out_dir=str(out / name.replace("/", "_")))
+        s, wall, rt = run(cfg, models)
+        print(row(name, s, wall), flush=True)
+        if prio is not None:
+            print(f"   ({rt.recorder.meta.get('rt_priority')})")
+    print(f"   load average after: {os.getloadavg()}")
 
 
 def section_reaction(models, n: int, out: Path) -> None:
@@ -137,6 +160,8 @@ def section_reaction(models, n: int, out: Path) -> None:
         applied = {live: (cmd, tick) for live, cmd, tick, _ in rt.loop.commands.applied}
     lat_ms, lat_ticks = [], []
     for live, t_send in sends:
+        if live not in applied:
+            continue
         cmd_seq, _ = applied[live]
         i = first_tick_reflecting(arrays, cmd_seq)
         if i is None:
@@ -198,6 +223,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lockstep-s", type=float, default=20.0)
     ap.add_argument("--realtime-s", type=float, default=30.0)
+    ap.add_argument("--baseline-s", type=float, default=20.0,
+                    help="real-time run on the mock HAL (0: skip)")
+    ap.add_argument("--fifo", type=int, default=None, metavar="PRIO",
+                    help="add a real-time run with the loop under SCHED_FIFO PRIO")
     ap.add_argument("--reaction-n", type=int, default=8)
     ap.add_argument("--load-bundle", default=None, help="bundle whose planner sets the load")
     ap.add_argument("--cache", default="/tmp/rbfm_bench_runtime")
@@ -214,7 +243,7 @@ def main() -> int:
     if "1" in args.only:
         section_lockstep(models, args.lockstep_s, out)
     if "2" in args.only:
-        section_realtime(models, args.realtime_s, out)
+        section_realtime(models, args.realtime_s, args.baseline_s, out, args.fifo)
     if "3" in args.only:
         section_reaction(models, args.reaction_n, out)
     if "4" in args.only:

@@ -97,3 +97,25 @@ def test_a_command_sent_mid_run_reaches_the_plan(robot, tmp_path):
     assert int(arrays["tick"][i]) == tick_applied + 3
     requests = [e for e in rt.recorder.events if e["kind"] == "replan" and e["cmd_seq"] == cmd_seq]
     assert requests and requests[0]["k0"] == tick_applied
+
+
+def test_a_script_changes_the_text_on_time(robot, tmp_path):
+    from tests.fixtures.runs import events, mock_run
+
+    models = write_fixture_models(tmp_path / "m", robot)
+    rt, s = mock_run(robot, models, duration_s=2.0, script="0:stand still;1:wave right hand")
+    cmds = events(rt, "command")
+    assert [(e["tick"], e["text"]) for e in cmds] == [(0, "stand still"), (50, "wave right hand")]
+    asked = [e for e in events(rt, "replan") if e["cmd_seq"] == 2]
+    assert asked and asked[0]["k0"] == 50  # replanned at once on the new text
+
+
+def test_state_history_keeps_the_last_frames_oldest_first():
+    from rbfm_sdk.runtime.loop import StateHistory
+
+    h = StateHistory(4)
+    h.push(np.full(36, 1.0))
+    assert np.all(h.snapshot() == 1.0)  # padded with the first frame
+    for v in range(2, 8):
+        h.push(np.full(36, float(v)))
+    np.testing.assert_array_equal(h.snapshot()[:, 0], [4.0, 5.0, 6.0, 7.0])

@@ -88,3 +88,13 @@ def test_thread_worker_reports_load_errors(tmp_path):
     with pytest.raises(PlannerError, match="failed to load"):
         worker.wait_ready(10.0)
     worker.close()
+
+
+def test_lockstep_latency_can_be_measured_instead_of_fixed(robot, models):
+    slow = replace(models, fault="sleep", fault_after=0, sleep_s=0.1)
+    rt, s = mock_run(robot, slow, duration_s=2.0,
+                     replan=ReplanConfig(lockstep_latency_ticks=None, timeout_s=2.0))
+    for e in events(rt, "replan"):
+        assert e["latency_ticks"] >= 5  # ceil(0.1 s / 0.02 s) at least
+        assert e["latency_ticks"] == max(1, int(np.ceil(e["compute_s"] / 0.02)))
+        assert e["dropped"] == e["latency_ticks"] - 1

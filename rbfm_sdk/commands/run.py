@@ -51,6 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"live command port on 127.0.0.1 (default {DEFAULT_PORT}; 0: any)")
     parser.add_argument("--no-listen", action="store_true", help="no live command channel")
     parser.add_argument("--out", default=None, help="run directory (default runs/<time>)")
+    parser.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                        help="real time: run the loop's thread under SCHED_FIFO priority N")
 
 
 def parse_push(spec: str) -> Any:
@@ -96,7 +98,8 @@ def build_config(args: argparse.Namespace) -> Any:
         replan=ReplanConfig(n_buf=args.n_buf, lockstep_latency_ticks=latency,
                             timeout_s=args.planner_timeout),
         pushes=tuple(parse_push(p) for p in args.push),
-        port=None if args.no_listen else args.port, out_dir=out, video=args.video)
+        port=None if args.no_listen else args.port, out_dir=out, video=args.video,
+        rt_priority=args.rt_priority)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -129,7 +129,7 @@ class CommandState:
         while self._schedule and self._schedule[0][0] <= now_s:
             _, text = self._schedule.pop(0)
             changed |= self._apply(Command(text=text, received_s=time.monotonic()), tick, 0)
-        while True:
+        while not self._live.empty():  # cheap check first: nothing queued on most ticks
             try:
                 live_seq, cmd = self._live.get_nowait()
             except queue.Empty:

@@ -85,7 +85,7 @@ class _Server:
             raise ValueError(f"text command {text!r} but this planner has no text encoder")
         emb = self.cache.get(text)
         if emb is None:
-            emb = np.asarray(self.encoder.encode(text), dtype=np.float32)
+            emb = np.array(self.encoder.encode(text), dtype=np.float32)  # own, writable copy
             self.cache[text] = emb
         return emb
 

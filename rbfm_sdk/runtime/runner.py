@@ -10,6 +10,7 @@ the run directory, also on exceptions, Ctrl-C or SIGTERM (see :meth:`Runtime.run
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -120,6 +121,7 @@ class RunConfig:
     port: int | None = None
     out_dir: str | None = None
     video: str | None = None
+    rt_priority: int | None = None  # real time: SCHED_FIFO priority of the loop's thread
 
     def __post_init__(self) -> None:
         if not self.duration_s > 0:
@@ -255,6 +257,8 @@ class Runtime:
         (STOPPING → DAMPING), a second one ends at once. Returns the run summary."""
         loop = self.loop
         assert loop is not None, "use Runtime as a context manager"
+        if self.config.rt_priority is not None and not self.config.lockstep:
+            self.recorder.meta["rt_priority"] = _set_fifo(self.config.rt_priority)
         loop.clock.start()
         interrupted = False
         try:
@@ -296,6 +300,16 @@ class Runtime:
             self.backend.close()
         if self.summary is None and self.loop is not None:
             self.summary = self._finish()
+
+
+def _set_fifo(priority: int) -> str:
+    """Real-time scheduling for the calling thread (the loop's), as the paper isolates its
+    controller process; threads started earlier (physics, command server) keep theirs."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        return f"refused: {exc}"
+    return f"SCHED_FIFO {priority}"
 
 
 def run_once(config: RunConfig, models: ModelSource | None = None) -> dict[str, Any]:

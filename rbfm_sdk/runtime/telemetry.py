@@ -8,7 +8,9 @@
   of the newest prediction used; -1 none), ``n_predictions``, ``clamped``.
 * ``events.jsonl`` — state changes, faults, replans (latency, dropped frames), commands.
 * ``summary.json`` — deadline misses, lateness p50/p99/max, planner latency p50/p99 (the
-  first, warm-up reply excluded), replans, frames dropped, faults, falls, final mode.
+  first, warm-up reply excluded; request → reply seen by the loop, so in real time it
+  includes up to one tick of polling; ``planner_compute_ms`` is the time inside the
+  worker), replans, frames dropped, faults, falls, final mode.
 * ``timing.png`` — lateness, tick compute time, buffer level and planner latency.
 
 The per-tick path only copies into preallocated arrays (grown by doubling when a run
@@ -105,6 +107,7 @@ class RunRecorder:
         replans = [e for e in self.events if e["kind"] == "replan"]
         steady = [e for e in replans if not e.get("warmup")]
         lat_ms = [1e3 * e["latency_s"] for e in steady]
+        comp_ms = [1e3 * e["compute_s"] for e in steady]
         dropped = [e["dropped"] for e in replans]
         ms = 1e3
         summary: dict[str, Any] = {
@@ -120,6 +123,8 @@ class RunRecorder:
                            "p99": _scaled(_pct(a["tracker_s"][a["tracker_s"] > 0], 99), ms)},
             "planner_latency_ms": {"p50": _pct(lat_ms, 50), "p99": _pct(lat_ms, 99),
                                    "max": _pct(lat_ms, 100), "n": len(lat_ms)},
+            "planner_compute_ms": {"p50": _pct(comp_ms, 50), "p99": _pct(comp_ms, 99),
+                                   "max": _pct(comp_ms, 100)},
             "planner_latency_ticks": {"p50": _pct([e["latency_ticks"] for e in steady], 50),
                                       "max": _pct([e["latency_ticks"] for e in steady], 100)},
             "replans": len(replans),
