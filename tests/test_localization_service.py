@@ -171,3 +171,21 @@ def test_over_tcp(cfg):
     np.testing.assert_allclose(root.pos_m, p, atol=0.02)
     assert quat_angle(root.quat_wxyz, q) < np.radians(2.0)
     np.testing.assert_allclose(target, h, atol=0.03)
+
+
+def test_root_source_adapter_for_the_control_loop(cfg, robot):
+    from rbfm_sdk.hal.mock import MockBackend
+
+    scene = _scene(cfg)
+    loc = _lockstep(cfg, scene, cfg.emulator)
+    source = loc.root_source(robot.initial_root_pos_m[2])
+    with MockBackend(robot) as backend:
+        state = backend.read_state()
+        before = source(state)  # not calibrated yet: the footprint origin, IMU orientation
+        np.testing.assert_allclose(before.pos_m, [0.0, 0.0, robot.initial_root_pos_m[2]])
+        np.testing.assert_allclose(before.quat_wxyz, state.imu_quat_wxyz)
+        backend.advance(1.0)
+        state = backend.read_state()
+    after = source(state)  # the localised pelvis at the state's timestamp
+    assert not after.ground_truth
+    np.testing.assert_allclose(after.pos_m, scene.truth(state.timestamp_s)[0][0], atol=0.02)

@@ -5,6 +5,7 @@
     loc = Localization.tcp(load_localization_config())   # or Localization(cfg, EmulatedSource(...))
     with loc:                                            # start() ... close()
         root = loc.root_pose_at(t_s)      # RootPose (robot world, ground_truth=False) or None
+        ControlLoop(..., root_source=loc.root_source(robot.initial_root_pos_m[2]))
         target = loc.target_at(t_s)       # (3,) robot world, or None when lost / not calibrated
         target_h = loc.target_in_heading(t_s, root)   # the planner's ego-frame target (§3.2)
         st = loc.status(t_s)              # calibrated, root_stale, target_stale, counters
@@ -34,7 +35,7 @@ from typing import Protocol
 import numpy as np
 
 from rbfm_sdk import math3d
-from rbfm_sdk.hal.types import RootPose
+from rbfm_sdk.hal.types import RobotState, RootPose
 from rbfm_sdk.localization.client import ClientConfig, Received, TcpPoseClient
 from rbfm_sdk.localization.config import LocalizationConfig
 from rbfm_sdk.localization.emulator import Impairments, PoseSource, StreamEmulator
@@ -221,6 +222,22 @@ class Localization:
             return None
         return RootPose(pos_m=est.pos_m, quat_wxyz=est.quat_wxyz, lin_vel_m_s=est.lin_vel_m_s,
                         ang_vel_rad_s=est.ang_vel_rad_s, ground_truth=False)
+
+    def root_source(self, default_height_m: float) -> Callable[[RobotState], RootPose]:
+        """An adapter for ``ControlLoop(root_source=...)``: the root pose at the state's
+        timestamp; until calibrated, the footprint origin at ``default_height_m`` with the
+        IMU orientation (by definition of the world frame, where the robot stands then)."""
+
+        def source(state: RobotState) -> RootPose:
+            root = self.root_pose_at(state.timestamp_s)
+            if root is not None:
+                return root
+            return RootPose(pos_m=np.array([0.0, 0.0, default_height_m]),
+                            quat_wxyz=np.asarray(state.imu_quat_wxyz, dtype=np.float64),
+                            lin_vel_m_s=np.zeros(3), ang_vel_rad_s=np.zeros(3),
+                            ground_truth=False)
+
+        return source
 
     def target_at(self, t_s: float) -> np.ndarray | None:
         """Hand target position (3,) in the robot world at ``t_s``; ``None`` if not
