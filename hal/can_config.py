@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from rbfm_sdk.config import RobotConfig, _Mapping, config_path
+from rbfm_sdk.config import ConfigTable, RobotConfig, config_path
 from rbfm_sdk.errors import ConfigError
 
 DEFAULT_CAN_MAP = "g1_29dof_can"
@@ -114,7 +114,7 @@ def load_can_map(robot: RobotConfig, name_or_path: str | Path = DEFAULT_CAN_MAP)
 
 def parse_can_map(raw: Any, robot: RobotConfig, *, source: str) -> CanMap:
     """Validate an already-parsed mapping; ``source`` names it in errors."""
-    top = _Mapping(raw, source, "")
+    top = ConfigTable(raw, source, "")
     version = top.int("schema_version")
     if version != SCHEMA_VERSION:
         raise ConfigError(f"{source}: schema_version = {version}; this SDK reads {SCHEMA_VERSION}")
@@ -135,7 +135,7 @@ def _list(value: Any, source: str, key: str) -> list[Any]:
     return value
 
 
-def _can_id(table: _Mapping, key: str) -> int:
+def _can_id(table: ConfigTable, key: str) -> int:
     value = table.int(key)
     table.require(0 <= value <= 0x7FF, key, value, "a standard 11-bit id in [0, 0x7FF]")
     return value
@@ -144,7 +144,7 @@ def _can_id(table: _Mapping, key: str) -> int:
 def _parse_buses(raw: Any, source: str) -> tuple[BusSpec, ...]:
     buses: list[BusSpec] = []
     for i, item in enumerate(_list(raw, source, "buses")):
-        t = _Mapping(item, source, f"buses[{i}]")
+        t = ConfigTable(item, source, f"buses[{i}]")
         bus = BusSpec(channel=t.str("channel"), bitrate_bit_s=t.int("bitrate_bit_s"),
                       master_id=_can_id(t, "master_id"))
         t.require(bus.bitrate_bit_s > 0, "bitrate_bit_s", bus.bitrate_bit_s, "> 0")
@@ -162,7 +162,7 @@ def _parse_models(raw: Any, source: str) -> dict[str, MitRanges]:
         raise ConfigError(f"{source}: motor_models must be a non-empty mapping")
     models: dict[str, MitRanges] = {}
     for name, item in raw.items():
-        t = _Mapping(item, source, f"motor_models.{name}")
+        t = ConfigTable(item, source, f"motor_models.{name}")
         ranges: dict[str, tuple[float, float]] = {}
         for key in RANGE_KEYS:
             lo, hi = t.vector(key, 2)
@@ -181,7 +181,7 @@ def _parse_motors(raw: Any, source: str, robot: RobotConfig, buses: tuple[BusSpe
     for i, item in enumerate(_list(raw, source, "motors")):
         name = item.get("joint") if isinstance(item, dict) else None
         where = f"motors[{i}]" + (f" ({name})" if isinstance(name, str) else "")
-        t = _Mapping(item, source, where)
+        t = ConfigTable(item, source, where)
         joint = t.str("joint")
         if joint not in robot.joint_names:
             raise ConfigError(f"{source}: {where}.joint = {joint!r} is not a joint of "

@@ -170,7 +170,7 @@ def load_robot_config(name_or_path: str | Path = DEFAULT_ROBOT) -> RobotConfig:
 
 def parse_robot_config(raw: Any, *, source: str) -> RobotConfig:
     """Validate an already-parsed mapping; ``source`` names it in errors."""
-    top = _Mapping(raw, source, "")
+    top = ConfigTable(raw, source, "")
     version = top.int("schema_version")
     if version != SCHEMA_VERSION:
         raise ConfigError(f"{source}: schema_version = {version}; this SDK reads {SCHEMA_VERSION}")
@@ -179,8 +179,8 @@ def parse_robot_config(raw: Any, *, source: str) -> RobotConfig:
         raise ConfigError(f"{source}: joints must be a non-empty list of joint tables")
     joints = tuple(_parse_joint(i, item, source) for i, item in enumerate(joints_raw))
     _check_unique_names(joints, source)
-    dm = _Mapping(top.get("damping_mode"), source, "damping_mode")
-    sf = _Mapping(top.get("safety"), source, "safety")
+    dm = ConfigTable(top.get("damping_mode"), source, "damping_mode")
+    sf = ConfigTable(top.get("safety"), source, "safety")
     config = RobotConfig(
         source=source,
         schema_version=version,
@@ -212,7 +212,7 @@ _JOINT_FLOATS = [f.name for f in dataclasses.fields(JointSpec) if f.type == "flo
 def _parse_joint(index: int, item: Any, source: str) -> JointSpec:
     name = item.get("name") if isinstance(item, dict) else None
     where = f"joints[{index}]" + (f" ({name})" if isinstance(name, str) else "")
-    table = _Mapping(item, source, where)
+    table = ConfigTable(item, source, where)
     values: dict[str, Any] = {"index": index, "name": table.str("name")}
     values["motor"] = table.str("motor")
     for key in _JOINT_FLOATS:
@@ -243,8 +243,9 @@ def _check_unique_names(joints: tuple[JointSpec, ...], source: str) -> None:
         seen[j.name] = j.index
 
 
-class _Mapping:
-    """Reads keys from one YAML mapping and remembers which were used (unknown keys fail)."""
+class ConfigTable:
+    """Reads keys from one YAML mapping and remembers which were used: ``done()`` then fails
+    on unknown keys, listing the valid ones. Every config loader of the SDK builds on it."""
 
     def __init__(self, raw: Any, source: str, where: str) -> None:
         if not isinstance(raw, dict):

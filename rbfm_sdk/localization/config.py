@@ -16,7 +16,7 @@ from typing import Any
 
 import yaml
 
-from rbfm_sdk.config import _Mapping
+from rbfm_sdk.config import ConfigTable
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.localization.emulator import Impairments
 from rbfm_sdk.localization.filter import FilterConfig
@@ -99,11 +99,11 @@ def load_localization_config(name_or_path: str | Path = DEFAULT_LOCALIZATION) ->
 
 
 def parse_localization_config(raw: Any, *, source: str) -> LocalizationConfig:
-    top = _Mapping(raw, source, "")
+    top = ConfigTable(raw, source, "")
     version = top.int("schema_version")
     if version != SCHEMA_VERSION:
         raise ConfigError(f"{source}: schema_version = {version}; this SDK reads {SCHEMA_VERSION}")
-    defaults = _filter_values(_Mapping(top.get("filter"), source, "filter"), {})
+    defaults = _filter_values(ConfigTable(top.get("filter"), source, "filter"), {})
     trackers_raw = top.get("trackers")
     if not isinstance(trackers_raw, list) or not trackers_raw:
         raise ConfigError(f"{source}: trackers must be a non-empty list of tracker tables")
@@ -111,16 +111,16 @@ def parse_localization_config(raw: Any, *, source: str) -> LocalizationConfig:
     _check_trackers(trackers, source)
     config = LocalizationConfig(
         source=source, schema_version=version, robot_id=top.str("robot_id"),
-        stream=_stream(_Mapping(top.get("stream"), source, "stream")),
-        calibration=_calibration(_Mapping(top.get("calibration"), source, "calibration")),
+        stream=_stream(ConfigTable(top.get("stream"), source, "stream")),
+        calibration=_calibration(ConfigTable(top.get("calibration"), source, "calibration")),
         trackers=trackers,
-        emulator=_emulator(_Mapping(top.get("emulator"), source, "emulator")),
+        emulator=_emulator(ConfigTable(top.get("emulator"), source, "emulator")),
     )
     top.done()
     return config
 
 
-def _stream(m: _Mapping) -> StreamConfig:
+def _stream(m: ConfigTable) -> StreamConfig:
     port = m.int("port")
     m.require(0 < port <= 65535, "port", port, "in [1, 65535]")
     clock_sync = m.str("clock_sync")
@@ -137,7 +137,7 @@ def _stream(m: _Mapping) -> StreamConfig:
     return cfg
 
 
-def _calibration(m: _Mapping) -> CalibrationConfig:
+def _calibration(m: ConfigTable) -> CalibrationConfig:
     samples = m.int("samples")
     m.require(samples >= 1, "samples", samples, ">= 1")
     cfg = CalibrationConfig(samples=samples, max_motion_m=m.positive("max_motion_m"),
@@ -146,7 +146,7 @@ def _calibration(m: _Mapping) -> CalibrationConfig:
     return cfg
 
 
-def _filter_values(m: _Mapping, base: dict[str, Any]) -> dict[str, Any]:
+def _filter_values(m: ConfigTable, base: dict[str, Any]) -> dict[str, Any]:
     """Every :class:`FilterConfig` key present in ``m`` over ``base``; all must end up set."""
     values = dict(base)
     for f in dataclasses.fields(FilterConfig):
@@ -168,12 +168,12 @@ def _filter_values(m: _Mapping, base: dict[str, Any]) -> dict[str, Any]:
 def _tracker(index: int, item: Any, source: str, defaults: dict[str, Any]) -> TrackerConfig:
     name = item.get("name") if isinstance(item, dict) else None
     where = f"trackers[{index}]" + (f" ({name})" if isinstance(name, str) else "")
-    m = _Mapping(item, source, where)
+    m = ConfigTable(item, source, where)
     role = m.str("role")
     m.require(role in ROLES, "role", role, f"one of {ROLES}")
     filt = defaults
     if "filter" in m.raw:
-        filt = _filter_values(_Mapping(m.get("filter"), source, f"{where}.filter"), defaults)
+        filt = _filter_values(ConfigTable(m.get("filter"), source, f"{where}.filter"), defaults)
     cfg = TrackerConfig(
         name=m.str("name"), role=role,
         mount=Transform.of(m.vector("mount_pos_m", 3), m.unit_quat("mount_quat_wxyz")),
@@ -195,7 +195,7 @@ def _check_trackers(trackers: tuple[TrackerConfig, ...], source: str) -> None:
         raise ConfigError(f"{source}: trackers: names repeat: {names}")
 
 
-def _emulator(m: _Mapping) -> Impairments:
+def _emulator(m: ConfigTable) -> Impairments:
     values: dict[str, Any] = {}
     for f in dataclasses.fields(Impairments):
         if f.name in ("dropouts", "invalid_during_dropout", "seed"):
