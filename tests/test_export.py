@@ -165,3 +165,26 @@ def test_cli_export_random_init_and_usage_error(tmp_path, capsys):
     manifest = json.loads((tmp_path / "demo" / "manifest.json").read_text())
     assert manifest["planner"]["config"] == PlannerConfig.demo().to_dict()
     assert manifest["tracker"]["config"] == TrackerConfig.demo().to_dict()
+
+
+@pytest.mark.slow
+def test_onnx_copy_matches_torchscript_engine(robot, tmp_path):
+    """Both formats in one bundle; ONNX Runtime reproduces the TorchScript engine's outputs
+    (same seeded noise) for every condition combination, and the tracker step."""
+    result = make_tiny_bundle(robot, tmp_path / "b", formats=("torchscript", "onnx"))
+    assert {"onnx/planner.onnx", "onnx/tracker.onnx"} <= set(result.parity)
+    assert all(err <= 1e-5 for err in result.parity.values())
+    assert result.manifest["engines"]["onnx"]["planner"] == "planner.onnx"
+    ts_planner, ts_tracker, _ = load_bundle(tmp_path / "b", robot, warmup=False)
+    ox_planner, ox_tracker, _ = load_bundle(tmp_path / "b", robot, engine="onnx", warmup=False)
+    rng = np.random.default_rng(4)
+    prefix = rng.normal(size=(20, 36))
+    text = rng.normal(size=384)
+    for t, g in ((None, None), (text, None), (None, np.ones(3)), (text, np.ones(3))):
+        want = ts_planner.plan(prefix, t, g, seed=21)
+        assert relative_error(ox_planner.plan(prefix, t, g, seed=21), want) <= 1e-5
+    obs = TINY_TRACKER.obs
+    args = (rng.normal(size=(obs.history_len, obs.proprio_dim)).astype(np.float32),
+            rng.normal(size=(obs.history_len - 1, 29)).astype(np.float32),
+            rng.normal(size=(obs.n_goals, obs.goal_dim)).astype(np.float32))
+    assert relative_error(ox_tracker._step(*args), ts_tracker._step(*args)) <= 1e-5

@@ -15,10 +15,16 @@ from rbfm_sdk.models.diffusion import (
     ddim_timesteps,
     q_sample,
     seeded_normal,
+    seeded_normal_np,
 )
 from rbfm_sdk.models.layers import Attention, apply_rope, rope_tables
 from rbfm_sdk.models.observation import ObservationBuilder, ObsSpec, goal_features
-from rbfm_sdk.models.planner import PlannerConfig, PlannerSampler, build_planner
+from rbfm_sdk.models.planner import (
+    PlannerConfig,
+    PlannerSampler,
+    StaticPlannerSampler,
+    build_planner,
+)
 from rbfm_sdk.models.tracker import TrackerConfig, build_tracker
 
 TINY_PLANNER = PlannerConfig(n_layers=2, d_model=32, n_heads=4, text_dim=16, sample_steps=3)
@@ -68,6 +74,8 @@ def test_seeded_normal_is_deterministic_standard_and_engine_independent():
     assert not torch.equal(big, seeded_normal(16, 3))
     scripted = torch.jit.script(seeded_normal)
     assert torch.equal(scripted(1000, 123), seeded_normal(1000, 123))
+    for seed in (0, 123, 2**40 + 3, 2**63 - 1):  # the numpy twin draws the same numbers
+        np.testing.assert_array_equal(seeded_normal_np(1000, seed), seeded_normal(1000, seed))
 
 
 # ------------------------------------------------------------------ planner
@@ -162,6 +170,19 @@ def test_zero_guidance_is_the_unconditional_sample_and_weights_act_independently
     torch.testing.assert_close(zero, uncond, rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(text_w0_target, text_only, rtol=1e-5, atol=1e-5)
     assert not torch.allclose(guided, text_only, atol=1e-4)
+
+
+@pytest.mark.parametrize(("has_text", "has_target"),
+                         [(False, False), (True, False), (False, True), (True, True)])
+def test_static_sampler_equals_the_dynamic_one(sampler, has_text, has_target):
+    prefix, text, target = _inputs(4)
+    static = StaticPlannerSampler(sampler)
+    noise = torch.from_numpy(seeded_normal_np(TINY_PLANNER.chunk_len * 36, 12)).view(-1, 36)
+    with torch.inference_mode():
+        want = sampler(prefix, text, target, has_text, has_target, 12, 2.5, 1.5)
+        got = static(prefix, text, target, torch.tensor(float(has_text)),
+                     torch.tensor(float(has_target)), noise, torch.tensor(2.5), torch.tensor(1.5))
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
 
 
 def test_planner_config_round_trip_and_validation():

@@ -224,6 +224,53 @@ class PlannerSampler(nn.Module):
         return torch.cat([out[:, :3], quat, out[:, 7:]], dim=-1)
 
 
+class StaticPlannerSampler(nn.Module):
+    """:class:`PlannerSampler` with static shapes and no Python control flow, for formats
+    that trace (ONNX): always three guidance branches ``[∅, text?, text? + target?]`` with
+    the presence flags as float tensors, the DDIM loop unrolled, the initial noise an input
+    (from :func:`~rbfm_sdk.models.diffusion.seeded_normal_np`). Branches a flag switches
+    off equal the branch before them and get weight 0, so the result equals the dynamic
+    sampler's for every flag combination.
+
+    ``forward(prefix (P, F), text (D,), target (3,), has_text (), has_target (),
+    noise (C, F), w_text (), w_target ()) → (C, F)``.
+    """
+
+    def __init__(self, sampler: PlannerSampler) -> None:
+        super().__init__()
+        self.net = sampler.net
+        ts = [int(t) for t in sampler.timesteps.tolist()]
+        ab = sampler.net.alphas_cumprod
+        self._ab = [float(ab[t]) for t in ts]
+        self._t = [float(t) for t in ts]
+
+    def forward(self, prefix: Tensor, text: Tensor, target: Tensor, has_text: Tensor,
+                has_target: Tensor, noise: Tensor, w_text: Tensor, w_target: Tensor) -> Tensor:
+        ht, hg = has_text > 0.5, has_target > 0.5
+        off = torch.zeros_like(ht)
+        cond, cond_mask = self.net.encode_conditions(
+            text.unsqueeze(0).expand(3, -1), torch.stack([off, ht, ht]),
+            target.unsqueeze(0).expand(3, -1), torch.stack([off, off, hg]))
+        prefix_n = self.net.normalize(prefix).unsqueeze(0).expand(3, -1, -1)
+        wt = w_text * ht.to(prefix.dtype)
+        wg = w_target * hg.to(prefix.dtype)
+        x = noise.unsqueeze(0)
+        for i, (t, ab) in enumerate(zip(self._t, self._ab, strict=True)):
+            steps = torch.full((3,), t, dtype=prefix.dtype)
+            x0s = self.net.denoise(x.expand(3, -1, -1), steps, prefix_n, cond, cond_mask)
+            x0 = (x0s[0] + wt * (x0s[1] - x0s[0]) + wg * (x0s[2] - x0s[1])).unsqueeze(0)
+            if i + 1 < len(self._t):
+                ab_prev = self._ab[i + 1]
+                eps = (x - ab ** 0.5 * x0) / (1.0 - ab) ** 0.5
+                x = ab_prev ** 0.5 * x0 + (1.0 - ab_prev) ** 0.5 * eps
+            else:
+                x = x0
+        out = self.net.denormalize(x[0])
+        quat = out[:, 3:7]
+        quat = quat / quat.norm(2.0, -1, True).clamp_min(1e-8)
+        return torch.cat([out[:, :3], quat, out[:, 7:]], dim=-1)
+
+
 def build_planner(cfg: PlannerConfig, state_dict: dict | None = None) -> PlannerSampler:
     """An eval-mode sampler around a fresh or loaded :class:`PlannerNet`."""
     net = PlannerNet(cfg)

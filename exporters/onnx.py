@@ -1,0 +1,124 @@
+"""ONNX format, run by ONNX Runtime (optional extra: ``pip install 'rbfm-sdk[onnx]'``, i.e.
+``onnx``, ``onnxruntime`` and ``onnxscript`` for torch's exporter).
+
+The planner is exported as :class:`~rbfm_sdk.models.planner.StaticPlannerSampler` (static
+shapes, DDIM loop unrolled); its initial noise is computed here with
+:func:`~rbfm_sdk.models.diffusion.seeded_normal_np`, bit-identical to the torch sampler's,
+so ``seed`` means the same on every engine. Sessions use one intra-op thread by default
+(``RBFM_ORT_THREADS`` overrides), which is what the 50 Hz tracker wants.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import logging
+import os
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from rbfm_sdk.errors import BundleError
+from rbfm_sdk.exporters.base import ModelFormat
+from rbfm_sdk.models.adapters import SampleFn, StepFn
+from rbfm_sdk.models.diffusion import seeded_normal_np
+from rbfm_sdk.models.observation import ObsSpec
+from rbfm_sdk.models.planner import PlannerConfig, StaticPlannerSampler
+
+OPSET = 18
+PLANNER_INPUTS = ("prefix", "text", "target", "has_text", "has_target", "noise", "w_text",
+                  "w_target")
+TRACKER_INPUTS = ("proprio", "actions", "goals")
+
+
+@contextlib.contextmanager
+def _quiet_export() -> Iterator[None]:
+    """torch's ONNX exporter logs and warns about things that do not concern us."""
+    logger = logging.getLogger("torch.onnx")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            warnings.simplefilter("ignore", DeprecationWarning)
+            yield
+    finally:
+        logger.setLevel(level)
+
+
+def _export(module: nn.Module, args: tuple, names: tuple[str, ...], path: Path) -> None:
+    with _quiet_export(), torch.no_grad():
+        program = torch.onnx.export(module.eval(), args, dynamo=True, input_names=list(names),
+                                    output_names=["out"], opset_version=OPSET, verbose=False,
+                                    optimize=True)
+        program.save(str(path))
+
+
+def _session(path: Path) -> Any:
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = int(os.environ.get("RBFM_ORT_THREADS", "1"))
+    options.inter_op_num_threads = 1
+    try:
+        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own exception types
+        raise BundleError(f"{path.name}: not a loadable ONNX model ({exc})") from exc
+
+
+class OnnxFormat(ModelFormat):
+    name = "onnx"
+    suffix = ".onnx"
+    version = f"onnx-opset{OPSET}-1"
+
+    @classmethod
+    def available(cls) -> str | None:
+        missing = [m for m in ("onnx", "onnxruntime", "onnxscript")
+                   if importlib.util.find_spec(m) is None]
+        return f"pip install {' '.join(missing)}" if missing else None
+
+    def save_planner(self, sampler: nn.Module, cfg: PlannerConfig, path: Path) -> None:
+        f32 = torch.float32
+        args = (torch.zeros(cfg.prefix_len, cfg.frame_dim), torch.zeros(cfg.text_dim),
+                torch.zeros(3), torch.tensor(1.0), torch.tensor(1.0),
+                torch.zeros(cfg.chunk_len, cfg.frame_dim), torch.tensor(1.0, dtype=f32),
+                torch.tensor(1.0, dtype=f32))
+        _export(StaticPlannerSampler(sampler), args, PLANNER_INPUTS, path)
+
+    def save_tracker(self, net: nn.Module, obs: ObsSpec, path: Path) -> None:
+        args = (torch.zeros(1, obs.history_len, obs.proprio_dim),
+                torch.zeros(1, obs.history_len - 1, obs.n_joints),
+                torch.zeros(1, obs.n_goals, obs.goal_dim))
+        _export(net, args, TRACKER_INPUTS, path)
+
+    def load_planner(self, path: Path, cfg: PlannerConfig) -> SampleFn:
+        session = _session(path)
+        n = cfg.chunk_len * cfg.frame_dim
+        shape = (cfg.chunk_len, cfg.frame_dim)
+
+        def sample(prefix, text, target, has_text, has_target, seed, w_text, w_target):
+            feed = {"prefix": prefix, "text": text, "target": target,
+                    "has_text": _scalar(has_text), "has_target": _scalar(has_target),
+                    "noise": seeded_normal_np(n, seed).reshape(shape),
+                    "w_text": _scalar(w_text), "w_target": _scalar(w_target)}
+            return session.run(None, feed)[0]
+
+        return sample
+
+    def load_tracker(self, path: Path, obs: ObsSpec) -> StepFn:
+        session = _session(path)
+
+        def step(proprio, actions, goals):
+            feed = {"proprio": proprio[None], "actions": actions[None], "goals": goals[None]}
+            return session.run(None, feed)[0][0]
+
+        return step
+
+
+def _scalar(value: float) -> np.ndarray:
+    return np.asarray(value, dtype=np.float32)
