@@ -32,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--text-encoder", choices=("minilm", "hash"), default="minilm")
     p.add_argument("--out", metavar="JSON", help="write the metrics here")
+    p.add_argument("--render", metavar="PNG",
+                   help="also render planner rollouts of a few test commands as a contact sheet")
+    p.add_argument("--render-seconds", type=float, default=8.0)
     p.add_argument("--robot", default="g1_29dof")
 
 
@@ -70,6 +73,10 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         Path(args.out).write_text(json.dumps(result, indent=1))
         print(f"wrote {args.out}")
+    if args.render:
+        png = V.render_rollouts(planner, corpus, bank.lookup, robot, args.render,
+                                seconds=args.render_seconds, seed=args.seed)
+        print(f"wrote {png}")
     return 0
 
 

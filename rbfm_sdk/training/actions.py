@@ -167,9 +167,9 @@ def _locomotion(action: str, bases: tuple[str, ...], cmd: tuple[float, float, fl
 def locomotion(action: str, rng: np.random.Generator) -> PlanFn:
     """A locomotion action with its speed drawn from ``rng``."""
     if action == "walk_forward":
-        v = rng.uniform(0.25, 0.85)
+        v = rng.uniform(0.2, 0.7)
         return _locomotion(action, ("walk forward", "walk ahead", "move forward",
-                                    "go straight"), (v, 0, 0), v, 0.4, 0.7)
+                                    "go straight"), (v, 0, 0), v, 0.35, 0.55)
     if action == "walk_backward":
         v = rng.uniform(0.15, 0.4)
         return _locomotion(action, ("walk backward", "step back", "walk backwards",

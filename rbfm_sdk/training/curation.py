@@ -94,7 +94,7 @@ class Curator:
         if np.any(dq > self.robot.dq_max):
             return CurationResult(motion=None, reason="velocity_limit", repairs=tuple(repairs))
         geo = self._geometry(frames)
-        shift = float(np.percentile(geo["lowest"], 5))
+        shift = float(geo["lowest"].min())  # the lowest sole of the motion on the floor
         if abs(shift) > 0.002:
             frames[:, 2] -= shift
             geo = self._geometry(frames)

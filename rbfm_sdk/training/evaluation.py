@@ -177,3 +177,27 @@ def evaluate_planner(planner: Planner, corpus: Corpus, ev: E.RetrievalEvaluator,
         rows[name] = row
     rows["planner"].update(rollout_metrics(planner, batch, lookup, robot, curator, cfg))
     return {"split": split or "all", "windows": batch.size, "rows": rows}
+
+
+def render_rollouts(planner: Planner, corpus: Corpus, lookup: Lookup, robot: RobotConfig,
+                    out_png: str, seconds: float = 8.0, n: int = 6, seed: int = 0) -> str:
+    """Roll the planner out from test prefixes of ``n`` different actions and render them."""
+    from rbfm_sdk.training.render import render_rows
+
+    split = "test" if len(corpus.indices("test")) else None
+    sampler = WindowSampler(corpus, split, prefix_len=planner.prefix_len,
+                            chunk_len=planner.chunk_len)
+    batch = sampler.sample(256, np.random.default_rng(seed + 5))
+    picked: dict[str, int] = {}
+    for i, a in enumerate(batch.actions):
+        picked.setdefault(a[0], i)
+    rows = list(picked.values())[:n]
+    emb = lookup([batch.texts[i][0] for i in rows])
+    motions, labels, targets = [], [], []
+    for k, i in enumerate(rows):
+        tgt = batch.target[i, 0] if batch.has_target[i, 0] else None
+        motions.append(rollout(planner, batch.prefix[i], emb[k], tgt, int(seconds * FPS),
+                               seed=seed + k))
+        labels.append(batch.texts[i][0])
+        targets.append(tgt)
+    return str(render_rows(robot, motions, labels, out_png, target_w=targets))

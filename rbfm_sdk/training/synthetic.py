@@ -155,10 +155,11 @@ class SyntheticGenerator:
             dz += w[k] * p.dz_m[idx]
             pitch += w[k] * p.pitch_rad[idx]
         cmd *= np.clip(np.arange(n) / 60.0, 0, 1)[:, None]  # start from rest (1.2 s ramp)
-        gait_params = GaitParams(step_s=rng.uniform(0.4, 0.55),
+        v_max = float(np.abs(cmd[:, :2]).max())  # faster: quicker steps, lower pelvis
+        gait_params = GaitParams(step_s=min(rng.uniform(0.4, 0.55), 0.6 - 0.3 * v_max),
                                  half_width_m=rng.uniform(0.11, 0.125),
                                  swing_height_m=rng.uniform(0.05, 0.09))
-        h0 = rng.uniform(0.72, 0.76)
+        h0 = rng.uniform(0.72, 0.76) - 0.04 * v_max
         reach_w, target_w = np.zeros(n), None
         if last.reach_side is not None:
             n, target_w, reach_w = self._plan_reach(cmd, bounds, blend, last, h0, rng)
@@ -218,6 +219,22 @@ class SyntheticGenerator:
             raise ScriptFailed("approach_failed")
         return n, target, weight
 
+    def _com_offsets(self, gait: GaitPlan, com_xy: np.ndarray, upper: np.ndarray,
+                     pelvis_z: np.ndarray, quat: np.ndarray, feet: np.ndarray) -> np.ndarray:
+        """Pelvis − whole-body CoM offset ``(N, 2)`` per frame, smoothed: placing the pelvis
+        at ``com_xy + offset`` puts the CoM on the plan without frame-to-frame jitter."""
+        q = self.default.copy()
+        off = np.zeros(2)
+        offsets = np.zeros((upper.shape[0], 2))
+        for i in range(upper.shape[0]):
+            q[12:] = upper[i]
+            for _ in range(4 if i == 0 else 1):  # an integrator across frames
+                root = np.array([*(com_xy[i] + off), pelvis_z[i]])
+                q = self.kin.solve_legs(root, quat[i], q, feet[i], gait.foot_yaw[i]).q
+                off = off + com_xy[i] - self.kin.com()[:2]
+            offsets[i] = off
+        return _smooth(offsets, 4.0)
+
     def _solve(self, gait: GaitPlan, com_xy: np.ndarray, upper: np.ndarray,
                pelvis_z: np.ndarray, pitch: np.ndarray,
                reach_w: np.ndarray, side: int | None, target: np.ndarray | None) -> np.ndarray:
@@ -226,20 +243,15 @@ class SyntheticGenerator:
         quat = heading_quat(gait.yaw, pitch)
         feet = gait.foot_pos.copy()
         feet[..., 2] += ANKLE_HEIGHT_M
+        off = self._com_offsets(gait, com_xy, upper, pelvis_z, quat, feet)
         q = self.default.copy()
-        off = np.zeros(2)
         out = np.zeros((n, 36))
         hand_q: np.ndarray | None = None
         for i in range(n):
             q[12:] = upper[i]
-            for _ in range(3):  # place the pelvis so the whole-body CoM is on the plan
-                root = np.array([*(com_xy[i] + off), pelvis_z[i]])
-                res = kin.solve_legs(root, quat[i], q, feet[i], gait.foot_yaw[i])
-                q = res.q
-                err = com_xy[i] - kin.com()[:2]
-                off += err
-                if np.linalg.norm(err) < 0.003:
-                    break
+            root = np.array([*(com_xy[i] + off[i]), pelvis_z[i]])
+            res = kin.solve_legs(root, quat[i], q, feet[i], gait.foot_yaw[i])
+            q = res.q
             if gait.contact[i].any() and res.err_m > 0.01:
                 raise ScriptFailed("ik_error")
             frame = np.concatenate([root, quat[i], q])
@@ -264,6 +276,15 @@ class SyntheticGenerator:
                 frame[2] -= lowest - SOLE_RADIUS_M
             out[i] = frame
         return out
+
+
+def _smooth(x: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian smoothing along axis 0 (edges held)."""
+    r = int(3 * sigma)
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    k /= k.sum()
+    pad = np.concatenate([np.repeat(x[:1], r, 0), x, np.repeat(x[-1:], r, 0)])
+    return np.stack([np.convolve(pad[:, d], k, mode="valid") for d in range(x.shape[1])], -1)
 
 
 def generate_library(robot: RobotConfig, n_frames_target: int, seed: int = 0, *,
