@@ -20,9 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from rbfm_sdk.config import ConfigTable, RobotConfig, config_path
+from rbfm_sdk.config import ConfigTable, RobotConfig, config_path, read_yaml
 from rbfm_sdk.errors import ConfigError
 
 DEFAULT_CAN_MAP = "g1_29dof_can"
@@ -103,12 +102,7 @@ def load_can_map(robot: RobotConfig, name_or_path: str | Path = DEFAULT_CAN_MAP)
     """Load a shipped map by name (``g1_29dof_can``) or a YAML path and check it against
     ``robot``."""
     path = config_path(str(name_or_path))
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc}") from exc
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path.name}: not valid YAML: {exc}") from exc
+    raw = read_yaml(path)
     return parse_can_map(raw, robot, source=path.name)
 
 

@@ -156,16 +156,20 @@ def config_path(name: str = DEFAULT_ROBOT) -> Path:
     return path
 
 
-def load_robot_config(name_or_path: str | Path = DEFAULT_ROBOT) -> RobotConfig:
-    """Load and validate a robot config (a shipped name or a YAML path)."""
-    path = config_path(str(name_or_path))
+def read_yaml(path: Path) -> Any:
+    """Parse a YAML file; an unreadable or malformed file is a :class:`ConfigError` naming it."""
     try:
-        raw = yaml.safe_load(path.read_text())
+        return yaml.safe_load(path.read_text())
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc}") from exc
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path.name}: not valid YAML: {exc}") from exc
-    return parse_robot_config(raw, source=path.name)
+
+
+def load_robot_config(name_or_path: str | Path = DEFAULT_ROBOT) -> RobotConfig:
+    """Load and validate a robot config (a shipped name or a YAML path)."""
+    path = config_path(str(name_or_path))
+    return parse_robot_config(read_yaml(path), source=path.name)
 
 
 def parse_robot_config(raw: Any, *, source: str) -> RobotConfig:

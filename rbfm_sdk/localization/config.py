@@ -14,9 +14,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from rbfm_sdk.config import ConfigTable
+from rbfm_sdk.config import ConfigTable, read_yaml
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.localization.emulator import Impairments
 from rbfm_sdk.localization.filter import FilterConfig
@@ -89,12 +87,7 @@ def localization_config_path(name: str = DEFAULT_LOCALIZATION) -> Path:
 
 def load_localization_config(name_or_path: str | Path = DEFAULT_LOCALIZATION) -> LocalizationConfig:
     path = localization_config_path(str(name_or_path))
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc}") from exc
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path.name}: not valid YAML: {exc}") from exc
+    raw = read_yaml(path)
     return parse_localization_config(raw, source=path.name)
 
 
