@@ -146,3 +146,22 @@ def test_cli_trains_resumes_and_reports_missing_recipes(corpus_dir, tmp_path, ca
     monkeypatch.setitem(train.RECIPES, "tracker", "rbfm_sdk.training._no_such_recipe")
     assert main(["train", "tracker"]) == 2
     assert "tracker: not available in this build" in capsys.readouterr().err
+
+
+def test_dense_representation_ablation_trains_and_plans_compact_frames(corpus_dir, tmp_path):
+    from rbfm_sdk.training.dense import DENSE_DIM, DensePlanner, to_compact, to_dense
+
+    seq = torch.from_numpy(np.stack([_motion("w", 30, 0.5, 0.4, np.random.default_rng(2))]))
+    d = to_dense(seq)
+    assert d.shape == (1, 30, DENSE_DIM)
+    torch.testing.assert_close(to_compact(d), seq)
+    np.testing.assert_allclose(d[0, 5:, 36].numpy(), 0.5 * np.cos(0.4 * np.arange(4, 29) / 50),
+                               atol=2e-3)  # heading-frame x velocity of the root
+    np.testing.assert_allclose(d[0, 5:, 41].numpy(), 0.4, atol=1e-3)  # yaw rate (body z)
+    cfg = dataclasses.replace(TINY, frame_dim=DENSE_DIM)
+    tr = PlannerTrainer(corpus_dir, tmp_path, _recipe(steps=2, representation="dense"), cfg,
+                        hash_encoder())
+    tr.run()
+    _, sampler = load_planner_checkpoint(tmp_path / "planner.pt")
+    out = DensePlanner(sampler, cfg).plan(tr.val_batch.prefix[0], None, None, seed=1)
+    assert out.shape == (40, 36) and np.all(np.isfinite(out))

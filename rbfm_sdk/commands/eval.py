@@ -90,6 +90,11 @@ def _planner(args: argparse.Namespace, robot):  # noqa: ANN001, ANN202
     from rbfm_sdk.models.checkpoint import load_planner_checkpoint
 
     cfg, sampler = load_planner_checkpoint(args.checkpoint)
+    if cfg.frame_dim != 36:
+        from rbfm_sdk.training.dense import DENSE_DIM, DensePlanner
+
+        if cfg.frame_dim == DENSE_DIM:
+            return DensePlanner(sampler, cfg)
     return ModelPlanner(torch_sample_fn(sampler), prefix_len=cfg.prefix_len,
                         chunk_len=cfg.chunk_len, text_dim=cfg.text_dim,
                         guidance_text=cfg.guidance_text, guidance_target=cfg.guidance_target)

@@ -32,6 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="ablation: no scheduled self-rollout prefixes")
     p.add_argument("--no-temporal-losses", action="store_true",
                    help="ablation: no velocity / acceleration losses")
+    p.add_argument("--dense", action="store_true",
+                   help="ablation: dense 71-dim representation instead of the compact 36")
 
 
 def recipe_from_args(args: argparse.Namespace):  # noqa: ANN201
@@ -43,6 +45,8 @@ def recipe_from_args(args: argparse.Namespace):  # noqa: ANN201
         r = replace(r, rollout_chunks=1)
     if args.no_temporal_losses:
         r = replace(r, w_vel=0.0, w_acc=0.0)
+    if args.dense:
+        r = replace(r, representation="dense")
     return r
 
 
@@ -66,6 +70,10 @@ def run(args: argparse.Namespace) -> int:
     recipe = recipe_from_args(args)
     cfg = (PlannerConfig(n_layers=2, d_model=32, n_heads=4, text_dim=384)
            if args.size == "tiny" else getattr(PlannerConfig, args.size)())
+    if recipe.representation == "dense":
+        from rbfm_sdk.training.dense import DENSE_DIM
+
+        cfg = replace(cfg, frame_dim=DENSE_DIM)
     encoder = default_encoder() if args.text_encoder == "minilm" else hash_encoder()
     trainer = PlannerTrainer(args.corpus, out, recipe, cfg, encoder)
     if args.resume:

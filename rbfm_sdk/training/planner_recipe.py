@@ -32,6 +32,7 @@ from torch import Tensor
 from rbfm_sdk.models.checkpoint import save_checkpoint
 from rbfm_sdk.models.diffusion import ddim_timesteps
 from rbfm_sdk.models.planner import PlannerConfig, PlannerNet
+from rbfm_sdk.training import dense
 from rbfm_sdk.training import torch_frames as tf
 from rbfm_sdk.training.corpus import load_corpus
 from rbfm_sdk.training.recipe_io import LossLog, TextBank, load_state, save_state
@@ -61,12 +62,16 @@ class RecipeConfig:
     ckpt_every: int = 250
     log_every: int = 10
     val_windows: int = 96
+    representation: str = "compact"  # or "dense" (ablation, rbfm_sdk.training.dense)
     seed: int = 0
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "rollout_chunks", "ckpt_every", "log_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"RecipeConfig.{name} = {getattr(self, name)}: must be >= 1")
+        if self.representation not in ("compact", "dense"):
+            raise ValueError(f"RecipeConfig.representation = {self.representation!r}: "
+                             "must be 'compact' or 'dense'")
         for name in ("p_gt_min", "text_dropout", "target_dropout", "transition_prob",
                      "teacher_frac", "decay_frac"):
             if not 0.0 <= getattr(self, name) <= 1.0:
@@ -130,13 +135,20 @@ class PlannerTrainer:
 
     def _set_normalization(self, rng: np.random.Generator) -> None:
         b = self.sampler.sample(512, rng)
-        seq = np.concatenate([b.prefix, b.future], axis=1).astype(np.float64)
-        mean, std = seq.reshape(-1, 36).mean(0), seq.reshape(-1, 36).std(0)
+        seq = self._enc(torch.from_numpy(np.concatenate([b.prefix, b.future], axis=1)))
+        flat = seq.double().numpy().reshape(-1, seq.shape[-1])
+        mean, std = flat.mean(0), flat.std(0)
         self.net.set_normalization(torch.tensor(mean, dtype=torch.float32),
                                    torch.tensor(np.maximum(std, 1e-2), dtype=torch.float32),
                                    min_std=1e-2)
 
     # ------------------------------------------------------------------ pieces
+
+    def _enc(self, seq36: Tensor) -> Tensor:
+        """Compact frames ``(B, T, 36)`` → the model's representation."""
+        if self.recipe.representation == "dense":
+            return dense.to_dense(seq36.float())
+        return seq36.float()
 
     def _conditions(self, batch: WindowBatch, k: int, ref_w: Tensor, drop: bool
                     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -159,7 +171,7 @@ class PlannerTrainer:
         net = self.net
         tokens, mask = net.encode_conditions(*cond)
         pn = net.normalize(prefix)
-        x = torch.randn(prefix.shape[0], self.cfg.chunk_len, self.cfg.frame_dim)
+        x = torch.randn(prefix.shape[0], self.cfg.chunk_len, self.cfg.frame_dim)  # model dims
         ts = ddim_timesteps(self.cfg.train_steps, steps)
         ac = net.alphas_cumprod
         for i, t in enumerate(ts):
@@ -181,9 +193,9 @@ class PlannerTrainer:
         seq = torch.from_numpy(batch.prefix).double()  # window frame
         for j in range(k):
             ref = seq[:, -1]
-            local = tf.to_heading(seq[:, -p:], ref).float()
+            local = self._enc(tf.to_heading(seq[:, -p:], ref))
             cond = self._conditions(batch, j, ref.float(), drop=False)
-            chunk = self._sample(local, cond, self.recipe.rollout_sample_steps)
+            chunk = dense.to_compact(self._sample(local, cond, self.recipe.rollout_sample_steps))
             seq = torch.cat([seq, tf.from_heading(chunk.double(), ref)], dim=1)
         return tf.to_heading(seq[:, -p:], seq[:, -1]).float()
 
@@ -202,6 +214,8 @@ class PlannerTrainer:
                                  gt_prefix)
         net = self.net
         cond = self._conditions(batch, k, ref.float(), drop=drop)
+        both = self._enc(torch.cat([prefix, x0], dim=1))
+        prefix, x0 = both[:, :p], both[:, p:]
         pn_clean = net.normalize(prefix)
         pn = pn_clean + noise_std[:, None, None] * torch.randn_like(pn_clean)
         x0n = net.normalize(x0)
