@@ -83,3 +83,17 @@ def test_root_relative_mpjpe_ignores_where_the_robot_stands_and_faces(robot):
         err = np.linalg.norm(fk.local(bent) - fk.local(ref), axis=-1)
         assert err.argmax() == list(fk.ids).index(backend.model.body("left_wrist_yaw_link").id)
         assert 0.0 < err.max() < 0.2
+
+
+def test_cli_references_leave_out_locomotion_unless_asked(robot, tmp_path):
+    from rbfm_sdk.training.corpus import Motion, Segment, load_corpus, write_corpus
+    from rbfm_sdk.training.tracker_cli import references
+
+    frames = standing(robot, 20).astype(np.float32)
+    motions = [Motion(name=f"m{i}", frames=frames, split="train",
+                      segments=(Segment(start=0, end=20, action=a, texts=(a,)),))
+               for i, a in enumerate(("wave_left", "walk_forward", "turn_left", "squat"))]
+    write_corpus(motions, tmp_path, name="tiny")
+    corpus = load_corpus(tmp_path)
+    assert len(references(corpus, "train", include_locomotion=False)) == 2
+    assert len(references(corpus, "train", include_locomotion=True)) == 4
