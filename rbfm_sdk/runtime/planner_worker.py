@@ -135,9 +135,12 @@ class PlannerWorker(abc.ABC):
         died or took longer than ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
         while not self.ready:
+            gone = not self.alive
+            if gone:
+                self.poll(0.0)  # read what it said before it went (its load error)
             if self.load_error is not None:
                 raise PlannerError(f"planner failed to load: {self.load_error}")
-            if not self.alive:
+            if gone:
                 raise PlannerError(f"planner worker ({self.kind}) died while loading")
             if time.monotonic() > deadline:
                 raise PlannerError(f"planner not ready after {timeout_s} s")

@@ -2,7 +2,8 @@
 
 * ``ticks.npz`` — per-tick arrays (index = executed tick, in order): ``tick``,
   ``t_wall_s`` (monotonic at tick start), ``mode`` (:class:`~rbfm_sdk.runtime.safety.Mode`),
-  ``lateness_s``, ``compute_s`` (tick start → command written), ``tracker_s``,
+  ``lateness_s``, ``compute_s`` (tick start → its work done: command written, request
+  posted), ``tracker_s``,
   ``measured`` ``(N, 36)`` and ``reference`` ``(N, 36)`` (world frame; NaN where none),
   ``command_q`` ``(N, 29)``, ``remaining`` (unexecuted planned frames), ``cmd_seq`` (command
   of the newest prediction used; -1 none), ``n_predictions``, ``clamped``.
