@@ -33,22 +33,27 @@ GOALS = {"planner": 50.0, "tracker": 1.0, "tracker act": 1.0}  # ms p99 on one c
 
 
 def timed(fns: dict[str, Callable[[], object]], runs: int, warmup: int
-          ) -> dict[str, tuple[float, float]]:
-    """p50/p99 ms per engine; calls interleave (order rotating) so that every engine sees
-    the same background load — this machine's 2 cores are shared."""
+          ) -> dict[str, tuple[float, float, float]]:
+    """Wall p50/p99 and calling-thread CPU-time p99, ms, per engine. Calls interleave (order
+    rotating) so that every engine sees the same background load. The CPU time excludes
+    time spent preempted; with one intra-op thread the whole computation runs on the calling
+    thread, so it is the latency a dedicated core would give."""
     for fn in fns.values():
         for _ in range(warmup):
             fn()
     names = list(fns)
-    samples = {name: np.empty(runs) for name in names}
+    wall = {name: np.empty(runs) for name in names}
+    cpu = {name: np.empty(runs) for name in names}
     for i in range(runs):
         for k in range(len(names)):
             name = names[(i + k) % len(names)]
-            t0 = time.perf_counter()
+            c0, t0 = time.thread_time(), time.perf_counter()
             fns[name]()
-            samples[name][i] = time.perf_counter() - t0
-    return {name: (float(np.percentile(v, 50) * 1e3), float(np.percentile(v, 99) * 1e3))
-            for name, v in samples.items()}
+            wall[name][i] = time.perf_counter() - t0
+            cpu[name][i] = time.thread_time() - c0
+    return {name: (float(np.percentile(wall[name], 50) * 1e3),
+                   float(np.percentile(wall[name], 99) * 1e3),
+                   float(np.percentile(cpu[name], 99) * 1e3)) for name in names}
 
 
 def engines(planner: torch.nn.Module, tracker: torch.nn.Module) -> dict[str, tuple]:
@@ -124,8 +129,8 @@ def _bench_threads(engine_fns: dict[str, tuple], n_threads: int, size: str, inpu
     for workload, fns, n_runs, warm in (("planner", plan, runs[0], 3),
                                         ("tracker", step, runs[1], 20),
                                         ("tracker act", act, runs[1], 20)):
-        for engine, (p50, p99) in timed(fns, n_runs, warm).items():
-            rows.append((workload, size, n_threads, engine, p50, p99, n_runs))
+        for engine, (p50, p99, cpu99) in timed(fns, n_runs, warm).items():
+            rows.append((workload, size, n_threads, engine, p50, p99, cpu99, n_runs))
     return rows
 
 
@@ -146,14 +151,17 @@ def _tracker_act(step, obs, robot) -> Callable[[], object]:
 
 
 def print_table(rows: list[tuple]) -> None:
-    eager = {(w, s, t): p50 for w, s, t, e, p50, _, _ in rows if e == "eager"}
+    eager = {(w, s, t): p50 for w, s, t, e, p50, *_ in rows if e == "eager"}
     print(f"{'workload':<12} {'size':<6} {'thr':>3} {'engine':<12} {'p50 ms':>9} {'p99 ms':>9} "
-          f"{'runs':>5} {'vs eager':>9} {'goal p99':>9}")
-    for w, s, t, e, p50, p99, runs in rows:
+          f"{'cpu p99':>9} {'runs':>5} {'vs eager':>9} {'goal p99 (wall/cpu)':>20}")
+    for w, s, t, e, p50, p99, cpu99, runs in rows:
         ratio = eager[(w, s, t)] / p50
-        goal = f"{'ok' if p99 <= GOALS[w] else 'MISS'} {GOALS[w]:g}" if t == 1 else ""
-        print(f"{w:<12} {s:<6} {t:>3} {e:<12} {p50:>9.3f} {p99:>9.3f} {runs:>5} "
-              f"{ratio:>8.2f}x {goal:>9}")
+        goal = ""
+        if t == 1:
+            verdict = ["ok" if v <= GOALS[w] else "MISS" for v in (p99, cpu99)]
+            goal = f"{GOALS[w]:g} ms: {verdict[0]}/{verdict[1]}"
+        print(f"{w:<12} {s:<6} {t:>3} {e:<12} {p50:>9.3f} {p99:>9.3f} "
+              f"{cpu99 if t == 1 else float('nan'):>9.3f} {runs:>5} {ratio:>8.2f}x {goal:>20}")
 
 
 def main() -> None:

@@ -55,6 +55,9 @@ def export_bundle(
     if out.exists() and not overwrite:
         raise BundleError(f"{out}: already exists (pass overwrite to replace it)")
     _check_against_robot(planner_cfg, tracker_cfg, robot)
+    kp = _gains("kp_nm_per_rad", robot.kp if kp_nm_per_rad is None else kp_nm_per_rad, robot)
+    kd = _gains("kd_nm_s_per_rad", robot.kd if kd_nm_s_per_rad is None else kd_nm_s_per_rad,
+                robot)
     fmts = [get_format(f) if isinstance(f, str) else f for f in formats]
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
@@ -86,8 +89,7 @@ def export_bundle(
         manifest = build_manifest(
             planner=planner, planner_cfg=planner_cfg, tracker_cfg=tracker_cfg, robot=robot,
             engines=engines, parity=parity, files=_hashes(tmp),
-            kp=robot.kp if kp_nm_per_rad is None else kp_nm_per_rad,
-            kd=robot.kd if kd_nm_s_per_rad is None else kd_nm_s_per_rad,
+            kp=kp, kd=kd,
         )
         (tmp / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
         tmp.chmod(0o755)  # mkdtemp makes it private; a bundle is readable like any file
@@ -182,6 +184,14 @@ def _check_against_robot(p: PlannerConfig, t: TrackerConfig, robot: RobotConfig)
                         f"{robot.control_dt_s}")
     if problems:
         raise BundleError(f"models do not fit {robot.source}: " + "; ".join(problems))
+
+
+def _gains(name: str, values: np.ndarray, robot: RobotConfig) -> np.ndarray:
+    arr = np.asarray(values, dtype=np.float64)
+    if arr.shape != (robot.n_joints,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise BundleError(f"tracker {name}: expected {robot.n_joints} finite values >= 0 in "
+                          f"SDK order, got shape {arr.shape}")
+    return arr
 
 
 def _hashes(directory: Path) -> dict[str, dict]:

@@ -119,7 +119,9 @@ def test_export_refuses_to_overwrite_unless_asked(robot, tmp_path):
 def test_checkpoints_round_trip_and_cli_export(robot, tmp_path, capsys):
     planner, tracker = tiny_models(5)
     save_checkpoint(tmp_path / "p.ckpt", "planner", TINY_PLANNER, planner, extra={"step": 7})
-    save_checkpoint(tmp_path / "t.ckpt", "tracker", TINY_TRACKER, tracker)
+    kp = [float(v) for v in np.linspace(20, 80, 29)]
+    save_checkpoint(tmp_path / "t.ckpt", "tracker", TINY_TRACKER, tracker,
+                    extra={"kp_nm_per_rad": kp, "kd_nm_s_per_rad": [2.0] * 29})
     cfg, loaded = load_planner_checkpoint(tmp_path / "p.ckpt")
     assert cfg == TINY_PLANNER
     torch.testing.assert_close(loaded.net.state_std, planner.net.state_std)
@@ -131,6 +133,8 @@ def test_checkpoints_round_trip_and_cli_export(robot, tmp_path, capsys):
     assert "parity torchscript/planner.pt" in out and "random-init" not in out
     planner_b, _, manifest = load_bundle(tmp_path / "bundle", robot, warmup=False)
     assert manifest.planner == TINY_PLANNER
+    np.testing.assert_array_equal(manifest.kp_nm_per_rad, kp)  # the tracker's own gains
+    np.testing.assert_array_equal(manifest.kd_nm_s_per_rad, 2.0)
     prefix = np.tile(np.linspace(-1, 1, 36), (20, 1))
     want = torch_sample_fn(planner)(prefix.astype(np.float32), np.zeros(384, np.float32),
                                     np.ones(3, np.float32), False, True, 2, 2.5, 1.5)

@@ -24,12 +24,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
     import torch
 
     from rbfm_sdk.config import load_robot_config
     from rbfm_sdk.errors import BundleError
     from rbfm_sdk.exporters.bundle_writer import export_bundle
-    from rbfm_sdk.models.checkpoint import load_planner_checkpoint, load_tracker_checkpoint
+    from rbfm_sdk.models.checkpoint import (
+        load_planner_checkpoint,
+        load_tracker_checkpoint,
+        tracker_gains,
+    )
     from rbfm_sdk.models.planner import PlannerConfig, build_planner
     from rbfm_sdk.models.tracker import TrackerConfig, build_tracker
 
@@ -42,15 +47,18 @@ def run(args: argparse.Namespace) -> int:
     else:
         planner_cfg = getattr(PlannerConfig, args.size)()
         planner = build_planner(planner_cfg)
+    gains = None
     if args.tracker:
         tracker_cfg, tracker = load_tracker_checkpoint(args.tracker)
+        gains = tracker_gains(args.tracker)
     else:
         tracker_cfg = getattr(TrackerConfig, args.size)()
         tracker = build_tracker(tracker_cfg)
     result = export_bundle(
         planner=planner, planner_cfg=planner_cfg, tracker=tracker, tracker_cfg=tracker_cfg,
         robot=robot, out_dir=args.out, formats=tuple(args.formats or ("torchscript",)),
-        overwrite=args.force,
+        overwrite=args.force, kp_nm_per_rad=None if gains is None else np.asarray(gains[0]),
+        kd_nm_s_per_rad=None if gains is None else np.asarray(gains[1]),
     )
     print(f"wrote {result.path}")
     for name, entry in result.manifest["files"].items():

@@ -6,7 +6,10 @@ Layout (version 1)::
      "config": PlannerConfig/TrackerConfig.to_dict(), "state_dict": {name: tensor}}
 
 The training recipe writes these with :func:`save_checkpoint`; ``rbfm-sdk export`` reads
-them with :func:`load_planner_checkpoint` / :func:`load_tracker_checkpoint`.
+them with :func:`load_planner_checkpoint` / :func:`load_tracker_checkpoint`. A tracker trained
+with its own PD gains stores them in ``extra`` as ``kp_nm_per_rad`` / ``kd_nm_s_per_rad``
+(lists in SDK order); the export then writes those into the manifest instead of the robot
+config's gains (:func:`tracker_gains`).
 """
 
 from __future__ import annotations
@@ -46,6 +49,19 @@ def save_checkpoint(
 
 def read_checkpoint(path: str | Path, kind: str) -> tuple[dict, dict]:
     """``(config dict, state_dict)`` of a checkpoint of ``kind``; errors name the file."""
+    payload = _read(path, kind)
+    return payload["config"], payload["state_dict"]
+
+
+def tracker_gains(path: str | Path) -> tuple[list[float], list[float]] | None:
+    """The PD gains a tracker checkpoint was trained with, if it records them."""
+    extra = _read(path, "tracker").get("extra") or {}
+    if "kp_nm_per_rad" in extra and "kd_nm_s_per_rad" in extra:
+        return list(extra["kp_nm_per_rad"]), list(extra["kd_nm_s_per_rad"])
+    return None
+
+
+def _read(path: str | Path, kind: str) -> dict:
     path = Path(path)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
@@ -60,7 +76,7 @@ def read_checkpoint(path: str | Path, kind: str) -> tuple[dict, dict]:
         raise BundleError(
             f"{path}: version = {payload.get('version')!r}; this SDK reads {CHECKPOINT_VERSION}"
         )
-    return payload["config"], payload["state_dict"]
+    return payload
 
 
 def load_planner_checkpoint(path: str | Path) -> tuple[PlannerConfig, PlannerSampler]:
