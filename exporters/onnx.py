@@ -38,17 +38,20 @@ TRACKER_INPUTS = ("proprio", "actions", "goals")
 
 @contextlib.contextmanager
 def _quiet_export() -> Iterator[None]:
-    """torch's ONNX exporter logs and warns about things that do not concern us."""
-    logger = logging.getLogger("torch.onnx")
-    level = logger.level
-    logger.setLevel(logging.ERROR)
+    """torch's ONNX exporter and its optimiser log (at INFO, per graph node) and warn about
+    things that do not concern a bundle; keep that out of the CLI's log."""
+    loggers = [logging.getLogger(name) for name in ("torch.onnx", "onnxscript", "onnx_ir")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.ERROR)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)
             warnings.simplefilter("ignore", DeprecationWarning)
             yield
     finally:
-        logger.setLevel(level)
+        for lg, level in zip(loggers, levels, strict=True):
+            lg.setLevel(level)
 
 
 def _export(module: nn.Module, args: tuple, names: tuple[str, ...], path: Path) -> None:
