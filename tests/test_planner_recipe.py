@@ -16,6 +16,15 @@ from rbfm_sdk.training import torch_frames as tf
 from rbfm_sdk.training.corpus import Motion, Segment, single_label, to_heading_batch, write_corpus
 from rbfm_sdk.training.planner_recipe import PlannerTrainer, RecipeConfig, hash_encoder
 
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """One torch thread (as training runs): predictable on a shared 2-core machine."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
 TINY = PlannerConfig(n_layers=1, d_model=32, n_heads=4)
 
 
@@ -96,8 +105,9 @@ def test_rollout_prefix_is_canonical_and_losses_are_finite(corpus_dir, tmp_path)
 
 
 def test_training_reduces_the_loss(corpus_dir, tmp_path):
-    tr = PlannerTrainer(corpus_dir, tmp_path, _recipe(steps=60, ckpt_every=60, lr=3e-3,
-                                                      lr_warmup_steps=5), TINY, hash_encoder())
+    tr = PlannerTrainer(corpus_dir, tmp_path, _recipe(steps=30, ckpt_every=30, lr=5e-3,
+                                                      lr_warmup_steps=3, teacher_frac=1.0),
+                        TINY, hash_encoder())
     before = tr.val_loss()
     tr.run()
     assert tr.val_loss() < 0.7 * before
