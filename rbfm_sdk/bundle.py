@@ -144,7 +144,7 @@ def _warm_up(planner: ModelPlanner, tracker: ModelTracker, m: BundleManifest) ->
                 planner.plan(prefix, t, g, seed=0)
     obs = tracker.observation
     for _ in range(3):
-        tracker._step(obs.proprio, obs.actions, obs.goals)
+        tracker.forward_raw(obs.proprio, obs.actions, obs.goals)
 
 
 def _check_files(root: Path, raw: dict) -> list[str]:

@@ -191,4 +191,4 @@ def test_onnx_copy_matches_torchscript_engine(robot, tmp_path):
     args = (rng.normal(size=(obs.history_len, obs.proprio_dim)).astype(np.float32),
             rng.normal(size=(obs.history_len - 1, 29)).astype(np.float32),
             rng.normal(size=(obs.n_goals, obs.goal_dim)).astype(np.float32))
-    assert relative_error(ox_tracker._step(*args), ts_tracker._step(*args)) <= 1e-5
+    assert relative_error(ox_tracker.forward_raw(*args), ts_tracker.forward_raw(*args)) <= 1e-5

@@ -85,6 +85,11 @@ class ModelTracker:
     def observation(self) -> ObservationBuilder:
         return self._obs
 
+    def forward_raw(self, proprio: np.ndarray, actions: np.ndarray,
+                    goals: np.ndarray) -> np.ndarray:
+        """The bare network call on float32 inputs (no history update): raw action ``a``."""
+        return self._step(proprio, actions, goals)
+
     def reset(self, state: RobotState, root: RootPose) -> None:
         self._obs.reset(state)
 

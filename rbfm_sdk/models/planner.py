@@ -31,7 +31,7 @@ from rbfm_sdk.models.diffusion import (
 )
 from rbfm_sdk.models.layers import Attention, GeluMLP, sinusoidal_embedding
 
-__all__ = ["PlannerConfig", "PlannerNet", "PlannerSampler", "build_planner"]
+__all__ = ["PlannerConfig", "PlannerNet", "PlannerSampler", "StaticPlannerSampler", "build_planner"]
 
 
 class DecoderLayer(nn.Module):
