@@ -1,4 +1,12 @@
-"""``rbfm-sdk run``: the closed loop — planner + tracker on a HAL backend, with commands."""
+"""``rbfm-sdk run``: the closed loop — planner + tracker on a HAL backend, with commands.
+
+    rbfm-sdk run --hal mujoco --lockstep --text "walk forward" --duration 20
+    rbfm-sdk run --hal mujoco --target circle:radius=1,period=20 --duration 40
+    rbfm-sdk run --hal can --lockstep --duration 2          # emulated MIT motors, virtual bus
+
+A moving ``--target`` runs localisation (``--localization``, :mod:`rbfm_sdk.runtime.reaching`):
+emulated trackers by default, a real pose stream with ``tcp:HOST:PORT``.
+"""
 
 from __future__ import annotations
 
@@ -10,13 +18,15 @@ import time
 from pathlib import Path
 from typing import Any
 
+from rbfm_sdk.commands._hal_args import add_hal_arguments, backend_options
+
 HELP = "run the closed loop (planner + tracker) on a backend, with text/target commands"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from rbfm_sdk.runtime.commands import DEFAULT_PORT
 
-    parser.add_argument("--hal", default="mujoco", help="backend name (default mujoco)")
+    add_hal_arguments(parser)
     parser.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
     parser.add_argument("--bundle", default=None,
                         help="model bundle directory (default: the shipped demo bundle)")
@@ -24,15 +34,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--script", default=None,
                         help='timed text commands "SECONDS:text;…", '
                              'e.g. "0:walk forward;5:turn left"')
-    parser.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"),
-                        help="target position (m, world frame)")
+    parser.add_argument("--target", default=None, metavar="SPEC",
+                        help="reaching target in the robot world (origin at the initial "
+                             "footprint, x ahead; m, s since the start): KIND:NAME=VALUE,... "
+                             "with KIND circle, figure8, random_walk, recorded (path=FILE), "
+                             "static (x=,y=,z=), e.g. circle:radius=1,period=20 or "
+                             "static:x=0.5,y=-0.2,z=1.0")
+    parser.add_argument("--localization", default="auto", metavar="MODE",
+                        help="pelvis pose and target source: auto (default: emulated for a "
+                             "moving target, else off), off (simulator ground truth), "
+                             "emulated (emulated trackers: noise, latency, dropouts of the "
+                             "localisation YAML; in real time over loopback TCP), "
+                             "tcp:HOST:PORT (a pose stream, --realtime; token from the "
+                             "YAML's token_env variable)")
+    parser.add_argument("--localization-config", default=None, metavar="NAME|YAML",
+                        help="localisation config (default g1_29dof_localization)")
+    parser.add_argument("--dropout", action="append", default=[], metavar="START:DURATION",
+                        help="emulated localisation: both trackers silent from START s for "
+                             "DURATION s; repeatable")
+    parser.add_argument("--reach-radius", type=float, default=None, metavar="M",
+                        help="reaching success: palm within M of the target (default 0.15)")
+    parser.add_argument("--reach-within", type=float, default=None, metavar="S",
+                        help="reaching success: first within the radius by S s (default 5)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="planner sampling and emulated tracker noise seed (default 0)")
     parser.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--realtime", dest="lockstep", action="store_false",
-                      help="wall-clock 50 Hz deadlines (default)")
+                      help="wall-clock 50 Hz deadlines (default, except --hal can on the "
+                           "virtual bus, which is lockstep only)")
     mode.add_argument("--lockstep", dest="lockstep", action="store_true",
                       help="step the emulator in lockstep (deterministic, as fast as it goes)")
-    parser.set_defaults(lockstep=False)
+    parser.set_defaults(lockstep=None)
     parser.add_argument("--push", action="append", default=[], metavar="T[:BODY[:FX,FY,FZ[:DUR]]]",
                         help="push at T s (default torso_link, 100,0,0 N, 0.1 s); repeatable")
     parser.add_argument("--video", default=None, metavar="OUT.mp4",
@@ -74,6 +107,53 @@ def parse_push(spec: str) -> Any:
     return Push(t_s=t, body=body, force_n=force, duration_s=dur)  # type: ignore[arg-type]
 
 
+def parse_dropout(spec: str) -> Any:
+    """``START:DURATION`` (s) → :class:`~rbfm_sdk.localization.emulator.Dropout`."""
+    from rbfm_sdk.errors import ConfigError
+    from rbfm_sdk.localization.emulator import Dropout
+
+    start, _, dur = spec.partition(":")
+    try:
+        start_s, dur_s = float(start), float(dur)
+        if not (start_s >= 0 and dur_s > 0):
+            raise ValueError
+    except ValueError:
+        raise ConfigError(f"--dropout {spec!r}: expected START:DURATION in s with START >= 0 "
+                          f"and DURATION > 0, e.g. 20:1") from None
+    return Dropout(start_s=start_s, duration_s=dur_s)
+
+
+def build_reaching(args: argparse.Namespace) -> Any:
+    """The :class:`~rbfm_sdk.runtime.reaching.ReachingConfig` of the arguments, or ``None``
+    when no reaching option is given."""
+    from rbfm_sdk.errors import ConfigError
+    from rbfm_sdk.localization.config import DEFAULT_LOCALIZATION
+    from rbfm_sdk.localization.targets import ReachCriteria
+    from rbfm_sdk.runtime.reaching import ReachingConfig
+
+    if args.target is None and args.localization == "auto" and not args.dropout:
+        return None
+    try:
+        return ReachingConfig(
+            target=args.target, localization=args.localization,
+            localization_config=args.localization_config or DEFAULT_LOCALIZATION,
+            dropouts=tuple(parse_dropout(d) for d in args.dropout), seed=args.seed,
+            radius_m=args.reach_radius or ReachCriteria.radius_m,
+            within_s=args.reach_within or ReachCriteria.within_s)
+    except ConfigError as exc:
+        if str(exc).startswith("target "):
+            raise ConfigError(f"--target {args.target!r}: {exc}") from None
+        raise
+
+
+def resolve_lockstep(args: argparse.Namespace) -> bool:
+    """``--lockstep``/``--realtime`` as given; by default real time, except the emulated
+    CAN motor bank (``--hal can`` on the virtual bus), which only runs in lockstep."""
+    if args.lockstep is not None:
+        return bool(args.lockstep)
+    return args.hal == "can" and args.can_interface == "virtual"
+
+
 def build_config(args: argparse.Namespace) -> Any:
     from rbfm_sdk.errors import ConfigError
     from rbfm_sdk.runtime.chunks import EnsembleConfig
@@ -89,14 +169,15 @@ def build_config(args: argparse.Namespace) -> Any:
             raise ConfigError(f"--latency-ticks {args.latency_ticks!r}: an integer >= 1 or "
                               f"'measured'") from None
     out = args.out or str(Path("runs") / time.strftime("%Y%m%d-%H%M%S"))
+    lockstep = resolve_lockstep(args)
     return RunConfig(
-        hal=args.hal, robot=args.robot, lockstep=args.lockstep, duration_s=args.duration,
-        text=args.text, script=args.script,
-        target_w=tuple(args.target) if args.target else None, worker=args.worker,
+        hal=args.hal, hal_options=backend_options(args, {"lockstep": lockstep}),
+        robot=args.robot, lockstep=lockstep, duration_s=args.duration,
+        text=args.text, script=args.script, reaching=build_reaching(args), worker=args.worker,
         torch_threads=args.threads,
         ensemble=EnsembleConfig(mode=args.ensemble, act_m=args.act_m),
         replan=ReplanConfig(n_buf=args.n_buf, lockstep_latency_ticks=latency,
-                            timeout_s=args.planner_timeout),
+                            timeout_s=args.planner_timeout, seed=args.seed),
         pushes=tuple(parse_push(p) for p in args.push),
         port=None if args.no_listen else args.port, out_dir=out, video=args.video,
         rt_priority=args.rt_priority)
@@ -174,5 +255,29 @@ def _print_summary(s: dict[str, Any], out_dir: str | None) -> None:
           f"(max {drop['per_replan_max']})")
     print(f"  faults {s['faults']} {s['fault_kinds']}; falls {s['falls']}; planner failures "
           f"{s['planner_failures']}; starvations {s['starvations']}")
+    if s.get("reaching"):
+        _print_reaching(s["reaching"])
     if out_dir:
         print(f"  run directory: {out_dir}")
+
+
+def _print_reaching(r: dict[str, Any]) -> None:
+    print(f"  reaching {r['target']} (localisation {r['localization']}): ", end="")
+    if not r["scored"]:
+        print(f"not scored ({r['reason']})")
+    else:
+        first = "never" if r["first_reach_s"] is None else f"first at {r['first_reach_s']:.2f} s"
+        print(f"{'SUCCESS' if r['success'] else 'no success'} (within {r['radius_m']} m by "
+              f"{r['within_s']} s); {first}, {r['time_within_s']:.2f} s of "
+              f"{r['scored_s']:.2f} s within; mean distance {r['mean_distance_m']:.3f} m")
+    if r.get("root_error_rms_m") is not None:
+        tgt = r["target_error_rms_m"]
+        print(f"  localisation: pelvis RMS {1e3 * r['root_error_rms_m']:.1f} mm, target RMS "
+              f"{'-' if tgt is None else f'{1e3 * tgt:.1f}'} mm; target lost "
+              f"{r['target_lost_s']:.2f} s; requests with a target "
+              f"{r['requests_with_target']}/{r['requests']}")
+    for loss in r["losses"]:
+        print(f"  stream lost {loss['start_s']:.2f}-{loss['end_s']:.2f} s: max joint step "
+              f"{loss['max_joint_step_rad']} rad (elsewhere max "
+              f"{loss['max_joint_step_elsewhere_rad']}), target requested again at "
+              f"{loss['first_request_with_target_s']} s")

@@ -36,6 +36,7 @@ from rbfm_sdk.runtime.safety import Mode, Supervisor
 from rbfm_sdk.runtime.telemetry import RunRecorder
 
 RootSource = Callable[[RobotState], RootPose]
+TargetSource = Callable[[RobotState], np.ndarray | None]
 
 
 class StateHistory:
@@ -81,7 +82,14 @@ class LoopStatus:
 
 class ControlLoop:
     """Runs the tick above on ``clock`` until stopped. Parts are built by the caller (see
-    :mod:`rbfm_sdk.runtime.runner` and ``examples/embed_runtime.py``)."""
+    :mod:`rbfm_sdk.runtime.runner` and ``examples/embed_runtime.py``).
+
+    ``root_source(state)``: the root pose of every state (e.g. localisation), preferred to
+    the state's own ground truth; without it, ``state.root``. ``target_source(state)``: the
+    target (world, (3,) or ``None``) of each planner request, read when the request is
+    posted (a moving target becomes one static target per replan, §3.2); without it, the
+    command's target. ``plan_gate(state)``: while it is false no request is posted, so the
+    robot holds its default pose (e.g. until localisation has anchored the world frame)."""
 
     def __init__(
         self,
@@ -96,6 +104,8 @@ class ControlLoop:
         commands: CommandState,
         *,
         root_source: RootSource | None = None,
+        target_source: TargetSource | None = None,
+        plan_gate: Callable[[RobotState], bool] | None = None,
         auto_engage: bool = True,
         linger_ticks: int = 10,
         stop_timeout_s: float = 5.0,
@@ -104,6 +114,8 @@ class ControlLoop:
         self.tracker, self.replanner, self.sup = tracker, replanner, supervisor
         self.buffer, self.rec, self.commands = buffer, recorder, commands
         self.root_source = root_source
+        self.target_source = target_source
+        self.plan_gate = plan_gate
         self.auto_engage = auto_engage
         self.linger_ticks = linger_ticks
         self.stop_timeout_s = stop_timeout_s
@@ -179,11 +191,14 @@ class ControlLoop:
         cmd = sup.command(state, fresh, q_track, self.tracker.kp_nm_per_rad,
                           self.tracker.kd_nm_s_per_rad)
         self._write(cmd, state)
-        if sup.wants_plans and fresh:
+        if sup.wants_plans and fresh and (self.plan_gate is None or self.plan_gate(state)):
             remaining = self.buffer.remaining_after(k)
             if self.replanner.due(k, remaining, self.commands.seq):
-                self.replanner.submit(k, self.history.snapshot(), self.commands.text,
-                                      self.commands.target_w, self.commands.seq)
+                assert state is not None
+                target = (self.commands.target_w if self.target_source is None
+                          else self.target_source(state))
+                self.replanner.submit(k, self.history.snapshot(), self.commands.text, target,
+                                      self.commands.seq)
         self.rec.record(tick=k, t_wall_s=t_wall, mode=int(sup.mode),
                         lateness_s=self.clock.lateness_s,
                         compute_s=time.perf_counter() - t0, tracker_s=tracker_s,
@@ -228,10 +243,10 @@ class ControlLoop:
         return state
 
     def _root(self, state: RobotState) -> RootPose:
-        if state.root is not None:
-            return state.root
         if self.root_source is not None:
             return self.root_source(state)
+        if state.root is not None:
+            return state.root
         return RootPose(pos_m=self._frame[ROOT_POS].copy(), quat_wxyz=state.imu_quat_wxyz,
                         lin_vel_m_s=np.zeros(3), ang_vel_rad_s=np.zeros(3), ground_truth=False)
 

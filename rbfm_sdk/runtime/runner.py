@@ -10,12 +10,13 @@ the run directory, also on exceptions, Ctrl-C or SIGTERM (see :meth:`Runtime.run
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -32,6 +33,9 @@ from rbfm_sdk.runtime.planner_worker import PlannerWorker, make_worker
 from rbfm_sdk.runtime.replan import ReplanConfig, Replanner
 from rbfm_sdk.runtime.safety import Supervisor, SupervisorConfig
 from rbfm_sdk.runtime.telemetry import RunRecorder
+
+if TYPE_CHECKING:
+    from rbfm_sdk.runtime.reaching import ReachingConfig, ReachSession
 
 DEMO_BUNDLE = Path(__file__).resolve().parent.parent / "bundles" / "demo"
 
@@ -101,7 +105,9 @@ class Push:
 @dataclass(frozen=True, kw_only=True)
 class RunConfig:
     """Everything one run needs. ``port=None``: no live command channel; 0: any free port.
-    ``out_dir=None``: keep telemetry in memory only."""
+    ``out_dir=None``: keep telemetry in memory only. ``reaching``: a scripted (moving)
+    target and localisation (:mod:`rbfm_sdk.runtime.reaching`); its target replaces
+    ``target_w`` and live target commands."""
 
     hal: str = "mujoco"
     hal_options: dict[str, Any] = field(default_factory=dict)
@@ -111,6 +117,7 @@ class RunConfig:
     text: str | None = None
     script: str | None = None
     target_w: tuple[float, float, float] | None = None
+    reaching: ReachingConfig | None = None
     worker: str = "process"
     torch_threads: int = 1  # the planner's
     loop_torch_threads: int = 1  # the tracker's, in the loop's process (0: leave as is)
@@ -128,6 +135,13 @@ class RunConfig:
             raise ConfigError(f"RunConfig.duration_s = {self.duration_s}: must be > 0")
         if self.worker not in ("process", "thread"):
             raise ConfigError(f"RunConfig.worker = {self.worker!r}: valid: process, thread")
+        if self.reaching is not None:
+            if self.reaching.target is not None and self.target_w:
+                raise ConfigError("RunConfig: give the target either as target_w or as "
+                                  "reaching.target, not both")
+            if self.lockstep and self.reaching.resolved()[0] == "tcp":
+                raise ConfigError("--localization tcp:HOST:PORT is a wall-clock stream: use "
+                                  "it with --realtime (lockstep runs: --localization emulated)")
         if self.video and not self.lockstep:
             raise ConfigError("--video renders ~60 ms a frame on this CPU: use it with "
                               "--lockstep (a real-time run would miss its deadlines)")
@@ -147,6 +161,7 @@ class Runtime:
         self.worker: PlannerWorker | None = None
         self.server: CommandServer | None = None
         self.loop: ControlLoop | None = None
+        self.reach: ReachSession | None = None
         self.recorder = RunRecorder(config.out_dir, dt_s=self.robot.control_dt_s,
                                     capacity=int(config.duration_s / self.robot.control_dt_s)
                                     + 500)
@@ -185,21 +200,29 @@ class Runtime:
         sup = Supervisor(r, c.supervisor, emit=self.recorder.emit)
         replanner = Replanner(self.worker, c.replan, dt_s=r.control_dt_s,
                               lockstep=isinstance(clock, StepClock))
-        self.loop = ControlLoop(r, self.backend, clock, tracker, replanner, sup,
-                                ChunkBuffer(c.ensemble), self.recorder, commands)
+        reach = self._make_reach()
+        self.loop = ControlLoop(
+            r, self.backend, clock, tracker, replanner, sup, ChunkBuffer(c.ensemble),
+            self.recorder, commands, root_source=None if reach is None else reach.root_source,
+            target_source=reach.target_source if reach and reach.provides_target else None,
+            plan_gate=None if reach is None else reach.plan_gate)
         for p in c.pushes:
             self.loop.at(p.t_s, self._push_action(p))
+        hooks = [] if reach is None else [reach.on_tick]
         if c.video:
             from rbfm_sdk.runtime.video import VideoRecorder
 
             self._video = VideoRecorder(self.backend, c.video, fps=25)
-            self.loop.on_tick = self._video.on_tick
+            hooks.insert(0, self._video.on_tick)
+        self.loop.on_tick = _chain(hooks)
         self.recorder.meta.update(self._meta())
         t0 = time.monotonic()
         self.worker.wait_ready(c.replan.startup_timeout_s)
         self.recorder.meta["planner_load_s"] = round(time.monotonic() - t0, 3)
         # connect last: a real-time backend starts living (physics, bus) on connect
         self.backend.connect()
+        if reach is not None:
+            reach.open()  # the stream starts with the backend's clock
         self._warm_up_tracker(tracker)
 
     def _warm_up_tracker(self, tracker: Tracker) -> None:
@@ -213,6 +236,16 @@ class Runtime:
         tracker.reset(state, root)
         for _ in range(3):
             tracker.act(state, root, goals)
+
+    def _make_reach(self) -> ReachSession | None:
+        if self.config.reaching is None:
+            return None
+        from rbfm_sdk.runtime.reaching import ReachSession
+
+        assert self.backend is not None
+        self.reach = ReachSession(self.config.reaching, self.robot, self.backend,
+                                  lockstep=self.config.lockstep, emit=self.recorder.emit)
+        return self.reach
 
     def _make_backend(self) -> RobotBackend:
         c = self.config
@@ -248,6 +281,9 @@ class Runtime:
                 "text": c.text, "script": c.script, "duration_s": c.duration_s,
                 "models": type(self.models).__name__,
                 "port": None if self.server is None else self.server.port,
+                "reaching": None if c.reaching is None else {
+                    **dataclasses.asdict(c.reaching),
+                    "localization": self.reach.kind if self.reach else None},
                 "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
 
     # ------------------------------------------------------------------ running
@@ -284,12 +320,19 @@ class Runtime:
                      "late_replies": rp.late_replies, "planner_dead": rp.dead,
                      "commands_applied": len(loop.commands.applied),
                      "commands_malformed": 0 if self.server is None else self.server.malformed}
+        if self.reach is not None and self.recorder.summary is None:
+            extra["reaching"] = self.reach.summary(self.recorder.arrays(), self.config.duration_s,
+                                                   self.robot.control_dt_s)
+            if self.recorder.out_dir is not None:
+                self.recorder.out_dir.mkdir(parents=True, exist_ok=True)
+                np.savez_compressed(self.recorder.out_dir / "reaching.npz",
+                                    **self.reach.arrays())
         return self.recorder.finish(extra)
 
     def close(self) -> None:
         """Close everything (idempotent): command channel, planner worker, video, HAL
         (which sends damping), then write the run directory."""
-        for part in (self.server, self.worker, self._video):
+        for part in (self.server, self.worker, self._video, self.reach):
             if part is not None:
                 try:
                     part.close()
@@ -300,6 +343,19 @@ class Runtime:
             self.backend.close()
         if self.summary is None and self.loop is not None:
             self.summary = self._finish()
+
+
+def _chain(hooks: list[Any]) -> Any:
+    """One ``on_tick`` from several (``None`` for none)."""
+    if not hooks:
+        return None
+    if len(hooks) == 1:
+        return hooks[0]
+
+    def on_tick(k: int) -> None:
+        for hook in hooks:
+            hook(k)
+    return on_tick
 
 
 def _set_fifo(priority: int) -> str:
