@@ -5,7 +5,8 @@
   forward kinematics of a ground-truth state (e.g. the mock); the palm is the point the
   planner's reach data was made with (:data:`rbfm_sdk.training.ik.HAND_POINT_M`).
 * :func:`score_reaching` — :func:`~rbfm_sdk.localization.targets.evaluate_reaching` on the
-  nearer hand per tick, time within the radius, localisation errors, and per stream loss
+  nearer hand per tick, time within the radius, localisation errors (all ticks, and
+  "steady": away from stream losses and the 0.5 s after them), and per stream loss
   (target ``None`` after it was first seen) the largest per-tick change of the commanded
   joints during the loss and 0.5 s after it against the largest elsewhere in ACTIVE (the
   first 0.5 s of each ACTIVE stretch left out: that is the ramp into the plan).
@@ -163,10 +164,16 @@ def score_reaching(log: dict[str, np.ndarray], requests: np.ndarray, arrays: dic
         out.update(scored=False, success=None,
                    reason="no scripted target or no ground-truth bodies to score against")
     steps = _joint_steps(log["tick"], arrays, dt_s)
+    eps = _episodes(~log["available"])
+    steady = np.ones(len(t), dtype=bool)  # away from losses and the 0.5 s after them
+    for a, b in eps:
+        steady[a:b + int(round(SETTLE_S / dt_s))] = False
     out.update(
         scored_s=round(float(len(t) * dt_s), 3),
-        target_lost_s=round(float(sum(b - a for a, b in _episodes(~log["available"])) * dt_s), 3),
+        target_lost_s=round(float(sum(b - a for a, b in eps) * dt_s), 3),
         root_error_rms_m=_rms(log["root_err_m"]), target_error_rms_m=_rms(log["target_err_m"]),
+        root_error_rms_steady_m=_rms(log["root_err_m"][steady]),
+        target_error_rms_steady_m=_rms(log["target_err_m"][steady]),
         requests=int(len(requests)),
         requests_with_target=int(requests[:, 1].sum()) if len(requests) else 0,
         losses=loss_report(log, dist, steps, requests, dt_s) if len(t) else [])
