@@ -14,7 +14,8 @@ started — and where the pelvis pose and the target come from (``localization``
   (:class:`~rbfm_sdk.localization.service.EmulatedSource`, deterministic), in real time
   through an :class:`~rbfm_sdk.localization.servers.EmulatorServer` on loopback TCP;
 * ``tcp:HOST:PORT`` — a real pose stream (real time; the token from the YAML's
-  ``token_env``); the target is then the hand tracker's;
+  ``token_env``); the target is then the hand tracker's (a scripted target, if given, is
+  only what the run is scored against);
 * ``auto`` — ``emulated`` for a moving target, ``off`` for a static one or none.
 
 With localisation on, the control loop's root pose is the filtered pelvis
@@ -170,7 +171,7 @@ class ReachSession:
         self._loc_root: Any = None
         self._last: tuple[RobotState, RootPose] | None = None
         self._logged_t: float | None = None
-        self._calibrated_at: int | None = None
+        self._calibrated = False
         self._log: dict[str, list[Any]] = {k: [] for k in (
             "t_s", "tick", "ee_w", "side", "target_w", "available", "root_err_m", "target_err_m")}
         self.requests: list[tuple[float, bool]] = []  # (run time, with a target)
@@ -260,11 +261,11 @@ class ReachSession:
     def plan_gate(self, state: RobotState) -> bool:
         """``ControlLoop(plan_gate=...)``: no plans until the world frame is anchored (the
         robot holds still meanwhile: the calibration needs a still pelvis)."""
-        if self.loc is None or self._calibrated_at is not None:
+        if self.loc is None or self._calibrated:
             return True
         if not self.loc.calibrated:
             return False
-        self._calibrated_at = len(self._log["t_s"])
+        self._calibrated = True
         if self.emit is not None:
             tick = self._log["tick"][-1] + 1 if self._log["tick"] else 0  # this tick
             self.emit("localization_calibrated", tick,
