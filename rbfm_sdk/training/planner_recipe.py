@@ -276,7 +276,8 @@ class PlannerTrainer:
 
     def resume(self) -> None:
         st = load_state(self.out / "train_state.pt", self.net, self.opt, self.rng,
-                        recipe=asdict(self.recipe), model_cfg=self.cfg.to_dict())
+                        recipe=asdict(self.recipe), model_cfg=self.cfg.to_dict(),
+                        recipe_defaults=asdict(RecipeConfig()))
         self.step, self.elapsed_s = st["step"], st["elapsed_s"]
         self.log.truncate(self.step)
 

@@ -128,10 +128,14 @@ def save_state(path: Path, *, step: int, elapsed_s: float, net: torch.nn.Module,
 
 def load_state(path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer,
                rng: np.random.Generator, *, recipe: dict[str, Any],
-               model_cfg: dict[str, Any]) -> dict[str, Any]:
+               model_cfg: dict[str, Any], recipe_defaults: dict[str, Any] | None = None
+               ) -> dict[str, Any]:
+    """Restore a run; the recipe and model config must match the saved ones (recipe fields
+    added since the run was saved count as their ``recipe_defaults``)."""
     if not path.exists():
         raise TrainingStateError(f"{path}: no training state to resume from")
     st = torch.load(path, map_location="cpu", weights_only=True)
+    st["recipe"] = {**(recipe_defaults or {}), **st["recipe"]}
     for key, now in (("recipe", recipe), ("model_cfg", model_cfg)):
         if st[key] != now:
             diff = sorted(k for k in set(now) | set(st[key]) if now.get(k) != st[key].get(k))
