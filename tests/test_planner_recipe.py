@@ -175,3 +175,14 @@ def test_dense_representation_ablation_trains_and_plans_compact_frames(corpus_di
     _, sampler = load_planner_checkpoint(tmp_path / "planner.pt")
     out = DensePlanner(sampler, cfg).plan(tr.val_batch.prefix[0], None, None, seed=1)
     assert out.shape == (40, 36) and np.all(np.isfinite(out))
+
+
+def test_resume_accepts_a_run_saved_before_a_recipe_field_existed(corpus_dir, tmp_path):
+    PlannerTrainer(corpus_dir, tmp_path, _recipe(), TINY, hash_encoder()).run(minutes=0.0)
+    path = tmp_path / "train_state.pt"
+    st = torch.load(path, weights_only=True)
+    del st["recipe"]["representation"]  # as written by an older recipe
+    torch.save(st, path)
+    again = PlannerTrainer(corpus_dir, tmp_path, _recipe(), TINY, hash_encoder())
+    again.resume()
+    assert again.step == 1
