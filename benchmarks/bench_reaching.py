@@ -15,8 +15,9 @@ and without the dropout: ground-truth pelvis, the scripted target itself.
 
 Columns: ok = success (the palm of the nearer hand, from the emulator's ground-truth bodies,
 within ``--radius`` of the true target by ``--within`` s); first = first time within;
-within = seconds within the radius; mean/min = palm-target distance (m); fall = when the
-robot fell (s); rootRMS / tgtRMS = localisation error of the pelvis the loop used and of the
+within = seconds within the radius; mean/min = palm-target distance (m) over the run until
+it ended; fault = when the first safety fault damped the robot (s), kind = fall, dq (joint
+velocity limit), ...; rootRMS / tgtRMS = localisation error of the pelvis the loop used and of the
 target it planned with (mm); steady = tgtRMS away from the loss and the 0.5 s after it
 (after a loss the filter eases from the held pose for ``recovery_blend_s``, never a step).
 Dropout columns: step = largest per-tick change of the commanded joints during the loss and
@@ -61,10 +62,11 @@ def one_run(args: argparse.Namespace, models: Any, robot: Any, seed: int, target
     with Runtime(cfg, models, robot=robot) as rt:
         s = rt.run()
     r = s["reaching"]
-    r.update(seed=seed, falls=s["falls"], final_mode=s["final_mode"], wall_s=time.monotonic() - t0,
-             replans=s["replans"], fall_s=next((e["tick"] * robot.control_dt_s
-                                               for e in rt.recorder.events
-                                               if e["kind"] == "fault"), None))
+    fault = next((e for e in rt.recorder.events if e["kind"] == "fault"), None)
+    r.update(seed=seed, falls=s["falls"], faults=s["faults"], final_mode=s["final_mode"],
+             wall_s=time.monotonic() - t0, replans=s["replans"],
+             fault_s=None if fault is None else fault["tick"] * robot.control_dt_s,
+             fault=None if fault is None else fault["fault"])
     return r
 
 
@@ -76,7 +78,8 @@ def print_row(r: dict[str, Any]) -> None:
     loss = r["losses"][0] if r["losses"] else {}
     print(f"{r['seed']:4d} {'yes' if r['success'] else 'no':>4} {_f(r['first_reach_s']):>6} "
           f"{r['time_within_s']:7.2f} {r['mean_distance_m']:6.3f} {r['min_distance_m']:6.3f} "
-          f"{_f(r['fall_s'], '.1f'):>5} {_f(r['root_error_rms_m'], '.1f', 1e3):>7} "
+          f"{_f(r['fault_s'], '.1f'):>5} {FAULTS.get(r['fault'], r['fault'] or '-'):>5} "
+          f"{_f(r['root_error_rms_m'], '.1f', 1e3):>7} "
           f"{_f(r['target_error_rms_m'], '.1f', 1e3):>6} "
           f"{_f(r['target_error_rms_steady_m'], '.1f', 1e3):>6} "
           f"{_f(loss.get('max_joint_step_rad'), '.3f'):>6} "
@@ -87,20 +90,23 @@ def print_row(r: dict[str, Any]) -> None:
           f"{_f(loss.get('first_request_with_target_s')):>6} {r['wall_s']:6.1f}")
 
 
+FAULTS = {"fall": "fall", "joint_velocity": "dq", "non_finite_action": "nan"}
 HEADER = (f"{'seed':>4} {'ok':>4} {'first':>6} {'within':>7} {'mean':>6} {'min':>6} "
-          f"{'fall':>5} {'rootRMS':>7} {'tgtRMS':>6} {'steady':>6} {'step':>6} {'else':>6} "
-          f"{'d0':>6} {'dmax':>6} {'d2':>6} {'resume':>6} {'wall':>6}")
+          f"{'fault':>5} {'kind':>5} {'rootRMS':>7} {'tgtRMS':>6} {'steady':>6} {'step':>6} "
+          f"{'else':>6} {'d0':>6} {'dmax':>6} {'d2':>6} {'resume':>6} {'wall':>6}")
 
 
 def aggregate(name: str, rows: list[dict[str, Any]], duration_s: float) -> dict[str, Any]:
     within = np.array([r["time_within_s"] for r in rows])
     agg = {"runs": len(rows), "success": sum(bool(r["success"]) for r in rows),
            "falls": sum(r["falls"] > 0 for r in rows),
+           "faulted": sum(r["faults"] > 0 for r in rows),
            "time_within_s_mean": float(within.mean()),
            "time_within_fraction_mean": float(within.mean() / duration_s),
            "mean_distance_m": float(np.mean([r["mean_distance_m"] for r in rows])),
            "first_reach_s": [r["first_reach_s"] for r in rows]}
-    print(f"{name}: success {agg['success']}/{agg['runs']}, falls {agg['falls']}, time within "
+    print(f"{name}: success {agg['success']}/{agg['runs']}, falls {agg['falls']}, runs ended "
+          f"by a fault {agg['faulted']}, time within "
           f"radius {agg['time_within_s_mean']:.2f} s of {duration_s:.0f} s "
           f"({100 * agg['time_within_fraction_mean']:.1f} %), mean distance "
           f"{agg['mean_distance_m']:.3f} m")
