@@ -183,3 +183,27 @@ def test_fatal_flags_include_over_temperature(robot):
     h.sup.check_state(replace(state, faults=Fault.OVER_TEMPERATURE, fault_joints=(4,)),
                       state.timestamp_s)
     assert h.sup.mode is Mode.DAMPING
+
+
+def test_tracker_balances_hold_and_stopping_only_after_it_was_engaged(robot):
+    q0 = robot.default_q.copy()
+    q0[15] += 0.4
+    h = Harness(robot, initial_q_rad=q0)
+    h.tick()  # PASSIVE -> RAMP at start-up: plain PD on the ramp, whatever q_track says
+    assert h.sup.mode is Mode.RAMP and not h.sup.tracks_ramp
+    while h.tick(q_track=robot.default_q + 0.05) is Mode.RAMP:
+        pass
+    assert h.sup.mode is Mode.HOLD and not h.sup.tracks_ramp
+    assert np.allclose(h.last.q_rad, robot.default_q)  # start-up HOLD: the ramp, not q_track
+    to_active(h)
+    tracked = np.clip(robot.default_q + 0.05, robot.q_min, robot.q_max)
+    gains = (robot.kp * 0.5, robot.kd * 0.5)
+    h.sup.request_stop("duration reached", h.mock.read_state())
+    assert h.sup.mode is Mode.STOPPING and h.sup.tracks_ramp
+    h.sup.begin_tick(h.k + 1)
+    cmd = h.sup.command(h.mock.read_state(), True, tracked, *gains)
+    assert np.allclose(cmd.q_rad, tracked) and np.allclose(cmd.kp_nm_per_rad, gains[0])
+    # a non-finite tracker output in STOPPING falls back to the ramp (here already done, so
+    # damping follows), never sends NaN nor the tracker's gains
+    cmd = h.sup.command(h.mock.read_state(), True, np.full(robot.n_joints, np.nan), *gains)
+    assert np.all(np.isfinite(cmd.q_rad)) and not np.allclose(cmd.kp_nm_per_rad, gains[0])

@@ -27,6 +27,7 @@ from rbfm_sdk.errors import CommandError, HalError
 from rbfm_sdk.hal.base import RobotBackend
 from rbfm_sdk.hal.types import JointCommand, RobotState, RootPose
 from rbfm_sdk.interfaces import Tracker
+from rbfm_sdk.math3d import from_yaw, yaw
 from rbfm_sdk.motion import FRAME_DIM, JOINTS, PREFIX_LEN, ROOT_POS, ROOT_QUAT
 from rbfm_sdk.runtime.chunks import ChunkBuffer
 from rbfm_sdk.runtime.clock import Clock
@@ -123,6 +124,7 @@ class ControlLoop:
         supervisor.on_hold = buffer.clear
         self._offsets = tuple(int(o) for o in tracker.goal_offsets)
         self._goals = np.zeros((len(self._offsets), FRAME_DIM))
+        self._ramp_start: tuple[int, np.ndarray, float] | None = None  # serial, q0, z0
         self._ref = np.zeros(FRAME_DIM)
         self._frame = np.zeros(FRAME_DIM)
         self._frame[ROOT_POS] = robot.initial_root_pos_m
@@ -186,8 +188,8 @@ class ControlLoop:
         have_ref = self.buffer.take(k, self._ref)
         sup.update_reference(have_ref, state)
         q_track, tracker_s = None, 0.0
-        if sup.mode is Mode.ACTIVE and fresh and state is not None:
-            q_track, tracker_s = self._track(state)
+        if fresh and state is not None and (sup.mode is Mode.ACTIVE or sup.tracks_ramp):
+            q_track, tracker_s = self._track(state, ramp=sup.mode is not Mode.ACTIVE)
         cmd = sup.command(state, fresh, q_track, self.tracker.kp_nm_per_rad,
                           self.tracker.kd_nm_s_per_rad)
         self._write(cmd, state)
@@ -278,11 +280,16 @@ class ControlLoop:
                       encode_s=r.encode_s, dropped=res.dropped_late, used=res.used,
                       overlapped=res.overlapped, warmup=r.seq == 1, cmd_seq=r.cmd_seq)
 
-    def _track(self, state: RobotState) -> tuple[np.ndarray | None, float]:
+    def _track(self, state: RobotState, ramp: bool = False) -> tuple[np.ndarray | None, float]:
+        """The tracker on this tick's goal window: the planned reference, or with ``ramp``
+        a stand-in-place reference (measured xy and heading, upright, the ramp's joints)."""
         root = self._root(state)
         if self.sup.entered_active:
             self.tracker.reset(state, root)
-        self.buffer.window(self.tick, self._offsets, self._goals)
+        if ramp:
+            self._ramp_goals(root)
+        else:
+            self.buffer.window(self.tick, self._offsets, self._goals)
         t = time.perf_counter()
         try:
             q = np.asarray(self.tracker.act(state, root, self._goals), dtype=np.float64)
@@ -293,6 +300,21 @@ class ControlLoop:
             self.sup.tracker_failed(f"tracker returned shape {q.shape}")
             return None, time.perf_counter() - t
         return q, time.perf_counter() - t
+
+    def _ramp_goals(self, root: RootPose) -> None:
+        """Goals while the tracker balances HOLD / STOPPING: stand where you are, heading
+        kept, upright, holding the pose and pelvis height the ramp began from (the last
+        command). Feeding it the ramp's joints instead tipped the demo robot over during
+        STOPPING in 4 of 4 runs (the stand-in-place ramp is far from what it was trained on);
+        holding the pose kept all 4 upright until the ramp's duration ended in damping."""
+        if self._ramp_start is None or self._ramp_start[0] != self.sup.ramp_serial:
+            self._ramp_start = (self.sup.ramp_serial, self.sup.ramp_q.copy(),
+                                float(root.pos_m[2]))
+        _, q0, z0 = self._ramp_start
+        self._goals[:, ROOT_POS] = root.pos_m
+        self._goals[:, 2] = z0
+        self._goals[:, ROOT_QUAT] = from_yaw(float(yaw(root.quat_wxyz)))
+        self._goals[:, JOINTS] = q0
 
     def _write(self, cmd: JointCommand, state: RobotState | None) -> None:
         try:

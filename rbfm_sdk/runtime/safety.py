@@ -120,6 +120,8 @@ class Supervisor:
         self._ramp_q = robot.default_q.copy()
         self._ramp_done = False
         self._stop_requested = False
+        self._tracker_engaged = False  # ACTIVE was reached: the tracker has a history
+        self.ramp_serial = 0  # counts ramps started (a new ramp restarts its reference)
         self.on_hold: Callable[[], None] | None = None  # e.g. clear the chunk buffer
 
     # ------------------------------------------------------------------ transitions
@@ -131,6 +133,7 @@ class Supervisor:
                                           "reason": reason})
         self.mode = mode
         self.entered_active = mode is Mode.ACTIVE
+        self._tracker_engaged |= self.entered_active
 
     def _fault(self, kind: FaultKind, detail: str) -> None:
         self.faults += 1
@@ -181,6 +184,20 @@ class Supervisor:
     def wants_plans(self) -> bool:
         """Whether the loop should keep the chunk buffer filled."""
         return self.mode in (Mode.HOLD, Mode.ACTIVE) and not self._stop_requested
+
+    @property
+    def tracks_ramp(self) -> bool:
+        """HOLD and STOPPING after ACTIVE: the tracker keeps balancing the robot (holding
+        the pose the ramp starts from; the ramp still times STOPPING → DAMPING). A joint PD
+        alone did not keep the emulated G1 upright from mid-motion poses: all 4 demo runs
+        fell in STOPPING. Before the tracker was ever engaged (start-up RAMP/HOLD, robot at
+        rest) the ramp is sent as plain PD."""
+        return self._tracker_engaged and self.mode in (Mode.HOLD, Mode.STOPPING)
+
+    @property
+    def ramp_q(self) -> np.ndarray:
+        """The ramp's latest joint targets (its start pose right after a ramp starts)."""
+        return self._ramp_q
 
     @property
     def terminal(self) -> bool:
@@ -248,7 +265,8 @@ class Supervisor:
     def command(self, state: RobotState | None, fresh: bool, q_track: np.ndarray | None,
                 kp: np.ndarray | None = None, kd: np.ndarray | None = None) -> JointCommand:
         """This tick's command for the current mode, clamped to the joint limits.
-        ``q_track`` (with the tracker's ``kp``/``kd``) is used in ACTIVE only."""
+        ``q_track`` (with the tracker's ``kp``/``kd``) is used in ACTIVE, and in HOLD /
+        STOPPING while :attr:`tracks_ramp` (the ramp still sets the pace and the end)."""
         r = self.robot
         q_meas = state.q_rad if state is not None else None
         if self.mode in (Mode.PASSIVE, Mode.DAMPING):
@@ -261,7 +279,11 @@ class Supervisor:
                 return self.command(state, fresh, None)
             cmd = JointCommand.position(r, q_track, kp, kd)
         else:
-            cmd = JointCommand.position(r, self._ramp_step())
+            q_ramp = self._ramp_step()
+            if self.tracks_ramp and q_track is not None and np.all(np.isfinite(q_track)):
+                cmd = JointCommand.position(r, q_track, kp, kd)
+            else:
+                cmd = JointCommand.position(r, q_ramp)
             if self._ramp_done:
                 self._on_ramp_done()
         cmd = self.clamp(cmd)
@@ -302,6 +324,7 @@ class Supervisor:
                          self.robot.default_q.copy())
         self._ramp_q = q0
         self._ramp_done = False
+        self.ramp_serial += 1
 
     def _ramp_step(self) -> np.ndarray:
         if not self._ramp_done:
