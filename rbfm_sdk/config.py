@@ -11,6 +11,7 @@ also exposed as read-only numpy arrays in SDK motor order (shape ``(n_joints,)``
 
 from __future__ import annotations
 
+import builtins
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -271,13 +272,13 @@ class ConfigTable:
             raise ConfigError(f"{self._key(key)} = {value!r}: expected a non-empty string")
         return value
 
-    def int(self, key: str) -> int:
+    def int(self, key: builtins.str) -> builtins.int:
         value = self.get(key)
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{self._key(key)} = {value!r}: expected an integer")
         return value
 
-    def float(self, key: str) -> float:
+    def float(self, key: builtins.str) -> builtins.float:
         value = self.get(key)
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{self._key(key)} = {value!r}: expected a number")
@@ -285,12 +286,12 @@ class ConfigTable:
             raise ConfigError(f"{self._key(key)} = {value}: expected a finite number")
         return float(value)
 
-    def positive(self, key: str) -> float:
+    def positive(self, key: builtins.str) -> builtins.float:
         value = self.float(key)
         self.require(value > 0, key, value, "> 0")
         return value
 
-    def vector(self, key: str, length: int) -> tuple[float, ...]:
+    def vector(self, key: builtins.str, length: builtins.int) -> tuple[builtins.float, ...]:
         value = self.get(key)
         if not isinstance(value, list) or len(value) != length:
             got = len(value) if isinstance(value, list) else type(value).__name__
@@ -302,13 +303,15 @@ class ConfigTable:
             out.append(float(v))
         return tuple(out)
 
-    def unit_quat(self, key: str) -> tuple[float, float, float, float]:
+    def unit_quat(
+        self, key: builtins.str
+    ) -> tuple[builtins.float, builtins.float, builtins.float, builtins.float]:
         q = self.vector(key, 4)
         norm = math.sqrt(sum(v * v for v in q))
         self.require(abs(norm - 1.0) < 1e-6, key, q, "a unit quaternion (w, x, y, z)")
         return q  # type: ignore[return-value]
 
-    def require(self, ok: bool, key: str, value: Any, valid: str) -> None:
+    def require(self, ok: bool, key: builtins.str, value: Any, valid: builtins.str) -> None:
         if not ok:
             raise ConfigError(f"{self._key(key)} = {value}: must be {valid}")
 

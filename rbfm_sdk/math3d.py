@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 FloatArray = np.ndarray
+ScalarOrArray = FloatArray | float
+"""An angle or interpolation parameter: a plain float or an array broadcasting over leading axes."""
 
 
 def normalize(q: FloatArray) -> FloatArray:
@@ -54,14 +56,14 @@ def rotate(q: FloatArray, v: FloatArray) -> FloatArray:
     return v + w * t + np.cross(u, t)
 
 
-def from_axis_angle(axis: FloatArray, angle_rad: FloatArray) -> FloatArray:
+def from_axis_angle(axis: FloatArray, angle_rad: ScalarOrArray) -> FloatArray:
     axis = np.asarray(axis, dtype=np.float64)
     axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
     half = 0.5 * np.asarray(angle_rad, dtype=np.float64)[..., None]
     return np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)
 
 
-def from_yaw(yaw_rad: FloatArray) -> FloatArray:
+def from_yaw(yaw_rad: ScalarOrArray) -> FloatArray:
     """Rotation about world z by ``yaw_rad``."""
     half = 0.5 * np.asarray(yaw_rad, dtype=np.float64)
     z = np.zeros_like(half)
@@ -97,7 +99,7 @@ def to_matrix(q: FloatArray) -> FloatArray:
     )
 
 
-def slerp(a: FloatArray, b: FloatArray, t: FloatArray) -> FloatArray:
+def slerp(a: FloatArray, b: FloatArray, t: ScalarOrArray) -> FloatArray:
     """Spherical interpolation from ``a`` (t=0) to ``b`` (t=1) along the shorter arc."""
     a = normalize(a)
     b = normalize(b)
