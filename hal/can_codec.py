@@ -110,16 +110,26 @@ def to_float(u: int, lo: float, hi: float, bits: int) -> float:
     return u * ((hi - lo) / ((1 << bits) - 1)) + lo
 
 
+def _pack(x: float, rng: tuple[float, float], bits: int) -> int:
+    """:func:`to_uint` against one ``(min, max)`` range of :class:`MitRanges`."""
+    return to_uint(x, rng[0], rng[1], bits)
+
+
+def _unpack(u: int, rng: tuple[float, float], bits: int) -> float:
+    """:func:`to_float` against one ``(min, max)`` range of :class:`MitRanges`."""
+    return to_float(u, rng[0], rng[1], bits)
+
+
 def encode_command(r: MitRanges, c: MitCommand) -> bytes:
     """One command frame's 8 data bytes; values are clamped into ``r`` first."""
     for name, value in zip(MitCommand._fields, c, strict=True):
         if value != value or value in (float("inf"), float("-inf")):
             raise CanFrameError(f"MIT command {name} = {value}: not a finite number")
-    p = to_uint(c.q_rad, *r.position_rad, P_BITS)
-    v = to_uint(c.dq_rad_s, *r.velocity_rad_s, V_BITS)
-    kp = to_uint(c.kp_nm_per_rad, *r.kp_nm_per_rad, KP_BITS)
-    kd = to_uint(c.kd_nm_s_per_rad, *r.kd_nm_s_per_rad, KD_BITS)
-    t = to_uint(c.tau_ff_nm, *r.torque_nm, T_BITS)
+    p = _pack(c.q_rad, r.position_rad, P_BITS)
+    v = _pack(c.dq_rad_s, r.velocity_rad_s, V_BITS)
+    kp = _pack(c.kp_nm_per_rad, r.kp_nm_per_rad, KP_BITS)
+    kd = _pack(c.kd_nm_s_per_rad, r.kd_nm_s_per_rad, KD_BITS)
+    t = _pack(c.tau_ff_nm, r.torque_nm, T_BITS)
     data = bytes([p >> 8, p & 0xFF, v >> 4, ((v & 0xF) << 4) | (kp >> 8), kp & 0xFF,
                   kd >> 4, ((kd & 0xF) << 4) | (t >> 8), t & 0xFF])
     if data[:7] == SPECIAL_PREFIX:
@@ -135,9 +145,9 @@ def decode_command(r: MitRanges, data: bytes | bytearray) -> MitCommand:
     kp = ((data[3] & 0xF) << 8) | data[4]
     kd = (data[5] << 4) | (data[6] >> 4)
     t = ((data[6] & 0xF) << 8) | data[7]
-    return MitCommand(to_float(p, *r.position_rad, P_BITS), to_float(v, *r.velocity_rad_s, V_BITS),
-                      to_float(kp, *r.kp_nm_per_rad, KP_BITS),
-                      to_float(kd, *r.kd_nm_s_per_rad, KD_BITS), to_float(t, *r.torque_nm, T_BITS))
+    return MitCommand(_unpack(p, r.position_rad, P_BITS), _unpack(v, r.velocity_rad_s, V_BITS),
+                      _unpack(kp, r.kp_nm_per_rad, KP_BITS),
+                      _unpack(kd, r.kd_nm_s_per_rad, KD_BITS), _unpack(t, r.torque_nm, T_BITS))
 
 
 def encode_reply(r: MitRanges, reply: MitReply) -> bytes:
@@ -145,9 +155,9 @@ def encode_reply(r: MitRanges, reply: MitReply) -> bytes:
     if not 0 <= reply.motor_id <= 0xFF or not 0 <= reply.error <= 0xFF:
         raise CanFrameError(f"MIT reply: motor id {reply.motor_id} / error {reply.error} "
                             "must fit a byte")
-    p = to_uint(reply.q_rad, *r.position_rad, P_BITS)
-    v = to_uint(reply.dq_rad_s, *r.velocity_rad_s, V_BITS)
-    t = to_uint(reply.tau_nm, *r.torque_nm, T_BITS)
+    p = _pack(reply.q_rad, r.position_rad, P_BITS)
+    v = _pack(reply.dq_rad_s, r.velocity_rad_s, V_BITS)
+    t = _pack(reply.tau_nm, r.torque_nm, T_BITS)
     temp = min(max(int(round(reply.temp_c)) + TEMP_OFFSET_C, 0), 255)
     return bytes([reply.motor_id, p >> 8, p & 0xFF, v >> 4, ((v & 0xF) << 4) | (t >> 8),
                   t & 0xFF, temp, reply.error])
@@ -159,8 +169,8 @@ def decode_reply(r: MitRanges, data: bytes | bytearray) -> MitReply:
     p = (data[1] << 8) | data[2]
     v = (data[3] << 4) | (data[4] >> 4)
     t = ((data[4] & 0xF) << 8) | data[5]
-    return MitReply(data[0], to_float(p, *r.position_rad, P_BITS),
-                    to_float(v, *r.velocity_rad_s, V_BITS), to_float(t, *r.torque_nm, T_BITS),
+    return MitReply(data[0], _unpack(p, r.position_rad, P_BITS),
+                    _unpack(v, r.velocity_rad_s, V_BITS), _unpack(t, r.torque_nm, T_BITS),
                     data[6] - TEMP_OFFSET_C, data[7])
 
 

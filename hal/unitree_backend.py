@@ -63,7 +63,7 @@ class UnitreeOptions(BackendOptions):
 
 
 @functools.cache
-def idl_types() -> dict[str, type]:
+def idl_types() -> dict[str, type[Any]]:
     """The ``unitree_hg::msg::dds_`` types as CycloneDDS IDL structs (imported on first use)."""
     try:
         from cyclonedds.idl import IdlStruct
@@ -92,7 +92,7 @@ def idl_types() -> dict[str, type]:
     class LowCmd_(IdlStruct, typename=ns + "LowCmd_"):
         mode_pr: t.uint8
         mode_machine: t.uint8
-        motor_cmd: t.array[MotorCmd_, um.NUM_MOTOR_SLOTS]
+        motor_cmd: t.array[MotorCmd_, um.NUM_MOTOR_SLOTS]  # type: ignore[misc]  # plugin wants a literal size
         reserve: t.array[t.uint32, 4]
         crc: t.uint32
 
@@ -124,7 +124,7 @@ def idl_types() -> dict[str, type]:
         mode_machine: t.uint8
         tick: t.uint32
         imu_state: IMUState_
-        motor_state: t.array[MotorState_, um.NUM_MOTOR_SLOTS]
+        motor_state: t.array[MotorState_, um.NUM_MOTOR_SLOTS]  # type: ignore[misc]  # plugin wants a literal size
         wireless_remote: t.array[t.uint8, 40]
         reserve: t.array[t.uint32, 4]
         crc: t.uint32
@@ -177,7 +177,7 @@ class UnitreeBackend(RobotBackend):
     def __init__(self, robot: RobotConfig, options: UnitreeOptions | None = None) -> None:
         super().__init__(robot, options)
         self._dds: dict[str, Any] = {}
-        self._types: dict[str, type] = {}
+        self._types: dict[str, type[Any]] = {}
         self._cmd: Any = None
         self._last: Any = None  # the newest valid LowState_
         self._last_time_s = 0.0
