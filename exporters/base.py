@@ -19,7 +19,7 @@ from torch import nn
 from rbfm_sdk.errors import BundleError
 from rbfm_sdk.models.adapters import SampleFn, StepFn
 from rbfm_sdk.models.observation import ObsSpec
-from rbfm_sdk.models.planner import PlannerConfig
+from rbfm_sdk.models.planner import PlannerConfig, PlannerSampler
 
 FORMATS: dict[str, str] = {
     "torchscript": "rbfm_sdk.exporters.torchscript:TorchScriptFormat",
@@ -43,7 +43,7 @@ class ModelFormat(ABC):
         return f"{kind}{self.suffix}"
 
     @abstractmethod
-    def save_planner(self, sampler: nn.Module, cfg: PlannerConfig, path: Path) -> None:
+    def save_planner(self, sampler: PlannerSampler, cfg: PlannerConfig, path: Path) -> None:
         """Write a :class:`~rbfm_sdk.models.planner.PlannerSampler` to ``path``."""
 
     @abstractmethod

@@ -28,7 +28,7 @@ from rbfm_sdk.exporters.base import ModelFormat
 from rbfm_sdk.models.adapters import SampleFn, StepFn
 from rbfm_sdk.models.diffusion import seeded_normal_np
 from rbfm_sdk.models.observation import ObsSpec
-from rbfm_sdk.models.planner import PlannerConfig, StaticPlannerSampler
+from rbfm_sdk.models.planner import PlannerConfig, PlannerSampler, StaticPlannerSampler
 
 OPSET = 18
 PLANNER_INPUTS = ("prefix", "text", "target", "has_text", "has_target", "noise", "w_text",
@@ -59,6 +59,7 @@ def _export(module: nn.Module, args: tuple, names: tuple[str, ...], path: Path) 
         program = torch.onnx.export(module.eval(), args, dynamo=True, input_names=list(names),
                                     output_names=["out"], opset_version=OPSET, verbose=False,
                                     optimize=True)
+        assert program is not None  # dynamo=True always returns an ONNXProgram
         program.save(str(path))
 
 
@@ -85,7 +86,7 @@ class OnnxFormat(ModelFormat):
                    if importlib.util.find_spec(m) is None]
         return f"pip install {' '.join(missing)}" if missing else None
 
-    def save_planner(self, sampler: nn.Module, cfg: PlannerConfig, path: Path) -> None:
+    def save_planner(self, sampler: PlannerSampler, cfg: PlannerConfig, path: Path) -> None:
         f32 = torch.float32
         args = (torch.zeros(cfg.prefix_len, cfg.frame_dim), torch.zeros(cfg.text_dim),
                 torch.zeros(3), torch.tensor(1.0), torch.tensor(1.0),

@@ -22,7 +22,7 @@ from rbfm_sdk.errors import BundleError
 from rbfm_sdk.exporters.base import ModelFormat
 from rbfm_sdk.models.adapters import SampleFn, StepFn, torch_sample_fn, torch_step_fn
 from rbfm_sdk.models.observation import ObsSpec
-from rbfm_sdk.models.planner import PlannerConfig
+from rbfm_sdk.models.planner import PlannerConfig, PlannerSampler
 
 
 @contextlib.contextmanager
@@ -60,7 +60,7 @@ class TorchScriptFormat(ModelFormat):
     suffix = ".pt"
     version = "torchscript-freeze-1"
 
-    def save_planner(self, sampler: nn.Module, cfg: PlannerConfig, path: Path) -> None:
+    def save_planner(self, sampler: PlannerSampler, cfg: PlannerConfig, path: Path) -> None:
         save_module(sampler, path)
 
     def save_tracker(self, net: nn.Module, obs: ObsSpec, path: Path) -> None:

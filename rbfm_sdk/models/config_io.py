@@ -53,7 +53,7 @@ def config_from_dict(cls: type[T], data: Any, source: str) -> T:
 
 def _from_plain(hint: Any, value: Any, where: str) -> Any:
     origin = typing.get_origin(hint)
-    if dataclasses.is_dataclass(hint):
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):  # a hint is a class
         return config_from_dict(hint, value, where)
     if origin is tuple:
         if not isinstance(value, list | tuple):

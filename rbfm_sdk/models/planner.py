@@ -19,6 +19,8 @@ prefix frame (ego-centric reset, §3.2). Shapes: ``B`` batch, ``P`` prefix_len,
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 from torch import Tensor, nn
 
@@ -58,6 +60,12 @@ class DecoderLayer(nn.Module):
 class PlannerNet(nn.Module):
     """The x0-predicting denoiser. Training calls :meth:`forward`; sampling uses
     :meth:`encode_conditions` once and :meth:`denoise` per step."""
+
+    if TYPE_CHECKING:  # buffers registered in __init__ (not class annotations: TorchScript
+        # cannot resolve string annotations under `from __future__ import annotations`)
+        state_mean: Tensor
+        state_std: Tensor
+        alphas_cumprod: Tensor
 
     def __init__(self, cfg: PlannerConfig) -> None:
         super().__init__()
@@ -159,6 +167,9 @@ class PlannerSampler(nn.Module):
     (with only one condition present its single term remains). The guided branches run as
     one batch. With both weights 1 the result is the plain conditional sample.
     """
+
+    if TYPE_CHECKING:  # the buffer registered in __init__ (see PlannerNet)
+        timesteps: Tensor
 
     def __init__(self, net: PlannerNet, cfg: PlannerConfig) -> None:
         super().__init__()

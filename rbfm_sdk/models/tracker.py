@@ -15,6 +15,8 @@ the joint target is ``default_q + action_scale · a`` (see :mod:`rbfm_sdk.models
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 from torch import Tensor, nn
 
@@ -45,6 +47,12 @@ class TrackerLayer(nn.Module):
 
 class TrackerNet(nn.Module):
     """``forward(proprio (B, L, P), actions (B, L−1, n), goals (B, N, G)) → a (B, n)``."""
+
+    if TYPE_CHECKING:  # buffers registered in __init__ (not class annotations: TorchScript
+        # cannot resolve string annotations under `from __future__ import annotations`)
+        offset_features: Tensor
+        rope_cos: Tensor
+        rope_sin: Tensor
 
     def __init__(self, cfg: TrackerConfig) -> None:
         super().__init__()
