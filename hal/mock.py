@@ -95,7 +95,9 @@ class MockBackend(RobotBackend):
             raise ValueError("give exactly one of at_read / at_write")
         if fault is MockFault.DROP_COMMAND and at_write is None:
             raise ValueError("DROP_COMMAND is cued by at_write")
-        self._cues.append(_Cue(fault, at_read if at_read is not None else at_write, count))
+        at = at_read if at_read is not None else at_write
+        assert at is not None  # exactly one of at_read / at_write was given (checked above)
+        self._cues.append(_Cue(fault, at, count))
 
     def _active(self, fault: MockFault, index: int) -> bool:
         return any(c.fault is fault and c.at <= index < c.at + c.count for c in self._cues)

@@ -343,9 +343,9 @@ class MujocoBackend(RobotBackend):
 
     # ------------------------------------------------------------------ reset / helpers
 
-    def reset(self, q_rad: Sequence[float] | None = None,
-              root_pos_m: Sequence[float] | None = None,
-              root_quat_wxyz: Sequence[float] | None = None) -> None:
+    def reset(self, q_rad: Sequence[float] | np.ndarray | None = None,
+              root_pos_m: Sequence[float] | np.ndarray | None = None,
+              root_quat_wxyz: Sequence[float] | np.ndarray | None = None) -> None:
         """Put the robot at rest in pose ``q_rad`` (default: the initial pose) with the pelvis
         at ``root_pos_m``/``root_quat_wxyz``. The default orientation is the config's; the
         default position is the config's x, y with the height that puts the lowest sole point
@@ -387,7 +387,7 @@ class MujocoBackend(RobotBackend):
             return self.robot.default_q.copy()
         return self._checked_q(self.options.initial_q_rad, "mujoco.initial_q_rad")
 
-    def _checked_q(self, q_rad: Sequence[float], what: str) -> np.ndarray:
+    def _checked_q(self, q_rad: Sequence[float] | np.ndarray, what: str) -> np.ndarray:
         q = np.asarray(q_rad, dtype=np.float64)
         r = self.robot
         if q.shape != (r.n_joints,):

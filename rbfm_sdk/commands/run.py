@@ -104,7 +104,7 @@ def parse_push(spec: str) -> Any:
     except (ValueError, IndexError):
         raise ConfigError(f"--push {spec!r}: expected T[:BODY[:FX,FY,FZ[:DUR]]], "
                           f"e.g. 3:torso_link:100,0,0:0.1") from None
-    return Push(t_s=t, body=body, force_n=force, duration_s=dur)  # type: ignore[arg-type]
+    return Push(t_s=t, body=body, force_n=force, duration_s=dur)
 
 
 def parse_dropout(spec: str) -> Any:

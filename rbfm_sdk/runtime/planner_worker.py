@@ -320,8 +320,8 @@ class ThreadPlannerWorker(PlannerWorker):
 
 def make_worker(kind: str, source: PlannerSource, *, torch_threads: int = 1) -> PlannerWorker:
     """``process`` (default) or ``thread``."""
-    workers: dict[str, type[PlannerWorker]] = {"process": ProcessPlannerWorker,
-                                               "thread": ThreadPlannerWorker}
+    workers: dict[str, type[ProcessPlannerWorker] | type[ThreadPlannerWorker]] = {
+        "process": ProcessPlannerWorker, "thread": ThreadPlannerWorker}
     if kind not in workers:
         raise ValueError(f"planner worker {kind!r}: valid: {', '.join(workers)}")
     return workers[kind](source, torch_threads=torch_threads)

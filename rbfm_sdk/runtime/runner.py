@@ -326,7 +326,7 @@ class Runtime:
             if self.recorder.out_dir is not None:
                 self.recorder.out_dir.mkdir(parents=True, exist_ok=True)
                 np.savez_compressed(self.recorder.out_dir / "reaching.npz",
-                                    **self.reach.arrays())
+                                    **self.reach.arrays())  # type: ignore[arg-type]  # numpy stubs: ** may fill allow_pickle
         return self.recorder.finish(extra)
 
     def close(self) -> None:

@@ -85,7 +85,7 @@ class SupervisorConfig:
 def _default_ramp(robot: RobotConfig) -> JointRampLike:
     from rbfm_sdk.ramp import JointRamp  # lazy: ruckig only when used
 
-    return JointRamp(robot)  # type: ignore[return-value]
+    return JointRamp(robot)
 
 
 class Supervisor:

@@ -154,7 +154,7 @@ class RunRecorder:
         if self.out_dir is None:
             return self.summary
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(self.out_dir / "ticks.npz", **self.arrays())
+        np.savez_compressed(self.out_dir / "ticks.npz", **self.arrays())  # type: ignore[arg-type]  # numpy stubs: ** may fill allow_pickle
         with open(self.out_dir / "events.jsonl", "w") as f:
             for e in self.events:
                 f.write(json.dumps(e, default=_json_default) + "\n")

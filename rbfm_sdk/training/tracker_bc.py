@@ -303,7 +303,7 @@ def _fit(net, opt, data: list[Episode], cfg: TrackerBCConfig, rng) -> float:
 
 
 def _save_data(out: Path, data: list[Episode]) -> None:
-    np.savez(out / "dagger_data.npz", **{
+    np.savez(out / "dagger_data.npz", **{  # type: ignore[arg-type]  # numpy stubs: ** vs allow_pickle
         k: np.concatenate([getattr(e, k) for e in data])
         for k in ("proprio", "actions", "goals", "labels")})
 
