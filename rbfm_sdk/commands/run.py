@@ -68,6 +68,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.set_defaults(lockstep=None)
     parser.add_argument("--push", action="append", default=[], metavar="T[:BODY[:FX,FY,FZ[:DUR]]]",
                         help="push at T s (default torso_link, 100,0,0 N, 0.1 s); repeatable")
+    parser.add_argument("--reference", default=None, metavar="MOTION.npz",
+                        help="track this motion (an .npz with 'frames' (T, 36), the corpus "
+                             "format) with no planner: the open-loop baseline")
     parser.add_argument("--video", default=None, metavar="OUT.mp4",
                         help="record a video (lockstep runs only)")
     parser.add_argument("--worker", choices=("process", "thread"), default="process",
@@ -180,7 +183,7 @@ def build_config(args: argparse.Namespace) -> Any:
                             timeout_s=args.planner_timeout, seed=args.seed),
         pushes=tuple(parse_push(p) for p in args.push),
         port=None if args.no_listen else args.port, out_dir=out, video=args.video,
-        rt_priority=args.rt_priority)
+        rt_priority=args.rt_priority, reference=args.reference)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -30,6 +30,7 @@ from rbfm_sdk.runtime.clock import Clock, StepClock, WallClock
 from rbfm_sdk.runtime.commands import CommandServer, CommandState, parse_script
 from rbfm_sdk.runtime.loop import ControlLoop
 from rbfm_sdk.runtime.planner_worker import PlannerWorker, make_worker
+from rbfm_sdk.runtime.reference import ReferencePlayer, load_reference
 from rbfm_sdk.runtime.replan import ReplanConfig, Replanner
 from rbfm_sdk.runtime.safety import Supervisor, SupervisorConfig
 from rbfm_sdk.runtime.telemetry import RunRecorder
@@ -129,6 +130,7 @@ class RunConfig:
     out_dir: str | None = None
     video: str | None = None
     rt_priority: int | None = None  # real time: SCHED_FIFO priority of the loop's thread
+    reference: str | None = None  # track this motion (.npz 'frames') open loop: no planner
 
     def __post_init__(self) -> None:
         if not self.duration_s > 0:
@@ -142,6 +144,9 @@ class RunConfig:
             if self.lockstep and self.reaching.resolved()[0] == "tcp":
                 raise ConfigError("--localization tcp:HOST:PORT is a wall-clock stream: use "
                                   "it with --realtime (lockstep runs: --localization emulated)")
+        if self.reference and (self.text or self.script or self.target_w or self.reaching):
+            raise ConfigError("--reference tracks a given motion with no planner: it takes "
+                              "no --text, --script or --target")
         if self.video and not self.lockstep:
             raise ConfigError("--video renders ~60 ms a frame on this CPU: use it with "
                               "--lockstep (a real-time run would miss its deadlines)")
@@ -183,8 +188,10 @@ class Runtime:
 
     def _open(self) -> None:
         c, r = self.config, self.robot
-        self.worker = make_worker(c.worker, self.models, torch_threads=c.torch_threads)
-        self.worker.start()  # the planner loads in parallel with everything below
+        reference = load_reference(c.reference) if c.reference else None
+        if reference is None:
+            self.worker = make_worker(c.worker, self.models, torch_threads=c.torch_threads)
+            self.worker.start()  # the planner loads in parallel with everything below
         tracker = self.models.load_tracker()
         if c.loop_torch_threads > 0 and "torch" in sys.modules:
             import torch  # the tracker's intra-op threads: more only steal the loop's core
@@ -198,8 +205,13 @@ class Runtime:
             self.server.start()
         clock = self._make_clock()
         sup = Supervisor(r, c.supervisor, emit=self.recorder.emit)
-        replanner = Replanner(self.worker, c.replan, dt_s=r.control_dt_s,
-                              lockstep=isinstance(clock, StepClock))
+        replanner: Replanner | ReferencePlayer
+        if reference is not None:
+            replanner = ReferencePlayer(reference, n_buf=c.replan.n_buf)
+        else:
+            assert self.worker is not None
+            replanner = Replanner(self.worker, c.replan, dt_s=r.control_dt_s,
+                                  lockstep=isinstance(clock, StepClock))
         reach = self._make_reach()
         self.loop = ControlLoop(
             r, self.backend, clock, tracker, replanner, sup, ChunkBuffer(c.ensemble),
@@ -216,9 +228,10 @@ class Runtime:
             hooks.insert(0, self._video.on_tick)
         self.loop.on_tick = _chain(hooks)
         self.recorder.meta.update(self._meta())
-        t0 = time.monotonic()
-        self.worker.wait_ready(c.replan.startup_timeout_s)
-        self.recorder.meta["planner_load_s"] = round(time.monotonic() - t0, 3)
+        if self.worker is not None:
+            t0 = time.monotonic()
+            self.worker.wait_ready(c.replan.startup_timeout_s)
+            self.recorder.meta["planner_load_s"] = round(time.monotonic() - t0, 3)
         # connect last: a real-time backend starts living (physics, bus) on connect
         self.backend.connect()
         if reach is not None:

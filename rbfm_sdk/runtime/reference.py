@@ -1,0 +1,100 @@
+"""Open-loop tracking of a given motion: the paper's open-loop baseline, and a tool for
+checking your own tracker (``rbfm-sdk run --reference motion.npz``).
+
+:class:`ReferencePlayer` stands in for the :class:`~rbfm_sdk.runtime.replan.Replanner`: no
+planner runs. The first request anchors the motion so that its first frame's heading frame
+(xy, yaw) coincides with the robot's at that moment, and the motion plays from the next tick;
+every request then delivers the next ``CHUNK_LEN`` frames by absolute tick, like a planner
+would. A ``blend_s`` lead-in (smoothstep on joints and position, slerp on orientation) takes
+the robot from its measured pose to the motion's first frame, so the start is never a jump.
+After its last frame the player repeats it (the robot holds the end pose).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from rbfm_sdk import math3d
+from rbfm_sdk.errors import ConfigError
+from rbfm_sdk.motion import CHUNK_LEN, FPS, FRAME_DIM, N_BUF, ROOT_QUAT
+from rbfm_sdk.runtime.planner_worker import PlanReply
+from rbfm_sdk.runtime.replan import Delivery
+
+
+def load_reference(path: str | Path) -> np.ndarray:
+    """Frames ``(T, 36)`` (50 fps, world frame, wxyz, SDK joint order) from an ``.npz``
+    holding ``frames`` — the corpus format (``rbfm-sdk train corpus``, the importers)."""
+    path = Path(path)
+    try:
+        with np.load(path) as data:
+            if "frames" not in data:
+                raise ConfigError(f"--reference {path}: no 'frames' array; has "
+                                  f"{', '.join(data.files) or 'nothing'}")
+            frames = np.asarray(data["frames"], dtype=np.float64)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"--reference {path}: cannot read: {exc}") from exc
+    if frames.ndim != 2 or frames.shape[1] != FRAME_DIM or len(frames) < 2:
+        raise ConfigError(f"--reference {path}: frames shape {frames.shape}, expected "
+                          f"(T >= 2, {FRAME_DIM})")
+    if not np.all(np.isfinite(frames)):
+        raise ConfigError(f"--reference {path}: frames contain NaN or inf")
+    frames[:, 3:7] = math3d.normalize(frames[:, 3:7])
+    return frames
+
+
+class ReferencePlayer:
+    """The replanner interface the control loop uses (``due``/``submit``/``collect``)."""
+
+    def __init__(self, frames_w: np.ndarray, n_buf: int = N_BUF, blend_s: float = 1.0) -> None:
+        self._frames = np.asarray(frames_w, dtype=np.float64)
+        self._blend = max(1, int(round(blend_s * FPS)))
+        self._n_buf = n_buf
+        self._start_tick: int | None = None  # the tick that plays frame 0
+        self._pending: PlanReply | None = None
+        self.requests = 0
+        self.late_replies = 0
+        self.dead = False
+
+    @property
+    def in_flight(self) -> bool:
+        return self._pending is not None
+
+    def due(self, k: int, remaining: int, cmd_seq: int) -> bool:
+        return self._pending is None and remaining < self._n_buf
+
+    def submit(self, k0: int, prefix_w: np.ndarray, text: str | None,
+               target_w: np.ndarray | None, cmd_seq: int) -> None:
+        """The motion's frames for ticks ``k0+1 … k0+CHUNK_LEN`` (the first call anchors the
+        motion at the newest measured frame's heading frame and starts it at ``k0+1``)."""
+        if self._start_tick is None:
+            origin, yaw = math3d.heading_frame(prefix_w[-1, 0:3], prefix_w[-1, 3:7])
+            first_origin, first_yaw = math3d.heading_frame(self._frames[0, 0:3],
+                                                           self._frames[0, 3:7])
+            local = math3d.frames_to_heading(self._frames, first_origin, first_yaw)
+            motion = math3d.frames_from_heading(local, origin, yaw)
+            self._frames = np.concatenate([_lead_in(prefix_w[-1], motion[0], self._blend),
+                                           motion])
+            self._start_tick = k0 + 1
+        first = k0 + 1 - self._start_tick
+        idx = np.minimum(np.arange(first, first + CHUNK_LEN), len(self._frames) - 1)
+        chunk = self._frames[idx]
+        self.requests += 1
+        self._pending = PlanReply(seq=self.requests, k0=k0, cmd_seq=cmd_seq, chunk_w=chunk)
+
+    def collect(self, k: int) -> tuple[Delivery | None, str | None]:
+        reply, self._pending = self._pending, None
+        if reply is None:
+            return None, None
+        return Delivery(reply=reply, latency_s=0.0, latency_ticks=0), None
+
+
+def _lead_in(start: np.ndarray, end: np.ndarray, n: int) -> np.ndarray:
+    """``n`` frames from ``start`` towards ``end`` (exclusive), smoothstep-timed."""
+    u = np.arange(n) / n
+    w = u * u * (3.0 - 2.0 * u)
+    frames = (1.0 - w)[:, None] * start + w[:, None] * end
+    frames[:, ROOT_QUAT] = math3d.slerp(np.broadcast_to(start[ROOT_QUAT], (n, 4)),
+                                        np.broadcast_to(end[ROOT_QUAT], (n, 4)), w)
+    return frames
