@@ -171,3 +171,27 @@ def test_cli_inspect_prints_manifest_and_smoke_timing(bundle, capsys):
     (bundle / "tracker.pt").write_bytes(b"x")
     assert main(["inspect", str(bundle), "--no-smoke"]) == 2
     assert "tracker.pt: sha256 mismatch" in capsys.readouterr().err
+
+
+def test_planner_accepts_read_only_inputs_without_warning(robot, tmp_path):
+    """Cached text embeddings are read-only arrays; torch.from_numpy would warn on them
+    (an error under -W error), so the planner adapter copies its inputs."""
+    import warnings
+
+    import numpy as np
+
+    from rbfm_sdk.bundle import load_bundle
+    from tests.test_export import make_tiny_bundle
+
+    make_tiny_bundle(robot, tmp_path / "b")
+    planner, _, _ = load_bundle(tmp_path / "b", robot)
+    emb = np.zeros(planner.text_dim, np.float32)
+    prefix = np.zeros((planner.prefix_len, 36), np.float32)
+    prefix[:, 3] = 1.0
+    prefix[:, 7:] = robot.default_q
+    for a in (emb, prefix):
+        a.flags.writeable = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = planner.plan(prefix, emb, None)
+    assert out.shape == (planner.chunk_len, 36) and np.all(np.isfinite(out))

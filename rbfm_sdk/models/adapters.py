@@ -116,9 +116,11 @@ def torch_sample_fn(module: Callable) -> SampleFn:
     import torch
 
     def sample(prefix, text, target, has_text, has_target, seed, w_text, w_target):
+        # torch.tensor copies: inputs may be read-only (cached text embeddings), which
+        # torch.from_numpy warns about; a few KB per replan, off the 50 Hz path
         with torch.inference_mode():
-            out = module(torch.from_numpy(prefix), torch.from_numpy(text),
-                         torch.from_numpy(target), has_text, has_target, seed, w_text, w_target)
+            out = module(torch.tensor(prefix), torch.tensor(text), torch.tensor(target),
+                         has_text, has_target, seed, w_text, w_target)
         return out.numpy()
 
     return sample
