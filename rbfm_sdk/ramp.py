@@ -105,9 +105,12 @@ class JointRamp:
 
     def start(self, q_now: np.ndarray, dq_now: np.ndarray, q_target: np.ndarray) -> float:
         """Plan from ``(q_now, dq_now)`` (at rest acceleration) to ``q_target`` at rest; both
-        positions are clamped into the joint limits. Returns the duration (s)."""
+        positions are clamped into the joint limits, and the start velocity into the ramp's
+        own velocity limit (a measured 10 rad/s on a swinging arm braked at 4 rad/s² would
+        otherwise overshoot by metres of joint travel and stretch the ramp to many seconds).
+        Returns the duration (s)."""
         q0 = np.clip(self._vector("q_now", q_now), self.robot.q_min, self.robot.q_max)
-        dq0 = np.clip(self._vector("dq_now", dq_now), -self.robot.dq_max, self.robot.dq_max)
+        dq0 = np.clip(self._vector("dq_now", dq_now), -self.max_vel, self.max_vel)
         target = np.clip(self._vector("q_target", q_target), self.robot.q_min, self.robot.q_max)
         inp = self._inp
         inp.current_position = q0.tolist()

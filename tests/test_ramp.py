@@ -103,3 +103,15 @@ def test_bad_inputs_name_the_field_and_joint(robot):
 def test_velocity_limits_are_capped_at_the_motor_limits(robot):
     ramp = JointRamp(robot, max_vel_rad_s=100.0)
     np.testing.assert_array_equal(ramp.max_vel, robot.dq_max)
+
+
+def test_a_fast_start_velocity_does_not_stretch_the_ramp(robot):
+    from rbfm_sdk.ramp import JointRamp
+
+    ramp = JointRamp(robot)
+    q0 = robot.default_q.copy()
+    q0[22] -= 1.2  # right shoulder pitch, raised, swinging away from the target at 10 rad/s
+    dq0 = np.zeros(robot.n_joints)
+    dq0[22] = -10.0
+    calm = JointRamp(robot).start(q0, np.zeros(robot.n_joints), robot.default_q)
+    assert ramp.start(q0, dq0, robot.default_q) < calm + 1.0  # bounded, not many seconds
