@@ -37,7 +37,7 @@ import numpy as np
 from rbfm_sdk.config import load_robot_config
 from rbfm_sdk.hal import JointCommand, create_backend
 from rbfm_sdk.hal import can_codec as codec
-from rbfm_sdk.hal.can_bank import BankFault, MotorBank
+from rbfm_sdk.hal.can_bank import BankFault, MotorBank, decoded_by_motors
 from rbfm_sdk.hal.can_config import BITS_PER_FRAME, load_can_map
 from rbfm_sdk.hal.mock import MockBackend
 
@@ -174,7 +174,8 @@ def closed_loop(seconds: float) -> dict[str, float]:
     q_c, dq_c, t_c = run(create_backend("can", robot, lockstep=True, emulator="mujoco",
                                         channels=_channels(4)))
     q_d, dq_d, t_d = run(create_backend("mujoco", robot))
-    hold = _decoded(robot, hold)  # the direct emulator driven with what the motors decode
+    # the direct emulator driven with what the motors decode
+    hold = decoded_by_motors(robot, load_can_map(robot), hold)
     q_q, dq_q, _ = run(create_backend("mujoco", robot))
     return {"max |Δq| rad": float(np.abs(q_c - q_d).max()),
             "final |Δq| rad": float(np.abs(q_c[-1] - q_d[-1]).max()),
@@ -182,18 +183,6 @@ def closed_loop(seconds: float) -> dict[str, float]:
             "vs decoded command: max |Δq| rad": float(np.abs(q_c - q_q).max()),
             "vs decoded command: max |Δdq| rad/s": float(np.abs(dq_c - dq_q).max()),
             "wall s (can)": t_c, "wall s (direct)": t_d}
-
-
-def _decoded(robot, command: JointCommand) -> JointCommand:
-    can_map = load_can_map(robot)
-    frames = np.zeros((robot.n_joints, 8), np.uint8)
-    codec.encode_commands(can_map.range_arrays(), command.q_rad, command.dq_rad_s,
-                          command.kp_nm_per_rad, command.kd_nm_s_per_rad, command.tau_ff_nm,
-                          frames)
-    d = np.array([codec.decode_command(m.ranges, frames[m.joint_index].tobytes())
-                  for m in can_map.motors])
-    return JointCommand(q_rad=np.clip(d[:, 0], robot.q_min, robot.q_max), dq_rad_s=d[:, 1],
-                        kp_nm_per_rad=d[:, 2], kd_nm_s_per_rad=d[:, 3], tau_ff_nm=d[:, 4])
 
 
 def faults() -> list[str]:

@@ -323,3 +323,17 @@ class MotorBank:
         if Fault.MOTOR_ERROR in s.faults:
             return int(codec.MotorErrorCode.OVER_CURRENT)
         return 0
+
+
+def decoded_by_motors(robot: RobotConfig, can_map: CanMap, command: JointCommand
+                      ) -> JointCommand:
+    """``command`` as the motors see it after the MIT frames' quantisation (encode, then
+    decode with each motor's ranges): what a direct emulator must be fed to match a CAN run."""
+    frames = np.zeros((robot.n_joints, 8), np.uint8)
+    codec.encode_commands(can_map.range_arrays(), command.q_rad, command.dq_rad_s,
+                          command.kp_nm_per_rad, command.kd_nm_s_per_rad, command.tau_ff_nm,
+                          frames)
+    d = np.array([codec.decode_command(m.ranges, frames[m.joint_index].tobytes())
+                  for m in can_map.motors])
+    return JointCommand(q_rad=np.clip(d[:, 0], robot.q_min, robot.q_max), dq_rad_s=d[:, 1],
+                        kp_nm_per_rad=d[:, 2], kd_nm_s_per_rad=d[:, 3], tau_ff_nm=d[:, 4])

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from rbfm_sdk.hal import JointCommand, create_backend
-from rbfm_sdk.hal import can_codec as codec
+from rbfm_sdk.hal.can_bank import decoded_by_motors
 from rbfm_sdk.hal.can_config import load_can_map
 
 HOLD_S = 2.0
@@ -36,17 +36,6 @@ def _run(backend, robot, command: JointCommand) -> tuple[np.ndarray, np.ndarray]
     return np.array(qs), np.array(dqs)
 
 
-def _as_decoded_by_the_motors(robot, can_map, command: JointCommand) -> JointCommand:
-    frames = np.zeros((robot.n_joints, 8), np.uint8)
-    codec.encode_commands(can_map.range_arrays(), command.q_rad, command.dq_rad_s,
-                          command.kp_nm_per_rad, command.kd_nm_s_per_rad, command.tau_ff_nm,
-                          frames)
-    d = np.array([codec.decode_command(m.ranges, frames[m.joint_index].tobytes())
-                  for m in can_map.motors])
-    return JointCommand(q_rad=np.clip(d[:, 0], robot.q_min, robot.q_max), dq_rad_s=d[:, 1],
-                        kp_nm_per_rad=d[:, 2], kd_nm_s_per_rad=d[:, 3], tau_ff_nm=d[:, 4])
-
-
 @pytest.fixture(scope="module")
 def runs(robot):
     can_map = load_can_map(robot)
@@ -56,7 +45,7 @@ def runs(robot):
                                    channels=channels), robot, hold)
     direct = _run(create_backend("mujoco", robot), robot, hold)
     decoded = _run(create_backend("mujoco", robot), robot,
-                   _as_decoded_by_the_motors(robot, can_map, hold))
+                   decoded_by_motors(robot, can_map, hold))
     return can_map, over_can, direct, decoded
 
 
