@@ -137,7 +137,8 @@ def run_episode(robot: RobotConfig, ref: np.ndarray, spec, *, student=None, beta
     """
     from rbfm_sdk.models.observation import ObservationBuilder
 
-    backend = _emulator(robot, float(rng.uniform(0.0, cfg.max_command_latency_s)))
+    backend, friction, mass = _emulator(robot, float(rng.uniform(0.0,
+                                                                 cfg.max_command_latency_s)))
     n_ticks = min(len(ref), int(cfg.episode_s * spec.fps))
     builder = ObservationBuilder(spec, robot.default_q, np.full(robot.n_joints,
                                                                 spec.action_scale))
@@ -146,7 +147,10 @@ def run_episode(robot: RobotConfig, ref: np.ndarray, spec, *, student=None, beta
     kp, kd = robot.kp * gain, robot.kd * gain
     push_tick = int(rng.integers(25, max(26, n_ticks - 50))) if push else -1
     fell, err_sum, k = False, 0.0, 0
-    _randomise(backend, rng, cfg)
+    m = backend.model  # domain randomisation around the nominal values
+    m.geom_friction[:, 0] = friction * rng.uniform(*cfg.friction_range)
+    m.body_mass[:] = mass
+    m.body_mass[1:] *= rng.uniform(*cfg.mass_scale_range, size=m.nbody - 1)
     backend.reset(ref[0, JOINTS], ref[0, ROOT_POS] + [0, 0, 0.002], ref[0, ROOT_QUAT])
     teacher = BalanceTeacher(robot, backend, gains)
     state = backend.read_state()
@@ -208,15 +212,7 @@ def _emulator(robot: RobotConfig, latency_s: float):
         backend.connect()
         m = backend.model
         _EMULATORS[steps] = (backend, m.geom_friction[:, 0].copy(), m.body_mass.copy())
-    return _EMULATORS[steps][0]
-
-
-def _randomise(backend, rng: np.random.Generator, cfg: TrackerBCConfig) -> None:
-    _, friction, mass = next(v for v in _EMULATORS.values() if v[0] is backend)
-    m = backend.model
-    m.geom_friction[:, 0] = friction * rng.uniform(*cfg.friction_range)
-    m.body_mass[:] = mass
-    m.body_mass[1:] *= rng.uniform(*cfg.mass_scale_range, size=m.nbody - 1)
+    return _EMULATORS[steps]
 
 
 def train_tracker(robot: RobotConfig, references: list[np.ndarray], out_dir: str | Path, *,
