@@ -345,9 +345,12 @@ class MujocoBackend(RobotBackend):
 
     def reset(self, q_rad: Sequence[float] | np.ndarray | None = None,
               root_pos_m: Sequence[float] | np.ndarray | None = None,
-              root_quat_wxyz: Sequence[float] | np.ndarray | None = None) -> None:
-        """Put the robot at rest in pose ``q_rad`` (default: the initial pose) with the pelvis
-        at ``root_pos_m``/``root_quat_wxyz``. The default orientation is the config's; the
+              root_quat_wxyz: Sequence[float] | np.ndarray | None = None,
+              qvel: Sequence[float] | np.ndarray | None = None) -> None:
+        """Put the robot in pose ``q_rad`` (default: the initial pose) with the pelvis at
+        ``root_pos_m``/``root_quat_wxyz``, at rest or moving with ``qvel`` (MuJoCo's ``nv``
+        generalised velocities: root linear in world, root angular in the pelvis frame, then
+        the joints in SDK order). The default orientation is the config's; the
         default position is the config's x, y with the height that puts the lowest sole point
         on the floor (0.7842 m in the default pose). Pushes and in-flight commands are
         dropped; the motors keep their current command. Time keeps running."""
@@ -362,12 +365,16 @@ class MujocoBackend(RobotBackend):
             raise HalError("mujoco.reset: root_pos_m must be 3 and root_quat_wxyz 4 finite "
                            f"numbers, got {root_pos_m!r}, {root_quat_wxyz!r}")
         quat = quat / np.linalg.norm(quat)
+        vel = np.zeros(self.model.nv) if qvel is None else np.asarray(qvel, dtype=np.float64)
+        if vel.shape != (self.model.nv,) or not np.isfinite(vel).all():
+            raise HalError(f"mujoco.reset: qvel must be {self.model.nv} finite numbers, "
+                           f"got shape {vel.shape}")
         with self.lock:
             if root_pos_m is None:
                 pos = pos.copy()
                 pos[2] = self._feet_on_floor_z(q, quat)
             self.data.qpos[:] = np.concatenate([pos, quat, q])
-            self.data.qvel[:] = 0.0
+            self.data.qvel[:] = vel
             self.data.qacc_warmstart[:] = 0.0
             self._pushes.clear()
             self._pending.clear()  # commands still in flight (command latency) are dropped

@@ -263,3 +263,13 @@ def test_the_integrator_example_drives_both_backends(robot):
             result = example.drive(backend, example.ArmWave(robot), 1.0)
         assert result["pelvis_height_m"] > 0.75, name
         assert result["max_tracking_error_rad"] < 0.3, name
+
+
+def test_reset_can_start_the_robot_moving(robot):
+    with MujocoBackend(robot) as backend:
+        qvel = np.zeros(backend.model.nv)
+        qvel[1] = 0.2  # 0.2 m/s to the left
+        backend.reset(root_pos_m=[0.0, 0.0, 0.9], qvel=qvel)
+        assert backend.read_state().root.lin_vel_m_s[1] == pytest.approx(0.2)
+        with pytest.raises(HalError, match="qvel must be 35 finite numbers"):
+            backend.reset(qvel=np.zeros(3))

@@ -44,11 +44,32 @@ def test_episode_labels_every_visited_state(robot):
     assert ep.labels.shape == (60, robot.n_joints) and not ep.fell
     assert ep.proprio.shape == (60, spec.history_len, spec.proprio_dim)
     assert ep.goals.shape == (60, spec.n_goals, spec.goal_dim)
-    # standing still, the teacher corrects only ankles and hips, by less than 0.25 rad
+    # standing still, the balance feedback moves only ankles and hips; every other joint's
+    # target is the reference plus its feed-forward torque over kp
+    from rbfm_sdk.training.curation import Curator
+
     legs = [robot.joint_index(f"{s}_{j}_joint") for s in ("left", "right")
             for j in ("hip_pitch", "ankle_pitch", "ankle_roll")]
-    assert np.abs(ep.labels[-1]).max() < 1.0
-    assert np.abs(np.delete(ep.labels[-1], legs)).max() < 1e-6
+    tau = Curator(robot).frame_dynamics(standing(robot, 3)).tau_nm
+    ff = (robot.default_q + tau / robot.kp - robot.default_q) / spec.action_scale
+    assert np.abs(ep.labels[-1] - ff).max() < 1.0
+    assert np.allclose(np.delete(ep.labels[-1], legs), np.delete(ff, legs), atol=1e-6)
+    assert np.abs(np.delete(ff, legs)).max() > 0.05  # gravity on the arms is not nothing
+
+
+def test_feedforward_removes_the_stiff_pd_sag(robot):
+    """Holding the standing pose, plain PD sags under gravity; the teacher's inverse-dynamics
+    offset holds the reference's angles on the joints its balance feedback leaves alone."""
+    ref = standing(robot, 100)
+    free = [i for i, name in enumerate(robot.joint_names)
+            if not name.endswith(("hip_pitch_joint", "ankle_pitch_joint", "ankle_roll_joint"))]
+    err = {}
+    with MujocoBackend(robot) as backend:
+        for name, tracker in (("pd", PassthroughTracker(robot)),
+                              ("teacher", TeacherTracker(robot, backend))):
+            track_reference(robot, backend, tracker, ref)
+            err[name] = np.abs(backend.read_state().q_rad - robot.default_q)[free].mean()
+    assert err["teacher"] < 0.2 * err["pd"], err
 
 
 def test_training_checkpoints_and_resumes(robot, tmp_path):
@@ -97,3 +118,21 @@ def test_cli_references_leave_out_locomotion_unless_asked(robot, tmp_path):
     corpus = load_corpus(tmp_path)
     assert len(references(corpus, "train", include_locomotion=False)) == 2
     assert len(references(corpus, "train", include_locomotion=True)) == 4
+
+
+def test_teacher_walks_a_synthetic_walk_that_plain_pd_falls_on(robot):
+    """Feed-forward + CoM feedback over the reference's stance feet track a 4 s walk in the
+    emulator's physics (the teacher the demo tracker is distilled from)."""
+    from rbfm_sdk.training.synthetic import ScriptItem, SyntheticGenerator
+
+    walk = SyntheticGenerator(robot).generate(
+        "w", [ScriptItem(action="walk_forward", duration_s=4.0)], seed=2).frames
+    ref = np.asarray(walk, dtype=np.float64)
+    assert ref[-1, 0] - ref[0, 0] > 0.5  # it does go somewhere
+    with MujocoBackend(robot) as backend:
+        plain = track_reference(robot, backend, PassthroughTracker(robot), ref)
+        taught = track_reference(robot, backend, TeacherTracker(robot, backend), ref)
+        end = backend.read_state().root.pos_m
+    assert not plain.success
+    assert taught.success and taught.mpjpe_m < 0.03, taught
+    assert np.linalg.norm(end[:2] - ref[-1, :2]) < 0.3

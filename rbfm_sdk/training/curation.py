@@ -29,6 +29,7 @@ from rbfm_sdk.motion import FPS
 from rbfm_sdk.training.corpus import Motion
 
 FLOOR_GEOM = "floor"
+MOMENT_ARM_M = 0.05  # ground-reaction split: a foot moment costs as much as force × 5 cm
 REASONS = ("joint_limit", "velocity_limit", "ground_penetration", "self_collision",
            "foot_skating", "unbalanced", "torque_limit")
 
@@ -53,6 +54,15 @@ class CurationResult:
     reason: str | None
     repairs: tuple[str, ...]
     stats: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class FrameDynamics:
+    tau_nm: np.ndarray  # (n,) joint torques
+    stance: np.ndarray  # (2,) bool: left, right foot on the floor
+    com_m: np.ndarray  # (3,) whole-body centre of mass, world
+    com_vel_m_s: np.ndarray  # (3,)
+    feet_m: np.ndarray  # (2, 3) ankle-roll link origins, world
 
 
 class Curator:
@@ -191,6 +201,32 @@ class Curator:
             m.opt.disableflags = saved
         return zmp, ok, ratio
 
+    def frame_dynamics(self, frames: np.ndarray) -> FrameDynamics:
+        """Inverse dynamics at the middle of three consecutive 50 fps frames ``(3, 36)``, with
+        the ground reaction spread over the feet whose soles are within ``contact_height_m`` of
+        the lowest sole (so a reference that floats or sinks a little still stands on the
+        floor). The tracker teacher's feed-forward and balance references."""
+        mj, m, d = self._mj, self.model, self.data
+        dt = 1.0 / FPS
+        v01, v12 = np.zeros(m.nv), np.zeros(m.nv)
+        mj.mj_differentiatePos(m, v01, dt, frames[0], frames[1])
+        mj.mj_differentiatePos(m, v12, dt, frames[1], frames[2])
+        saved = m.opt.disableflags
+        m.opt.disableflags = saved | int(mj.mjtDisableBit.mjDSBL_CONSTRAINT)
+        try:
+            d.qpos[:], d.qvel[:], d.qacc[:] = frames[1], 0.5 * (v01 + v12), (v12 - v01) / dt
+            mj.mj_inverse(m, d)
+        finally:
+            m.opt.disableflags = saved
+        sole_z = d.geom_xpos[self._soles, 2].min(axis=-1)
+        stance = sole_z - sole_z.min() < self.cfg.contact_height_m
+        jac = np.zeros((3, m.nv))
+        mj.mj_jacSubtreeCom(m, d, jac, 1)
+        feet = [s for s in (0, 1) if stance[s]]
+        return FrameDynamics(tau_nm=self._split(feet, d.qfrc_inverse.copy())[0],
+                             stance=stance, com_m=d.subtree_com[1].copy(),
+                             com_vel_m_s=jac @ d.qvel, feet_m=d.xpos[self._feet].copy())
+
     def _split(self, feet: list[int], qfrc: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
         mj, m, d = self._mj, self.model, self.data
         blocks, points = [], []
@@ -201,7 +237,10 @@ class Curator:
             blocks.append(np.concatenate([self._jacp, self._jacr]))
             points.append(c)
         jac = np.concatenate(blocks)  # (6k, nv)
-        lam = np.linalg.lstsq(jac[:, :6].T, qfrc[:6], rcond=None)[0]
+        # least-norm wrenches with moments counted per MOMENT_ARM_M of lever: the reaction
+        # is carried by forces under the feet (weight transfer), not by ankle moments
+        scale = np.tile(np.r_[np.ones(3), np.full(3, MOMENT_ARM_M)], len(feet))
+        lam = scale * np.linalg.lstsq(jac[:, :6].T * scale, qfrc[:6], rcond=None)[0]
         tau = qfrc[6:] - jac[:, 6:].T @ lam
         force = np.zeros(3)
         moment = np.zeros(3)

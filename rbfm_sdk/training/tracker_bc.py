@@ -4,9 +4,11 @@ The paper's BFM is trained with PPO on 100 M frames on 64 GPUs (appendix "Additi
 Details"); two CPU cores cannot do that. This recipe instead distils a **privileged balance
 teacher** into the BFM architecture (:mod:`rbfm_sdk.models.tracker`) by DAgger:
 
-* the teacher sends the reference joints plus a centre-of-mass feedback on ankles and hips
-  (ankle strategy + hip strategy) computed from the emulator's full state (whole-body CoM and
-  its velocity, support polygon) — information the robot does not have;
+* the teacher sends the reference joints, offset by the reference's inverse-dynamics torques
+  over the PD stiffness (``q* = q_ref + tau_ff / kp``: the stiff PD then holds the reference
+  instead of sagging under gravity), plus a centre-of-mass feedback on ankles and hips (ankle
+  strategy + hip strategy) computed from the emulator's full state (whole-body CoM and its
+  velocity, support polygon) — information the robot does not have;
 * the student sees only what the deployed tracker sees (proprioception, its own action
   history, the goal frames); rollouts are executed by the teacher with probability ``beta``
   (decaying per iteration) and by the student otherwise, and every visited state is labelled
@@ -30,7 +32,7 @@ import numpy as np
 
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.hal.types import JointCommand
-from rbfm_sdk.motion import JOINTS, ROOT_POS, ROOT_QUAT
+from rbfm_sdk.motion import FPS, JOINTS, ROOT_POS, ROOT_QUAT
 
 PUSH_BODIES = ("torso_link", "pelvis")
 EARLY_STOP_HEIGHT_M = 0.5  # end a rollout early: the pelvis is this low only when falling
@@ -39,52 +41,67 @@ EARLY_STOP_HEIGHT_M = 0.5  # end a rollout early: the pelvis is this low only wh
 @dataclass(frozen=True, kw_only=True)
 class BalanceGains:
     """Teacher feedback ``u = com_kp·e + com_kd·v``: ``e`` is the whole-body CoM relative to
-    the support centre (feet midpoint + ``support_offset_x_m`` forward; m, heading frame),
-    ``v`` the CoM velocity (m/s). ``u`` is added to both ankle pitches (x) and rolls (y), and
-    ``−hip_ratio·u`` to the hip pitches (ankle + hip strategy). Tuned in the emulator on the
-    standing pose: 100 N / 0.1 s pushes (8 directions × torso/pelvis) fell 7/16 with plain
-    PD and 0/16 with this feedback. (Regulating toward the *reference* pose's CoM instead was
-    tried and fell more: stiff-PD sag moves the real CoM away from the reference's.)"""
+    the stance feet minus the same for the reference (m, each in its own heading frame),
+    ``v`` the CoM velocity minus the reference's (m/s). ``u`` is added to the stance ankles'
+    pitch (x) and roll (y), ``−hip_ratio·u`` to the stance hips' pitch (ankle + hip strategy).
+    Gains from a grid on the demo corpus' test motions with 100 N pushes (kd 1.5 with hip
+    ratio 2 limit-cycled standing once the feed-forward removed the PD sag)."""
 
-    com_kp: float = 4.0
-    com_kd: float = 1.5
-    hip_ratio: float = 2.0
-    support_offset_x_m: float = 0.03  # sole centre ahead of the ankle (soles −0.055…+0.125)
+    com_kp: float = 8.0
+    com_kd: float = 0.8
+    hip_ratio: float = 1.0
 
 
 class BalanceTeacher:
-    """Privileged teacher over a connected :class:`~rbfm_sdk.hal.mujoco_backend.MujocoBackend`."""
+    """Privileged teacher over a connected :class:`~rbfm_sdk.hal.mujoco_backend.MujocoBackend`.
+
+    The feed-forward ``tau_ff`` is the inverse dynamics of the reference (nominal model,
+    ground reaction spread over the reference's stance feet; :meth:`Curator.frame_dynamics`);
+    the balance feedback regulates the CoM toward where the reference has it over its stance
+    feet (:class:`BalanceGains`)."""
+
+    goal_offsets = (0, 1, 2)  # frames k, k+1, k+2: the target is for k+1
 
     def __init__(self, robot: RobotConfig, backend, gains: BalanceGains | None = None) -> None:
         import mujoco
 
+        from rbfm_sdk.training.curation import Curator
+
         self._mj = mujoco
+        self._inverse = Curator(robot)
         self.robot, self.backend, self.g = robot, backend, gains or BalanceGains()
         m = backend.model
         self._feet = [m.body(f"{s}_ankle_roll_link").id for s in ("left", "right")]
         self._jac = np.zeros((3, m.nv))
         idx = robot.joint_index
-        self._ankle_pitch = [idx("left_ankle_pitch_joint"), idx("right_ankle_pitch_joint")]
-        self._ankle_roll = [idx("left_ankle_roll_joint"), idx("right_ankle_roll_joint")]
-        self._hip_pitch = [idx("left_hip_pitch_joint"), idx("right_hip_pitch_joint")]
+        self._ankle_pitch = np.array([idx(f"{s}_ankle_pitch_joint") for s in ("left", "right")])
+        self._ankle_roll = np.array([idx(f"{s}_ankle_roll_joint") for s in ("left", "right")])
+        self._hip_pitch = np.array([idx(f"{s}_hip_pitch_joint") for s in ("left", "right")])
 
-    def target(self, frame_ref: np.ndarray) -> np.ndarray:
-        """Joint targets ``(n,)`` for the reference frame ``(36,)``, clamped into the limits."""
+    def target(self, window: np.ndarray) -> np.ndarray:
+        """Joint targets ``(n,)`` for reference frame ``window[1]`` of three consecutive
+        frames ``(3, 36)`` (see :attr:`goal_offsets`), clamped into the limits."""
         m, d, g = self.backend.model, self.backend.data, self.g
-        e = d.subtree_com[1] - 0.5 * (d.xpos[self._feet[0]] + d.xpos[self._feet[1]])
-        c, s = math.cos(_yaw(d.qpos[3:7])), math.sin(_yaw(d.qpos[3:7]))
-        ex = c * e[0] + s * e[1] - g.support_offset_x_m
-        ey = -s * e[0] + c * e[1]
+        ref = self._inverse.frame_dynamics(window)
         self._mj.mj_jacSubtreeCom(m, d, self._jac, 1)
-        v = self._jac @ d.qvel
-        vx, vy = c * v[0] + s * v[1], -s * v[0] + c * v[1]
-        u_pitch = g.com_kp * ex + g.com_kd * vx
-        u_roll = -(g.com_kp * ey + g.com_kd * vy)
-        q = np.array(frame_ref[JOINTS], dtype=np.float64)
-        q[self._ankle_pitch] += u_pitch
-        q[self._ankle_roll] += u_roll
-        q[self._hip_pitch] -= g.hip_ratio * u_pitch
+        st = ref.stance
+        e = _heading(d.qpos[3:7], d.subtree_com[1] - d.xpos[self._feet][st].mean(axis=0)) \
+            - _heading(window[1, ROOT_QUAT], ref.com_m - ref.feet_m[st].mean(axis=0))
+        v = _heading(d.qpos[3:7], self._jac @ d.qvel) \
+            - _heading(window[1, ROOT_QUAT], ref.com_vel_m_s)
+        u_pitch = g.com_kp * e[0] + g.com_kd * v[0]
+        u_roll = -(g.com_kp * e[1] + g.com_kd * v[1])
+        q = window[1, JOINTS] + ref.tau_nm / self.robot.kp
+        q[self._ankle_pitch[st]] += u_pitch
+        q[self._ankle_roll[st]] += u_roll
+        q[self._hip_pitch[st]] -= g.hip_ratio * u_pitch
         return np.clip(q, self.robot.q_min, self.robot.q_max)
+
+
+def _heading(quat: np.ndarray, vec: np.ndarray) -> np.ndarray:
+    """The xy of world vector ``vec`` in the heading frame of orientation ``quat``."""
+    c, s = math.cos(_yaw(quat)), math.sin(_yaw(quat))
+    return np.array([c * vec[0] + s * vec[1], -s * vec[0] + c * vec[1]])
 
 
 def _yaw(q: np.ndarray) -> float:
@@ -128,6 +145,18 @@ def reference_window(ref: np.ndarray, k: int, offsets: tuple[int, ...]) -> np.nd
     return ref[idx]
 
 
+def start_at_reference(backend, ref: np.ndarray) -> None:
+    """Reset the emulator to the reference's first frame *and its velocity* (a walk cut out
+    mid-gait starts with its centre of mass moving at ~0.2 m/s; from rest the robot lags it
+    and tips over on the first step). 2 mm above the floor."""
+    import mujoco
+
+    qvel = np.zeros(backend.model.nv)
+    if len(ref) > 1:
+        mujoco.mj_differentiatePos(backend.model, qvel, 1.0 / FPS, ref[0], ref[1])
+    backend.reset(ref[0, JOINTS], ref[0, ROOT_POS] + [0, 0, 0.002], ref[0, ROOT_QUAT], qvel)
+
+
 def run_episode(robot: RobotConfig, ref: np.ndarray, spec, *, student=None, beta: float = 1.0,
                 rng: np.random.Generator, cfg: TrackerBCConfig, push: bool,
                 gains: BalanceGains | None = None) -> Episode:
@@ -151,7 +180,7 @@ def run_episode(robot: RobotConfig, ref: np.ndarray, spec, *, student=None, beta
     m.geom_friction[:, 0] = friction * rng.uniform(*cfg.friction_range)
     m.body_mass[:] = mass
     m.body_mass[1:] *= rng.uniform(*cfg.mass_scale_range, size=m.nbody - 1)
-    backend.reset(ref[0, JOINTS], ref[0, ROOT_POS] + [0, 0, 0.002], ref[0, ROOT_QUAT])
+    start_at_reference(backend, ref)
     teacher = BalanceTeacher(robot, backend, gains)
     state = backend.read_state()
     builder.reset(state)
@@ -162,7 +191,8 @@ def run_episode(robot: RobotConfig, ref: np.ndarray, spec, *, student=None, beta
             backend.push(PUSH_BODIES[int(rng.integers(2))], force, 0.1)
         goals_w = reference_window(ref, k + 0, spec.goal_offsets)
         builder.observe(state, state.root, goals_w)
-        label = builder.hold_action(teacher.target(ref[min(k + 1, len(ref) - 1)]))
+        label = builder.hold_action(
+            teacher.target(reference_window(ref, k, BalanceTeacher.goal_offsets)))
         rows.add(builder, label)
         act = label
         if student is not None and rng.random() >= beta:

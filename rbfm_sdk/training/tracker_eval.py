@@ -16,8 +16,8 @@ import numpy as np
 
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.hal.types import JointCommand
-from rbfm_sdk.motion import JOINTS, ROOT_POS, ROOT_QUAT
-from rbfm_sdk.training.tracker_bc import PUSH_BODIES, reference_window
+from rbfm_sdk.motion import JOINTS
+from rbfm_sdk.training.tracker_bc import PUSH_BODIES, reference_window, start_at_reference
 
 # BeyondMimic's tracked bodies for the G1 (flat_env_cfg.py), by name
 TRACKED_BODIES = (
@@ -66,10 +66,10 @@ def _to_local(xpos: np.ndarray, root_pos: np.ndarray, root_quat: np.ndarray) -> 
 def track_reference(robot: RobotConfig, backend, tracker, ref: np.ndarray, *,
                     push: tuple[int, str, np.ndarray] | None = None) -> TrackResult:
     """Track ``ref`` ``(T, 36)`` with ``tracker`` (a :class:`~rbfm_sdk.interfaces.Tracker`) on
-    a connected lockstep emulator, from the reference's first frame. ``push``: (tick, body,
-    force_n) for a 0.1 s push."""
+    a connected lockstep emulator, from the reference's first frame and velocity.
+    ``push``: (tick, body, force_n) for a 0.1 s push."""
     fk = _BodyFK(backend.model)
-    backend.reset(ref[0, JOINTS], ref[0, ROOT_POS] + [0, 0, 0.002], ref[0, ROOT_QUAT])
+    start_at_reference(backend, ref)
     state = backend.read_state()
     tracker.reset(state, state.root)
     errs = []
@@ -166,6 +166,7 @@ class TeacherTracker(PassthroughTracker):
 
         super().__init__(robot)
         self._teacher = BalanceTeacher(robot, backend)
+        self.goal_offsets = BalanceTeacher.goal_offsets
 
     def act(self, state, root, goals_w: np.ndarray) -> np.ndarray:
-        return self._teacher.target(goals_w[0])
+        return self._teacher.target(goals_w)
