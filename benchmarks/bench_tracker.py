@@ -1,6 +1,7 @@
 """Tracking quality in the emulator: success / fall rate / root-relative MPJPE, with and
-without 100 N / 0.1 s pushes, for a tracker against two baselines measured in the same run:
-plain PD passthrough of the reference and the privileged balance teacher it was distilled from.
+without 100 N / 0.1 s pushes, for a tracker against baselines measured in the same run:
+plain PD passthrough of the reference and the privileged teachers (dynamic and static
+feed-forward, :mod:`rbfm_sdk.training.tracker_bc`) that trackers are distilled from.
 
     python benchmarks/bench_tracker.py --corpus DIR [--bundle DIR] [--split test]
 
@@ -21,7 +22,6 @@ def main() -> None:
     parser.add_argument("--corpus", required=True)
     parser.add_argument("--bundle", default=None, help="default: the shipped demo bundle")
     parser.add_argument("--split", default="test")
-    parser.add_argument("--include-locomotion", action="store_true")
     parser.add_argument("--max-motions", type=int, default=0, help="0: all of the split")
     parser.add_argument("--out", default=None, help="write the table as JSON here")
     args = parser.parse_args()
@@ -33,35 +33,39 @@ def main() -> None:
     from rbfm_sdk.bundle import load_bundle
     from rbfm_sdk.config import load_robot_config
     from rbfm_sdk.training.corpus import load_corpus
+    from rbfm_sdk.training.tracker_bc import BalanceGains
     from rbfm_sdk.training.tracker_cli import references
     from rbfm_sdk.training.tracker_eval import PassthroughTracker, TeacherTracker, evaluate
 
     robot = load_robot_config()
-    refs = references(load_corpus(args.corpus), args.split, args.include_locomotion)
-    if args.max_motions:
-        refs = refs[: args.max_motions]
+    corpus = load_corpus(args.corpus)
+    subsets = {kind: references(corpus, args.split, kind)[: args.max_motions or None]
+               for kind in ("stationary", "locomotion")}
     demo = Path(rbfm_sdk.__file__).parent / "bundles" / "demo"
     _, tracker, _ = load_bundle(args.bundle or demo, robot)
     candidates = {
         "PD passthrough (baseline)": PassthroughTracker(robot),
-        "privileged teacher (baseline)": lambda backend: TeacherTracker(robot, backend),
+        "teacher, dynamic (baseline)": lambda backend: TeacherTracker(robot, backend),
+        "teacher, static (baseline)": lambda backend: TeacherTracker(
+            robot, backend, BalanceGains(reference_dynamics=False)),
         "bundle tracker": tracker,
     }
-    seconds = sum(len(r) for r in refs) / 50
-    print(f"{len(refs)} {args.split} motions ({seconds:.0f} s of reference), "
-          f"locomotion {'included' if args.include_locomotion else 'excluded'}")
-    print(f"{'tracker':<32}{'pushes':>7}{'success':>9}{'falls':>7}{'MPJPE mm':>10}"
-          f"{'fail: fall/mpjpe/drift':>24}{'wall s':>8}")
+    for kind, refs in subsets.items():
+        print(f"{kind}: {len(refs)} {args.split} motions ({sum(map(len, refs)) / 50:.0f} s)")
+    print(f"{'tracker':<32}{'motions':>11}{'pushes':>7}{'success':>9}{'falls':>7}"
+          f"{'MPJPE mm':>10}{'fail: fall/mpjpe/drift':>24}{'wall s':>8}")
     table = []
     for name, tr in candidates.items():
-        for pushes in (False, True):
-            t0 = time.monotonic()
-            r = evaluate(robot, tr, refs, pushes=pushes, seed=1)
-            f = r["failures"]
-            print(f"{name:<32}{'yes' if pushes else 'no':>7}{r['success_rate']:>9.0%}"
-                  f"{r['fall_rate']:>7.0%}{r['mpjpe_mm']:>10.1f}"
-                  f"{f['fall']:>12}/{f['mpjpe']}/{f['drift']:<9}{time.monotonic() - t0:>8.0f}")
-            table.append({"tracker": name, "pushes": pushes, **r})
+        for kind, refs in subsets.items():
+            for pushes in (False, True):
+                t0 = time.monotonic()
+                r = evaluate(robot, tr, refs, pushes=pushes, seed=1)
+                f = r["failures"]
+                print(f"{name:<32}{kind:>11}{'yes' if pushes else 'no':>7}"
+                      f"{r['success_rate']:>9.0%}{r['fall_rate']:>7.0%}{r['mpjpe_mm']:>10.1f}"
+                      f"{f['fall']:>12}/{f['mpjpe']}/{f['drift']:<9}"
+                      f"{time.monotonic() - t0:>8.0f}")
+                table.append({"tracker": name, "motions": kind, "pushes": pushes, **r})
     if args.out:
         with open(args.out, "w") as fh:
             json.dump(table, fh, indent=1)

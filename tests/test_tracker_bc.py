@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from rbfm_sdk.hal.mujoco_backend import MujocoBackend
 from rbfm_sdk.models.checkpoint import load_tracker_checkpoint
@@ -106,18 +107,25 @@ def test_root_relative_mpjpe_ignores_where_the_robot_stands_and_faces(robot):
         assert 0.0 < err.max() < 0.2
 
 
-def test_cli_references_leave_out_locomotion_unless_asked(robot, tmp_path):
+def test_cli_references_split_stationary_from_locomotion(robot, tmp_path):
     from rbfm_sdk.training.corpus import Motion, Segment, load_corpus, write_corpus
     from rbfm_sdk.training.tracker_cli import references
 
     frames = standing(robot, 20).astype(np.float32)
-    motions = [Motion(name=f"m{i}", frames=frames, split="train",
+    travels = frames.copy()
+    travels[:, 0] += np.linspace(0.0, 0.5, 20)  # a "reach" that walks to its target
+    motions = [Motion(name=f"m{i}", frames=f, split="train",
                       segments=(Segment(start=0, end=20, action=a, texts=(a,)),))
-               for i, a in enumerate(("wave_left", "walk_forward", "turn_left", "squat"))]
+               for i, (a, f) in enumerate((("wave_left", frames), ("walk_forward", frames),
+                                           ("turn_left", frames), ("squat", frames),
+                                           ("reach_left", travels)))]
     write_corpus(motions, tmp_path, name="tiny")
     corpus = load_corpus(tmp_path)
-    assert len(references(corpus, "train", include_locomotion=False)) == 2
-    assert len(references(corpus, "train", include_locomotion=True)) == 4
+    assert len(references(corpus, "train")) == 5
+    assert len(references(corpus, "train", "stationary")) == 2
+    assert len(references(corpus, "train", "locomotion")) == 3
+    with pytest.raises(ValueError, match="valid all, stationary, locomotion"):
+        references(corpus, "train", "walking")
 
 
 def test_teacher_walks_a_synthetic_walk_that_plain_pd_falls_on(robot):

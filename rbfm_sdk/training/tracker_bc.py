@@ -47,9 +47,15 @@ class BalanceGains:
     Gains from a grid on the demo corpus' test motions with 100 N pushes (kd 1.5 with hip
     ratio 2 limit-cycled standing once the feed-forward removed the PD sag)."""
 
-    com_kp: float = 8.0
+    com_kp: float = 6.0
     com_kd: float = 0.8
     hip_ratio: float = 1.0
+    # the feed-forward from the reference's accelerations too (True) or gravity only (False).
+    # Dynamic: 22/23 corpus test motions tracked, walks included, but the demo planner's
+    # chunks are too rough for it in closed loop (root acceleration RMS ~3.5 m/s² vs 0.45 in
+    # the corpus: the robot fell within 1–5 s). Static: the walks fall (13/23), the closed
+    # loop stands and gestures.
+    reference_dynamics: bool = True
 
 
 class BalanceTeacher:
@@ -82,7 +88,7 @@ class BalanceTeacher:
         """Joint targets ``(n,)`` for reference frame ``window[1]`` of three consecutive
         frames ``(3, 36)`` (see :attr:`goal_offsets`), clamped into the limits."""
         m, d, g = self.backend.model, self.backend.data, self.g
-        ref = self._inverse.frame_dynamics(window)
+        ref = self._inverse.frame_dynamics(window if g.reference_dynamics else window[[1, 1, 1]])
         self._mj.mj_jacSubtreeCom(m, d, self._jac, 1)
         st = ref.stance
         e = _heading(d.qpos[3:7], d.subtree_com[1] - d.xpos[self._feet][st].mean(axis=0)) \
@@ -115,7 +121,7 @@ class TrackerBCConfig:
     episodes_per_iteration: int = 24
     episode_s: float = 8.0
     beta0: float = 1.0  # teacher execution probability at iteration 0, decays linearly to 0
-    push_prob: float = 0.7  # per episode
+    push_prob: float = 0.5  # per episode
     push_force_n: float = 100.0
     friction_range: tuple[float, float] = (0.6, 1.2)
     mass_scale_range: tuple[float, float] = (0.9, 1.1)
@@ -125,6 +131,7 @@ class TrackerBCConfig:
     batch_size: int = 512
     lr: float = 1e-3
     seed: int = 0
+    gains: BalanceGains = BalanceGains()
 
 
 @dataclass
@@ -158,8 +165,7 @@ def start_at_reference(backend, ref: np.ndarray) -> None:
 
 
 def run_episode(robot: RobotConfig, ref: np.ndarray, spec, *, student=None, beta: float = 1.0,
-                rng: np.random.Generator, cfg: TrackerBCConfig, push: bool,
-                gains: BalanceGains | None = None) -> Episode:
+                rng: np.random.Generator, cfg: TrackerBCConfig, push: bool) -> Episode:
     """Roll out one reference ``(T, 36)`` in the emulator and label every state.
 
     ``student`` is a callable ``(proprio, actions, goals) -> raw action (n,)`` or None.
@@ -181,7 +187,7 @@ def run_episode(robot: RobotConfig, ref: np.ndarray, spec, *, student=None, beta
     m.body_mass[:] = mass
     m.body_mass[1:] *= rng.uniform(*cfg.mass_scale_range, size=m.nbody - 1)
     start_at_reference(backend, ref)
-    teacher = BalanceTeacher(robot, backend, gains)
+    teacher = BalanceTeacher(robot, backend, cfg.gains)
     state = backend.read_state()
     builder.reset(state)
     for k in range(n_ticks):

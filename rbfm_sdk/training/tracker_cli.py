@@ -6,33 +6,45 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-HELP = "train the demo tracker in the emulator (DAgger from a privileged balance teacher)"
+import numpy as np
 
-# stationary motions (feet planted): what a joint-space balance teacher can track
+HELP = "train the demo tracker in the emulator (DAgger from a privileged walking teacher)"
+
+KINDS = ("all", "stationary", "locomotion")
 LOCOMOTION_PREFIXES = ("walk", "turn")
+TRAVEL_M = 0.15  # a motion whose root travels this far steps (a reach's approach walks)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--corpus", required=True, metavar="DIR", help="motion corpus directory")
     parser.add_argument("--out", required=True, metavar="DIR", help="checkpoint / curves folder")
     parser.add_argument("--split", default="train", help="corpus split to train on")
-    parser.add_argument("--include-locomotion", action="store_true",
-                        help="also roll out walking/turning motions (the teacher cannot step)")
+    parser.add_argument("--motions", choices=KINDS, default="all",
+                        help="which motions of the split (stationary: the feet stay planted)")
     parser.add_argument("--iterations", type=int, default=6)
     parser.add_argument("--episodes", type=int, default=24, help="rollouts per iteration")
     parser.add_argument("--episode-s", type=float, default=8.0)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--teacher", choices=("dynamic", "static"), default="dynamic",
+                        help="teacher feed-forward: the reference's inverse dynamics "
+                             "(tracks walks) or gravity only (robust to rough references)")
     parser.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
     parser.add_argument("--robot", default="g1_29dof")
 
 
-def references(corpus, split: str, include_locomotion: bool) -> list:
-    """Motion frames ``(T, 36)`` of ``split``, without locomotion unless asked."""
+def references(corpus, split: str, kind: str = "all") -> list:
+    """Motion frames ``(T, 36)`` of ``split``: ``all``, only ``stationary`` ones (feet stay
+    planted) or only ``locomotion`` (a walk/turn segment, or the root travels ``TRAVEL_M``)."""
+    if kind not in KINDS:
+        raise ValueError(f"kind = {kind!r}: valid {', '.join(KINDS)}")
     out = []
     for i in corpus.indices(split):
+        frames = corpus.motion_frames(int(i)).astype("float64")
         actions = [s.action for s in corpus.segments(int(i))]
-        if include_locomotion or not any(a.startswith(LOCOMOTION_PREFIXES) for a in actions):
-            out.append(corpus.motion_frames(int(i)).astype("float64"))
+        travel = float(np.linalg.norm(frames[:, :2] - frames[0, :2], axis=-1).max())
+        steps = travel > TRAVEL_M or any(a.startswith(LOCOMOTION_PREFIXES) for a in actions)
+        if kind == "all" or steps == (kind == "locomotion"):
+            out.append(frames)
     return out
 
 
@@ -40,15 +52,16 @@ def run(args: argparse.Namespace) -> int:
     from rbfm_sdk.config import load_robot_config
     from rbfm_sdk.errors import ConfigError
     from rbfm_sdk.training.corpus import load_corpus
-    from rbfm_sdk.training.tracker_bc import TrackerBCConfig, train_tracker
+    from rbfm_sdk.training.tracker_bc import BalanceGains, TrackerBCConfig, train_tracker
 
     robot = load_robot_config(args.robot)
-    refs = references(load_corpus(args.corpus), args.split, args.include_locomotion)
+    refs = references(load_corpus(args.corpus), args.split, args.motions)
     if not refs:
         raise ConfigError(f"{args.corpus}: no {args.split!r} motions to train the tracker on")
     print(f"{len(refs)} reference motions from {args.corpus} ({args.split})")
     cfg = TrackerBCConfig(iterations=args.iterations, episodes_per_iteration=args.episodes,
-                          episode_s=args.episode_s, seed=args.seed)
+                          episode_s=args.episode_s, seed=args.seed,
+                          gains=BalanceGains(reference_dynamics=args.teacher == "dynamic"))
     ckpt = train_tracker(robot, refs, Path(args.out), cfg=cfg, resume=not args.fresh)
     print(f"wrote {ckpt} (curves: {Path(args.out) / 'curve.png'})")
     return 0

@@ -161,11 +161,11 @@ class PassthroughTracker:
 class TeacherTracker(PassthroughTracker):
     """Baseline: the privileged balance teacher (needs the emulator's full state)."""
 
-    def __init__(self, robot: RobotConfig, backend) -> None:
+    def __init__(self, robot: RobotConfig, backend, gains=None) -> None:
         from rbfm_sdk.training.tracker_bc import BalanceTeacher
 
         super().__init__(robot)
-        self._teacher = BalanceTeacher(robot, backend)
+        self._teacher = BalanceTeacher(robot, backend, gains)
         self.goal_offsets = BalanceTeacher.goal_offsets
 
     def act(self, state, root, goals_w: np.ndarray) -> np.ndarray:
