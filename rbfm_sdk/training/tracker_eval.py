@@ -146,7 +146,7 @@ def evaluate(robot: RobotConfig, tracker, references: list[np.ndarray], *, pushe
 class PassthroughTracker:
     """Baseline: send the next reference frame's joints with the config's stiff PD gains."""
 
-    goal_offsets = (1,)
+    goal_offsets: tuple[int, ...] = (1,)
 
     def __init__(self, robot: RobotConfig) -> None:
         self.kp_nm_per_rad, self.kd_nm_s_per_rad = robot.kp, robot.kd
