@@ -1,7 +1,7 @@
 """Tracking quality in the emulator: success / fall rate / root-relative MPJPE, with and
 without 100 N / 0.1 s pushes, for a tracker against baselines measured in the same run:
-plain PD passthrough of the reference and the privileged teachers (dynamic and static
-feed-forward, :mod:`rbfm_sdk.training.tracker_bc`) that trackers are distilled from.
+plain PD passthrough of the reference and the privileged teacher the demo tracker is
+distilled from (:mod:`rbfm_sdk.training.tracker_bc`).
 
     python benchmarks/bench_tracker.py --corpus DIR [--bundle DIR] [--split test]
 
@@ -33,7 +33,6 @@ def main() -> None:
     from rbfm_sdk.bundle import load_bundle
     from rbfm_sdk.config import load_robot_config
     from rbfm_sdk.training.corpus import load_corpus
-    from rbfm_sdk.training.tracker_bc import BalanceGains
     from rbfm_sdk.training.tracker_cli import references
     from rbfm_sdk.training.tracker_eval import PassthroughTracker, TeacherTracker, evaluate
 
@@ -45,9 +44,7 @@ def main() -> None:
     _, tracker, _ = load_bundle(args.bundle or demo, robot)
     candidates = {
         "PD passthrough (baseline)": PassthroughTracker(robot),
-        "teacher, dynamic (baseline)": lambda backend: TeacherTracker(robot, backend),
-        "teacher, static (baseline)": lambda backend: TeacherTracker(
-            robot, backend, BalanceGains(reference_dynamics=False)),
+        "privileged teacher (baseline)": lambda backend: TeacherTracker(robot, backend),
         "bundle tracker": tracker,
     }
     for kind, refs in subsets.items():

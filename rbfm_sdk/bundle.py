@@ -127,9 +127,14 @@ def load_bundle(
         chunk_len=p.chunk_len, text_dim=p.text_dim, guidance_text=p.guidance_text,
         guidance_target=p.guidance_target)
     builder = ObservationBuilder(manifest.obs, manifest.default_q_rad, manifest.action_scale)
+    dynamics = None
+    if manifest.obs.feedforward == "inverse_dynamics":
+        from rbfm_sdk.dynamics import ReferenceDynamics
+
+        dynamics = ReferenceDynamics(robot)
     tracker = ModelTracker(fmt.load_tracker(manifest.path / files["tracker"], manifest.obs),
                            builder, kp_nm_per_rad=manifest.kp_nm_per_rad,
-                           kd_nm_s_per_rad=manifest.kd_nm_s_per_rad)
+                           kd_nm_s_per_rad=manifest.kd_nm_s_per_rad, dynamics=dynamics)
     if warmup:
         _warm_up(planner, tracker, manifest)
     return planner, tracker, manifest

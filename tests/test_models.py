@@ -327,3 +327,38 @@ def test_model_tracker_applies_action_semantics(robot):
     np.testing.assert_allclose(obs.actions[-1], a.numpy(), rtol=1e-6)
     np.testing.assert_allclose(obs.actions[0], hold, rtol=1e-5)
     assert tracker.goal_offsets == TINY_TRACKER.obs.goal_offsets
+
+
+def test_model_tracker_adds_the_inverse_dynamics_feedforward(robot):
+    """With ``feedforward = "inverse_dynamics"`` the tracker asks for ticks 0, 1, 2 as well,
+    feeds the network only its goal offsets and adds ``tau / kp`` of the reference."""
+    from dataclasses import replace
+
+    from rbfm_sdk.dynamics import ReferenceDynamics
+
+    spec = replace(TINY_TRACKER.obs, feedforward="inverse_dynamics")
+    cfg = replace(TINY_TRACKER, obs=spec)
+    torch.manual_seed(0)
+    net = build_tracker(cfg)
+    scale = np.full(robot.n_joints, 0.25)
+    with pytest.raises(ValueError, match="pass dynamics=ReferenceDynamics"):
+        ModelTracker(torch_step_fn(net), ObservationBuilder(spec, robot.default_q, scale),
+                     kp_nm_per_rad=robot.kp, kd_nm_s_per_rad=robot.kd)
+    dyn = ReferenceDynamics(robot)
+    with_ff = ModelTracker(torch_step_fn(net), ObservationBuilder(spec, robot.default_q, scale),
+                           kp_nm_per_rad=robot.kp, kd_nm_s_per_rad=robot.kd, dynamics=dyn)
+    plain = ModelTracker(torch_step_fn(net),
+                         ObservationBuilder(TINY_TRACKER.obs, robot.default_q, scale),
+                         kp_nm_per_rad=robot.kp, kd_nm_s_per_rad=robot.kd)
+    assert with_ff.goal_offsets == (0, *TINY_TRACKER.obs.goal_offsets)
+    rng = np.random.default_rng(3)
+    state, root = _state(robot, rng), _root([0, 0, 0.8], 0.0)
+    stand = np.concatenate([[0, 0, 0.7842, 1, 0, 0, 0], robot.default_q])
+    frames = np.tile(stand, (len(with_ff.goal_offsets), 1))
+    for t in (with_ff, plain):
+        t.reset(state, root)
+    q_ff = with_ff.act(state, root, frames)
+    q_plain = plain.act(state, root, frames[1:])  # same network inputs, no tick 0
+    tau = dyn.frame(frames[:3]).tau_nm
+    np.testing.assert_allclose(q_ff - q_plain, tau / robot.kp, atol=1e-5)
+    assert np.abs(tau).max() > 1.0  # standing needs torque: the offset is not nothing

@@ -28,7 +28,7 @@ def standing(robot, ticks=150):
 
 
 def test_teacher_survives_the_push_that_fells_plain_pd(robot):
-    push = (25, "torso_link", np.array([100.0, 0.0, 0.0]))  # 100 N forward for 0.1 s
+    push = (25, "torso_link", 100.0 * np.array([0.7071, 0.7071, 0.0]))  # 100 N, 0.1 s
     with MujocoBackend(robot) as backend:
         plain = track_reference(robot, backend, PassthroughTracker(robot), standing(robot),
                                 push=push)
@@ -45,17 +45,29 @@ def test_episode_labels_every_visited_state(robot):
     assert ep.labels.shape == (60, robot.n_joints) and not ep.fell
     assert ep.proprio.shape == (60, spec.history_len, spec.proprio_dim)
     assert ep.goals.shape == (60, spec.n_goals, spec.goal_dim)
-    # standing still, the balance feedback moves only ankles and hips; every other joint's
-    # target is the reference plus its feed-forward torque over kp
-    from rbfm_sdk.training.curation import Curator
+    # the demo spec's feed-forward is computed outside the network: standing still, the
+    # labels (the network's part) are the reference everywhere but the balanced ankles
+    assert spec.feedforward == "inverse_dynamics"
+    ankles = [robot.joint_index(f"{s}_ankle_{j}_joint") for s in ("left", "right")
+              for j in ("pitch", "roll")]
+    assert np.allclose(np.delete(ep.labels[-1], ankles), 0.0, atol=1e-6)
+    assert 0.0 < np.abs(ep.labels[-1][ankles]).max() < 1.0
 
-    legs = [robot.joint_index(f"{s}_{j}_joint") for s in ("left", "right")
-            for j in ("hip_pitch", "ankle_pitch", "ankle_roll")]
-    tau = Curator(robot).frame_dynamics(standing(robot, 3)).tau_nm
-    ff = (robot.default_q + tau / robot.kp - robot.default_q) / spec.action_scale
-    assert np.abs(ep.labels[-1] - ff).max() < 1.0
-    assert np.allclose(np.delete(ep.labels[-1], legs), np.delete(ff, legs), atol=1e-6)
-    assert np.abs(np.delete(ff, legs)).max() > 0.05  # gravity on the arms is not nothing
+
+def test_feedforward_is_the_standing_torque_over_kp(robot):
+    """The runtime-side feed-forward equals the torques the emulated robot needs to stand
+    (measured by plain PD at rest), over kp."""
+    from rbfm_sdk.dynamics import ReferenceDynamics
+
+    tau = ReferenceDynamics(robot).frame(standing(robot, 3)).tau_nm
+    with MujocoBackend(robot) as backend:
+        track_reference(robot, backend, PassthroughTracker(robot), standing(robot, 100))
+        needed = backend.read_state().tau_est_nm
+    arms = [i for i, n in enumerate(robot.joint_names) if "shoulder" in n or "elbow" in n]
+    np.testing.assert_allclose(tau[arms], needed[arms], atol=0.3)
+    assert np.abs(tau[arms]).max() > 1.0  # gravity on the arms is not nothing
+    knees = [robot.joint_index("left_knee_joint"), robot.joint_index("right_knee_joint")]
+    np.testing.assert_allclose(tau[knees], needed[knees], rtol=0.3)
 
 
 def test_feedforward_removes_the_stiff_pd_sag(robot):

@@ -21,7 +21,7 @@ import numpy as np
 
 from rbfm_sdk.errors import PlannerError
 from rbfm_sdk.hal.types import RobotState, RootPose
-from rbfm_sdk.models.observation import ObservationBuilder
+from rbfm_sdk.models.observation import FEEDFORWARD_OFFSETS, ObservationBuilder
 from rbfm_sdk.motion import FRAME_DIM
 
 SampleFn = Callable[[np.ndarray, np.ndarray, np.ndarray, bool, bool, int, float, float],
@@ -67,15 +67,26 @@ class ModelPlanner:
 
 class ModelTracker:
     """A :class:`~rbfm_sdk.interfaces.Tracker` over a :data:`StepFn` and an observation
-    builder. Non-finite outputs are passed on: the runtime's safety filter refuses them."""
+    builder. Non-finite outputs are passed on: the runtime's safety filter refuses them.
+
+    ``dynamics`` (a :class:`~rbfm_sdk.dynamics.ReferenceDynamics`) is required when the
+    observation spec asks for the inverse-dynamics feed-forward, and unused otherwise."""
 
     def __init__(
         self, step: StepFn, builder: ObservationBuilder, *, kp_nm_per_rad: np.ndarray,
-        kd_nm_s_per_rad: np.ndarray,
+        kd_nm_s_per_rad: np.ndarray, dynamics=None,
     ) -> None:
+        spec = builder.spec
+        if spec.feedforward == "inverse_dynamics" and dynamics is None:
+            raise ValueError("ModelTracker: the observation spec's feedforward is "
+                             "'inverse_dynamics'; pass dynamics=ReferenceDynamics(robot)")
         self._step = step
         self._obs = builder
-        self.goal_offsets = builder.spec.goal_offsets
+        self._dynamics = dynamics if spec.feedforward == "inverse_dynamics" else None
+        self.goal_offsets = spec.tracker_offsets
+        self._goal_rows = [self.goal_offsets.index(o) for o in spec.goal_offsets]
+        self._ff_rows = [self.goal_offsets.index(o) for o in FEEDFORWARD_OFFSETS
+                         if o in self.goal_offsets]
         self.kp_nm_per_rad = np.array(kp_nm_per_rad, dtype=np.float64)
         self.kd_nm_s_per_rad = np.array(kd_nm_s_per_rad, dtype=np.float64)
         self.kp_nm_per_rad.flags.writeable = False
@@ -93,13 +104,22 @@ class ModelTracker:
     def reset(self, state: RobotState, root: RootPose) -> None:
         self._obs.reset(state)
 
+    def feedforward(self, goals_w: np.ndarray) -> np.ndarray:
+        """The joint-target offset ``tau_ff / kp`` ``(n,)`` for reference frames at
+        :attr:`goal_offsets` (zeros without the inverse-dynamics feed-forward)."""
+        if self._dynamics is None:
+            return np.zeros_like(self.kp_nm_per_rad)
+        tau = self._dynamics.frame(goals_w[self._ff_rows]).tau_nm
+        return tau / self.kp_nm_per_rad
+
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
-        """Joint targets ``(n,)`` rad for goal frames ``goals_w`` ``(N, 36)`` (world)."""
+        """Joint targets ``(n,)`` rad for reference frames ``goals_w`` ``(N, 36)`` (world)
+        at :attr:`goal_offsets`."""
         obs = self._obs
-        obs.observe(state, root, goals_w)
+        obs.observe(state, root, goals_w[self._goal_rows])
         action = self._step(obs.proprio, obs.actions, obs.goals)
         obs.record_action(action)
-        return obs.default_q + obs.action_scale * obs.last_action
+        return obs.default_q + obs.action_scale * obs.last_action + self.feedforward(goals_w)
 
 
 def _checked(name: str, value: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:

@@ -95,7 +95,7 @@ class TrackerConfig:
 
     @classmethod
     def demo(cls) -> TrackerConfig:
-        return cls(n_layers=2, d_model=64, n_heads=4)
+        return cls(n_layers=2, d_model=64, n_heads=4, obs=ObsSpec(feedforward="inverse_dynamics"))
 
     @classmethod
     def paper(cls) -> TrackerConfig:

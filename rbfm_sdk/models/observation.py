@@ -20,7 +20,11 @@ root in its heading frame**: ``[Rz(−yaw)·(p_goal − p_root) (3), first two c
 Rz(−yaw)·R_goal (6), q_goal − default_q (n)]``.
 
 The action history holds raw actions ``a``; the joint target is
-``q_target = default_q + action_scale · a``.
+``q_target = default_q + action_scale · a`` (``feedforward = "none"``) or
+``q_target = default_q + action_scale · a + tau_ff / kp`` (``"inverse_dynamics"``), where
+``tau_ff`` is the inverse dynamics of the reference frames at ticks 0, 1, 2 on the SDK's G1
+model (:mod:`rbfm_sdk.dynamics`): a model-based feed-forward computed by the runtime, so the
+network only learns the feedback.
 """
 
 from __future__ import annotations
@@ -38,6 +42,8 @@ from rbfm_sdk.motion import FPS, FRAME_DIM
 TERM_NAMES = ("joint_pos_rel", "joint_vel", "gravity_b", "gyro_b", "last_action")
 GOAL_FRAME = "root_heading"  # goals relative to the current root, in its heading frame
 GOAL_FEATURES = "pos3_rot6_qrel"
+FEEDFORWARDS = ("none", "inverse_dynamics")
+FEEDFORWARD_OFFSETS = (0, 1, 2)  # the reference frames the inverse dynamics is taken over
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -77,6 +83,7 @@ class ObsSpec:
     goal_features: str = GOAL_FEATURES
     action_scale: float = 0.25
     fps: int = FPS
+    feedforward: str = "none"
 
     def __post_init__(self) -> None:
         if self.n_joints < 1 or self.history_len < 2 or self.fps < 1:
@@ -97,6 +104,15 @@ class ObsSpec:
             )
         if not math.isfinite(self.action_scale) or self.action_scale <= 0:
             raise ValueError(f"ObsSpec.action_scale = {self.action_scale}: must be > 0")
+        if self.feedforward not in FEEDFORWARDS:
+            raise ValueError(f"ObsSpec.feedforward = {self.feedforward!r}: valid "
+                             f"{', '.join(FEEDFORWARDS)}")
+
+    @property
+    def tracker_offsets(self) -> tuple[int, ...]:
+        """The reference ticks the tracker needs: the goals, plus the feed-forward's."""
+        extra = FEEDFORWARD_OFFSETS if self.feedforward == "inverse_dynamics" else ()
+        return tuple(sorted(set(self.goal_offsets) | set(extra)))
 
     def term_dim(self, name: str) -> int:
         return 3 if name in ("gravity_b", "gyro_b") else self.n_joints

@@ -25,11 +25,11 @@ from typing import Any
 import numpy as np
 
 from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.dynamics import ReferenceDynamics
 from rbfm_sdk.motion import FPS
 from rbfm_sdk.training.corpus import Motion
 
 FLOOR_GEOM = "floor"
-MOMENT_ARM_M = 0.05  # ground-reaction split: a foot moment costs as much as force × 5 cm
 REASONS = ("joint_limit", "velocity_limit", "ground_penetration", "self_collision",
            "foot_skating", "unbalanced", "torque_limit")
 
@@ -56,35 +56,20 @@ class CurationResult:
     stats: dict[str, float] = field(default_factory=dict)
 
 
-@dataclass(frozen=True)
-class FrameDynamics:
-    tau_nm: np.ndarray  # (n,) joint torques
-    stance: np.ndarray  # (2,) bool: left, right foot on the floor
-    com_m: np.ndarray  # (3,) whole-body centre of mass, world
-    com_vel_m_s: np.ndarray  # (3,)
-    feet_m: np.ndarray  # (2, 3) ankle-roll link origins, world
-
-
 class Curator:
     """Checks and repairs motions; keeps one MjModel/MjData."""
 
     def __init__(self, robot: RobotConfig, config: CurationConfig | None = None) -> None:
         import mujoco
 
-        from rbfm_sdk.g1_model import build_model
-
         self._mj = mujoco
         self.robot = robot
         self.cfg = config or CurationConfig()
-        self.model = build_model(robot)
-        self.data = mujoco.MjData(self.model)
+        self.dynamics = ReferenceDynamics(robot, contact_height_m=self.cfg.contact_height_m)
+        self.model, self.data = self.dynamics.model, self.dynamics.data
         self._floor = self.model.geom(FLOOR_GEOM).id
-        self._soles = np.array([[self.model.geom(f"{s}_sole_{k}").id for k in range(4)]
-                                for s in ("left", "right")])
+        self._soles = self.dynamics.soles
         self._sole_r = float(self.model.geom_size[self._soles[0, 0], 0])
-        self._feet = [self.model.body(f"{s}_ankle_roll_link").id for s in ("left", "right")]
-        self._jacp = np.zeros((3, self.model.nv))
-        self._jacr = np.zeros((3, self.model.nv))
 
     # ------------------------------------------------------------------ public
 
@@ -182,79 +167,32 @@ class Curator:
         qvel[0], qvel[-1] = qvel[min(1, t_n - 1)], qvel[max(t_n - 2, 0)]
         qacc = np.zeros_like(qvel)
         qacc[1:-1] = (qvel[2:] - qvel[:-2]) * FPS / 2.0
-        saved = m.opt.disableflags
-        m.opt.disableflags = saved | int(mj.mjtDisableBit.mjDSBL_CONSTRAINT)
         tau_max = np.asarray(self.robot.tau_max)
         zmp = np.zeros((t_n, 2))
         ok = np.zeros(t_n, dtype=bool)
         ratio = np.zeros(t_n)
-        try:
-            for i in range(t_n):
-                d.qpos[:], d.qvel[:], d.qacc[:] = frames[i], qvel[i], qacc[i]
-                mj.mj_inverse(m, d)
-                feet = [s for s in (0, 1) if feet_on_floor[i, s]]
-                if not feet:
-                    continue
-                tau, zmp[i], ok[i] = self._split(feet, d.qfrc_inverse.copy())
-                ratio[i] = float(np.max(np.abs(tau) / tau_max))
-        finally:
-            m.opt.disableflags = saved
+        for i in range(t_n):
+            d.qpos[:] = frames[i]
+            self.dynamics.inverse(qvel[i], qacc[i])
+            feet = [s for s in (0, 1) if feet_on_floor[i, s]]
+            if not feet:
+                continue
+            tau, zmp[i], ok[i] = self._split(feet)
+            ratio[i] = float(np.max(np.abs(tau) / tau_max))
         return zmp, ok, ratio
 
-    def frame_dynamics(self, frames: np.ndarray) -> FrameDynamics:
-        """Inverse dynamics at the middle of three consecutive 50 fps frames ``(3, 36)``, with
-        the ground reaction spread over the feet whose soles are within ``contact_height_m`` of
-        the lowest sole (so a reference that floats or sinks a little still stands on the
-        floor). The tracker teacher's feed-forward and balance references."""
-        mj, m, d = self._mj, self.model, self.data
-        dt = 1.0 / FPS
-        v01, v12 = np.zeros(m.nv), np.zeros(m.nv)
-        mj.mj_differentiatePos(m, v01, dt, frames[0], frames[1])
-        mj.mj_differentiatePos(m, v12, dt, frames[1], frames[2])
-        saved = m.opt.disableflags
-        m.opt.disableflags = saved | int(mj.mjtDisableBit.mjDSBL_CONSTRAINT)
-        try:
-            d.qpos[:], d.qvel[:], d.qacc[:] = frames[1], 0.5 * (v01 + v12), (v12 - v01) / dt
-            mj.mj_inverse(m, d)
-        finally:
-            m.opt.disableflags = saved
-        sole_z = d.geom_xpos[self._soles, 2].min(axis=-1)
-        stance = sole_z - sole_z.min() < self.cfg.contact_height_m
-        jac = np.zeros((3, m.nv))
-        mj.mj_jacSubtreeCom(m, d, jac, 1)
-        feet = [s for s in (0, 1) if stance[s]]
-        return FrameDynamics(tau_nm=self._split(feet, d.qfrc_inverse.copy())[0],
-                             stance=stance, com_m=d.subtree_com[1].copy(),
-                             com_vel_m_s=jac @ d.qvel, feet_m=d.xpos[self._feet].copy())
-
-    def _split(self, feet: list[int], qfrc: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
-        mj, m, d = self._mj, self.model, self.data
-        blocks, points = [], []
-        for s in feet:
-            c = d.xpos[self._feet[s]].copy()
-            c[2] = 0.0
-            mj.mj_jac(m, d, self._jacp, self._jacr, c, self._feet[s])
-            blocks.append(np.concatenate([self._jacp, self._jacr]))
-            points.append(c)
-        jac = np.concatenate(blocks)  # (6k, nv)
-        # least-norm wrenches with moments counted per MOMENT_ARM_M of lever: the reaction
-        # is carried by forces under the feet (weight transfer), not by ankle moments
-        scale = np.tile(np.r_[np.ones(3), np.full(3, MOMENT_ARM_M)], len(feet))
-        lam = scale * np.linalg.lstsq(jac[:, :6].T * scale, qfrc[:6], rcond=None)[0]
-        tau = qfrc[6:] - jac[:, 6:].T @ lam
-        force = np.zeros(3)
-        moment = np.zeros(3)
-        for k, c in enumerate(points):
-            f, mo = lam[6 * k:6 * k + 3], lam[6 * k + 3:6 * k + 6]
-            force += f
-            moment += mo + np.cross(c, f)
+    def _split(self, feet: list[int]) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Torques, ZMP and feasibility of the ground reaction for ``data.qfrc_inverse``."""
+        r = self.dynamics.reaction(tuple(feet))
+        force = r.wrenches[:, :3].sum(axis=0)
+        moment = (r.wrenches[:, 3:] + np.cross(r.points_m, r.wrenches[:, :3])).sum(axis=0)
         if force[2] <= 1e-6:
-            return tau, np.zeros(2), False
+            return r.tau_nm, np.zeros(2), False
         zmp = np.array([-moment[1] / force[2], moment[0] / force[2]])
         if np.linalg.norm(force[:2]) > self.cfg.friction * force[2]:
-            return tau, zmp, False
-        support = d.geom_xpos[self._soles[feet]].reshape(-1, 3)[:, :2]
-        return tau, zmp, outside_distance(zmp, support) <= self.cfg.zmp_margin_m
+            return r.tau_nm, zmp, False
+        support = self.data.geom_xpos[self._soles[feet]].reshape(-1, 3)[:, :2]
+        return r.tau_nm, zmp, outside_distance(zmp, support) <= self.cfg.zmp_margin_m
 
 
 def foot_skating(sole_z: np.ndarray, sole_xy: np.ndarray, contact_m: float,

@@ -1,18 +1,22 @@
 """Demo tracker training in the project's MuJoCo emulator: DAgger from a privileged teacher.
 
 The paper's BFM is trained with PPO on 100 M frames on 64 GPUs (appendix "Additional
-Details"); two CPU cores cannot do that. This recipe instead distils a **privileged balance
+Details"); two CPU cores cannot do that. This recipe instead distils a **privileged walking
 teacher** into the BFM architecture (:mod:`rbfm_sdk.models.tracker`) by DAgger:
 
-* the teacher sends the reference joints, offset by the reference's inverse-dynamics torques
-  over the PD stiffness (``q* = q_ref + tau_ff / kp``: the stiff PD then holds the reference
-  instead of sagging under gravity), plus a centre-of-mass feedback on ankles and hips (ankle
-  strategy + hip strategy) computed from the emulator's full state (whole-body CoM and its
-  velocity, support polygon) — information the robot does not have;
-* the student sees only what the deployed tracker sees (proprioception, its own action
-  history, the goal frames); rollouts are executed by the teacher with probability ``beta``
-  (decaying per iteration) and by the student otherwise, and every visited state is labelled
-  with the teacher's action;
+* the teacher sends the reference joints plus the reference's inverse-dynamics feed-forward
+  over the PD stiffness (``q* = q_ref + tau_ff / kp``, :mod:`rbfm_sdk.dynamics`: the stiff PD
+  then holds the reference instead of sagging under gravity and lagging the motion), plus a
+  centre-of-mass feedback on the stance ankles computed from the emulator's full state
+  (whole-body CoM and its velocity against the reference's, over the reference's stance feet)
+  — information the robot does not have;
+* the student is a BFM with the same feed-forward computed *outside* the network by the
+  runtime (``ObsSpec.feedforward = "inverse_dynamics"``: it needs only the reference and the
+  robot model), so the network learns the feedback: labels are the teacher's targets minus
+  the feed-forward. It sees only what the deployed tracker sees (proprioception, its own
+  action history, the goal frames); rollouts are executed by the teacher with probability
+  ``beta`` (decaying per iteration) and by the student otherwise, and every visited state is
+  labelled with the teacher's action;
 * domain randomisation per episode: floor friction, link masses, PD gains, command latency;
   random pushes (``push_force_n`` for 0.1 s on torso or pelvis, the paper's perturbation).
 
@@ -31,7 +35,9 @@ from pathlib import Path
 import numpy as np
 
 from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.dynamics import ReferenceDynamics
 from rbfm_sdk.hal.types import JointCommand
+from rbfm_sdk.models.observation import FEEDFORWARD_OFFSETS
 from rbfm_sdk.motion import FPS, JOINTS, ROOT_POS, ROOT_QUAT
 
 PUSH_BODIES = ("torso_link", "pelvis")
@@ -40,41 +46,31 @@ EARLY_STOP_HEIGHT_M = 0.5  # end a rollout early: the pelvis is this low only wh
 
 @dataclass(frozen=True, kw_only=True)
 class BalanceGains:
-    """Teacher feedback ``u = com_kp·e + com_kd·v``: ``e`` is the whole-body CoM relative to
-    the stance feet minus the same for the reference (m, each in its own heading frame),
-    ``v`` the CoM velocity minus the reference's (m/s). ``u`` is added to the stance ankles'
-    pitch (x) and roll (y), ``−hip_ratio·u`` to the stance hips' pitch (ankle + hip strategy).
-    Gains from a grid on the demo corpus' test motions with 100 N pushes (kd 1.5 with hip
-    ratio 2 limit-cycled standing once the feed-forward removed the PD sag)."""
+    """Teacher feedback ``u = com_kp·e + com_kd·v`` added to the stance ankles' pitch (x) and
+    roll (−y): ``e`` is the whole-body CoM relative to the stance feet minus the same for the
+    reference (m, each in its own heading frame), ``v`` the CoM velocity minus the
+    reference's (m/s). From a grid on the demo corpus' 23 test motions (lockstep, no pushes;
+    ``python benchmarks/bench_tracker.py`` reports the teacher): com_kp 4 tracks 22. A hip
+    strategy (``−u`` on the hips) tracked as many corpus motions but ran away in closed loop
+    with the planner (pelvis pitched 57° in 3.6 s of "wave right hand"): left out."""
 
-    com_kp: float = 6.0
+    com_kp: float = 4.0
     com_kd: float = 0.8
-    hip_ratio: float = 1.0
-    # the feed-forward from the reference's accelerations too (True) or gravity only (False).
-    # Dynamic: 22/23 corpus test motions tracked, walks included, but the demo planner's
-    # chunks are too rough for it in closed loop (root acceleration RMS ~3.5 m/s² vs 0.45 in
-    # the corpus: the robot fell within 1–5 s). Static: the walks fall (13/23), the closed
-    # loop stands and gestures.
-    reference_dynamics: bool = True
 
 
 class BalanceTeacher:
-    """Privileged teacher over a connected :class:`~rbfm_sdk.hal.mujoco_backend.MujocoBackend`.
+    """Privileged teacher over a connected :class:`~rbfm_sdk.hal.mujoco_backend.MujocoBackend`:
+    reference + inverse-dynamics feed-forward (nominal model) + CoM feedback (see
+    :class:`BalanceGains`)."""
 
-    The feed-forward ``tau_ff`` is the inverse dynamics of the reference (nominal model,
-    ground reaction spread over the reference's stance feet; :meth:`Curator.frame_dynamics`);
-    the balance feedback regulates the CoM toward where the reference has it over its stance
-    feet (:class:`BalanceGains`)."""
+    goal_offsets = FEEDFORWARD_OFFSETS  # frames k, k+1, k+2: the target is for k+1
 
-    goal_offsets = (0, 1, 2)  # frames k, k+1, k+2: the target is for k+1
-
-    def __init__(self, robot: RobotConfig, backend, gains: BalanceGains | None = None) -> None:
+    def __init__(self, robot: RobotConfig, backend, gains: BalanceGains | None = None,
+                 dynamics: ReferenceDynamics | None = None) -> None:
         import mujoco
 
-        from rbfm_sdk.training.curation import Curator
-
         self._mj = mujoco
-        self._inverse = Curator(robot)
+        self.dynamics = dynamics or ReferenceDynamics(robot)
         self.robot, self.backend, self.g = robot, backend, gains or BalanceGains()
         m = backend.model
         self._feet = [m.body(f"{s}_ankle_roll_link").id for s in ("left", "right")]
@@ -82,26 +78,27 @@ class BalanceTeacher:
         idx = robot.joint_index
         self._ankle_pitch = np.array([idx(f"{s}_ankle_pitch_joint") for s in ("left", "right")])
         self._ankle_roll = np.array([idx(f"{s}_ankle_roll_joint") for s in ("left", "right")])
-        self._hip_pitch = np.array([idx(f"{s}_hip_pitch_joint") for s in ("left", "right")])
 
     def target(self, window: np.ndarray) -> np.ndarray:
         """Joint targets ``(n,)`` for reference frame ``window[1]`` of three consecutive
         frames ``(3, 36)`` (see :attr:`goal_offsets`), clamped into the limits."""
+        return self.targets(window)[0]
+
+    def targets(self, window: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`target` and the feed-forward part of it, ``tau_ff / kp`` ``(n,)``."""
         m, d, g = self.backend.model, self.backend.data, self.g
-        ref = self._inverse.frame_dynamics(window if g.reference_dynamics else window[[1, 1, 1]])
+        ref = self.dynamics.frame(window)
         self._mj.mj_jacSubtreeCom(m, d, self._jac, 1)
         st = ref.stance
         e = _heading(d.qpos[3:7], d.subtree_com[1] - d.xpos[self._feet][st].mean(axis=0)) \
             - _heading(window[1, ROOT_QUAT], ref.com_m - ref.feet_m[st].mean(axis=0))
         v = _heading(d.qpos[3:7], self._jac @ d.qvel) \
             - _heading(window[1, ROOT_QUAT], ref.com_vel_m_s)
-        u_pitch = g.com_kp * e[0] + g.com_kd * v[0]
-        u_roll = -(g.com_kp * e[1] + g.com_kd * v[1])
-        q = window[1, JOINTS] + ref.tau_nm / self.robot.kp
-        q[self._ankle_pitch[st]] += u_pitch
-        q[self._ankle_roll[st]] += u_roll
-        q[self._hip_pitch[st]] -= g.hip_ratio * u_pitch
-        return np.clip(q, self.robot.q_min, self.robot.q_max)
+        ff = ref.tau_nm / self.robot.kp
+        q = window[1, JOINTS] + ff
+        q[self._ankle_pitch[st]] += g.com_kp * e[0] + g.com_kd * v[0]
+        q[self._ankle_roll[st]] -= g.com_kp * e[1] + g.com_kd * v[1]
+        return np.clip(q, self.robot.q_min, self.robot.q_max), ff
 
 
 def _heading(quat: np.ndarray, vec: np.ndarray) -> np.ndarray:
@@ -195,16 +192,17 @@ def run_episode(robot: RobotConfig, ref: np.ndarray, spec, *, student=None, beta
             ang = rng.uniform(0, 2 * np.pi)
             force = [cfg.push_force_n * math.cos(ang), cfg.push_force_n * math.sin(ang), 0.0]
             backend.push(PUSH_BODIES[int(rng.integers(2))], force, 0.1)
-        goals_w = reference_window(ref, k + 0, spec.goal_offsets)
-        builder.observe(state, state.root, goals_w)
-        label = builder.hold_action(
-            teacher.target(reference_window(ref, k, BalanceTeacher.goal_offsets)))
+        builder.observe(state, state.root, reference_window(ref, k, spec.goal_offsets))
+        q_teacher, ff = teacher.targets(reference_window(ref, k, BalanceTeacher.goal_offsets))
+        if spec.feedforward == "none":
+            ff = np.zeros_like(ff)
+        label = builder.hold_action(q_teacher - ff)  # the network's part of the target
         rows.add(builder, label)
         act = label
         if student is not None and rng.random() >= beta:
             act = student(builder.proprio, builder.actions, builder.goals)
         builder.record_action(act)
-        q_cmd = np.clip(builder.default_q + builder.action_scale * act, robot.q_min,
+        q_cmd = np.clip(builder.default_q + builder.action_scale * act + ff, robot.q_min,
                         robot.q_max)
         backend.write_command(JointCommand.position(robot, q_cmd, kp=kp, kd=kd))
         backend.advance(1.0 / spec.fps)

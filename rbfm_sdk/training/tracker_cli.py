@@ -25,9 +25,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, default=24, help="rollouts per iteration")
     parser.add_argument("--episode-s", type=float, default=8.0)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--teacher", choices=("dynamic", "static"), default="dynamic",
-                        help="teacher feed-forward: the reference's inverse dynamics "
-                             "(tracks walks) or gravity only (robust to rough references)")
     parser.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
     parser.add_argument("--robot", default="g1_29dof")
 
@@ -52,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     from rbfm_sdk.config import load_robot_config
     from rbfm_sdk.errors import ConfigError
     from rbfm_sdk.training.corpus import load_corpus
-    from rbfm_sdk.training.tracker_bc import BalanceGains, TrackerBCConfig, train_tracker
+    from rbfm_sdk.training.tracker_bc import TrackerBCConfig, train_tracker
 
     robot = load_robot_config(args.robot)
     refs = references(load_corpus(args.corpus), args.split, args.motions)
@@ -60,8 +57,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"{args.corpus}: no {args.split!r} motions to train the tracker on")
     print(f"{len(refs)} reference motions from {args.corpus} ({args.split})")
     cfg = TrackerBCConfig(iterations=args.iterations, episodes_per_iteration=args.episodes,
-                          episode_s=args.episode_s, seed=args.seed,
-                          gains=BalanceGains(reference_dynamics=args.teacher == "dynamic"))
+                          episode_s=args.episode_s, seed=args.seed)
     ckpt = train_tracker(robot, refs, Path(args.out), cfg=cfg, resume=not args.fresh)
     print(f"wrote {ckpt} (curves: {Path(args.out) / 'curve.png'})")
     return 0

@@ -1,0 +1,144 @@
+"""Inverse dynamics of reference motion on the SDK's G1 model (:mod:`rbfm_sdk.g1_model`).
+
+Two users: motion curation (is a motion physically feasible: ZMP, friction, torques) and the
+tracker's **feed-forward**: the joint torques the reference needs, sent as a joint-target
+offset ``tau / kp`` so that the stiff PD holds the reference instead of sagging under gravity
+and lagging the motion (:class:`rbfm_sdk.models.observation.ObsSpec` ``feedforward``).
+
+:meth:`ReferenceDynamics.frame` works on three consecutive 50 fps frames:
+
+* the **stance feet** are those whose soles are within ``contact_height_m`` of the lowest
+  sole (a reference that floats or sinks a little still stands on the floor);
+* joint velocities and accelerations are central differences of the frames; the **root's**
+  velocity and acceleration are the ones that keep the stance feet still (``J_c q̇ = 0``,
+  ``J_c q̈ + J̇_c q̇ = 0``), not differences of the reference's root trajectory: a planner's
+  root jitters frame to frame (the demo planner's root acceleration RMS is ~3.5 m/s² against
+  0.45 m/s² in its training corpus) and its differences would be noise torques of tens of N·m;
+* the ground reaction is spread over the stance feet as least-norm wrenches in which a foot
+  moment costs as much as a force on a ``MOMENT_ARM_M`` lever: the body's weight moves by
+  transferring force between the feet, not by ankle moments.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.motion import FPS
+
+MOMENT_ARM_M = 0.05
+CONTACT_HEIGHT_M = 0.005
+FEET = ("left_ankle_roll_link", "right_ankle_roll_link")
+
+
+@dataclass(frozen=True)
+class FrameDynamics:
+    tau_nm: np.ndarray  # (n,) joint torques, SDK order
+    stance: np.ndarray  # (2,) bool: left, right foot on the floor
+    com_m: np.ndarray  # (3,) whole-body centre of mass, world
+    com_vel_m_s: np.ndarray  # (3,)
+    feet_m: np.ndarray  # (2, 3) ankle-roll link origins, world
+
+
+@dataclass(frozen=True)
+class Reaction:
+    """Ground reaction wrenches ``(k, 6)`` (force, moment; world, about ``points_m``) of the
+    feet in ``feet`` and the joint torques ``(n,)`` that go with them."""
+
+    feet: tuple[int, ...]
+    wrenches: np.ndarray
+    points_m: np.ndarray  # (k, 3): each foot's ankle origin projected on the floor
+    tau_nm: np.ndarray
+
+
+class ReferenceDynamics:
+    """One MjModel/MjData for inverse dynamics of reference frames (not thread-safe)."""
+
+    def __init__(self, robot: RobotConfig, model=None,
+                 contact_height_m: float = CONTACT_HEIGHT_M) -> None:
+        import mujoco
+
+        from rbfm_sdk.g1_model import build_model
+
+        self._mj = mujoco
+        self.robot = robot
+        self.model = model if model is not None else build_model(robot)
+        self.data = mujoco.MjData(self.model)
+        self.contact_height_m = contact_height_m
+        m = self.model
+        self.feet = np.array([m.body(f).id for f in FEET])
+        self.soles = np.array([[m.geom(f"{s}_sole_{k}").id for k in range(4)]
+                               for s in ("left", "right")])
+        self._jacp = np.zeros((3, m.nv))
+        self._jacr = np.zeros((3, m.nv))
+        self._jac_com = np.zeros((3, m.nv))
+
+    def frame(self, frames: np.ndarray) -> FrameDynamics:
+        """Inverse dynamics at the middle of three consecutive 50 fps frames ``(3, 36)``."""
+        mj, m, d = self._mj, self.model, self.data
+        dt = 1.0 / FPS
+        v01, v12 = np.zeros(m.nv), np.zeros(m.nv)
+        mj.mj_differentiatePos(m, v01, dt, frames[0], frames[1])
+        mj.mj_differentiatePos(m, v12, dt, frames[1], frames[2])
+        qvel, qacc = 0.5 * (v01 + v12), (v12 - v01) / dt
+        d.qpos[:] = frames[1]
+        mj.mj_kinematics(m, d)
+        mj.mj_comPos(m, d)
+        sole_z = d.geom_xpos[self.soles, 2].min(axis=-1)
+        stance = sole_z - sole_z.min() < self.contact_height_m
+        feet = tuple(int(s) for s in np.flatnonzero(stance))
+        jac_c = np.concatenate([self._body_jac(s) for s in feet])
+        qvel[:6] = np.linalg.lstsq(jac_c[:, :6], -jac_c[:, 6:] @ qvel[6:], rcond=None)[0]
+        d.qvel[:] = qvel
+        mj.mj_comVel(m, d)
+        jdot_v = np.concatenate([self._body_jac_dot(s) for s in feet]) @ qvel
+        qacc[:6] = np.linalg.lstsq(jac_c[:, :6], -jac_c[:, 6:] @ qacc[6:] - jdot_v,
+                                   rcond=None)[0]
+        self.inverse(qvel, qacc)
+        mj.mj_jacSubtreeCom(m, d, self._jac_com, 1)
+        return FrameDynamics(tau_nm=self.reaction(feet).tau_nm, stance=stance,
+                             com_m=d.subtree_com[1].copy(), com_vel_m_s=self._jac_com @ qvel,
+                             feet_m=d.xpos[self.feet].copy())
+
+    def inverse(self, qvel: np.ndarray, qacc: np.ndarray) -> None:
+        """``mj_inverse`` at ``data.qpos`` without contacts: ``data.qfrc_inverse`` is the
+        generalised force the motion needs (the root's 6 rows from the ground)."""
+        mj, m, d = self._mj, self.model, self.data
+        saved = m.opt.disableflags
+        m.opt.disableflags = saved | int(mj.mjtDisableBit.mjDSBL_CONSTRAINT)
+        try:
+            d.qvel[:], d.qacc[:] = qvel, qacc
+            mj.mj_inverse(m, d)
+        finally:
+            m.opt.disableflags = saved
+
+    def reaction(self, feet: tuple[int, ...]) -> Reaction:
+        """Spread the root rows of ``data.qfrc_inverse`` over ``feet`` (see module doc)."""
+        mj, m, d = self._mj, self.model, self.data
+        qfrc = d.qfrc_inverse
+        if not feet:
+            return Reaction(feet, np.zeros((0, 6)), np.zeros((0, 3)), qfrc[6:].copy())
+        blocks, points = [], []
+        for s in feet:
+            c = d.xpos[self.feet[s]].copy()
+            c[2] = 0.0
+            mj.mj_jac(m, d, self._jacp, self._jacr, c, self.feet[s])
+            blocks.append(np.concatenate([self._jacp, self._jacr]))
+            points.append(c)
+        jac = np.concatenate(blocks)  # (6k, nv)
+        scale = np.tile(np.r_[np.ones(3), np.full(3, MOMENT_ARM_M)], len(feet))
+        lam = scale * np.linalg.lstsq(jac[:, :6].T * scale, qfrc[:6], rcond=None)[0]
+        return Reaction(feet, lam.reshape(-1, 6), np.array(points),
+                        qfrc[6:] - jac[:, 6:].T @ lam)
+
+    def _body_jac(self, s: int) -> np.ndarray:
+        self._mj.mj_jacBody(self.model, self.data, self._jacp, self._jacr, self.feet[s])
+        return np.concatenate([self._jacp, self._jacr])
+
+    def _body_jac_dot(self, s: int) -> np.ndarray:
+        d = self.data
+        self._mj.mj_jacDot(self.model, d, self._jacp, self._jacr, d.xpos[self.feet[s]],
+                           self.feet[s])
+        return np.concatenate([self._jacp, self._jacr])
