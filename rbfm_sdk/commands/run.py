@@ -75,8 +75,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="record a video (lockstep runs only)")
     parser.add_argument("--worker", choices=("process", "thread"), default="process",
                         help="where the planner runs (default: its own process)")
-    parser.add_argument("--ensemble", choices=("act", "crossfade", "latest"), default="act",
-                        help="how overlapping chunks blend (default act)")
+    parser.add_argument("--ensemble", choices=("act", "crossfade", "latest"),
+                        default="crossfade", help="how overlapping chunks blend "
+                        "(default crossfade)")
     parser.add_argument("--act-m", type=float, default=0.01, help="ACT weight decay m")
     parser.add_argument("--n-buf", type=int, default=10, help="replan below this many frames")
     parser.add_argument("--latency-ticks", default="3", metavar="N|measured",

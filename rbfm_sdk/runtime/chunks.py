@@ -41,9 +41,15 @@ class EnsembleMode(enum.StrEnum):
 class EnsembleConfig:
     """``act_m``: the ACT decay ``m`` (ACT's own default 0.01). ``crossfade_ticks``: the
     longest crossfade (SONIC fades over 8 frames). ``max_predictions``: predictions kept per
-    tick (the oldest is evicted beyond it)."""
+    tick (the oldest is evicted beyond it).
 
-    mode: EnsembleMode = EnsembleMode.ACT
+    The default is ``crossfade``: with the demo bundle in closed loop (lockstep, 10 s, seeds
+    0–2, "wave right hand", "stand still", "raise both arms", "squat down", "bow") it stayed
+    up in 11 of 15 runs against 7 of 15 with ``act``. ACT's near-uniform average puts a step
+    of about half the new chunk's disagreement at the seam; the tracker's feed-forward
+    (inverse dynamics of the reference) turns such steps into torque spikes."""
+
+    mode: EnsembleMode = EnsembleMode.CROSSFADE
     act_m: float = 0.01
     crossfade_ticks: int = 8
     max_predictions: int = 4
