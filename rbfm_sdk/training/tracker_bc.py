@@ -297,7 +297,7 @@ def train_tracker(robot: RobotConfig, references: list[np.ndarray], out_dir: str
         loss = _fit(net, opt, data, cfg, rng)
         falls = sum(e.fell for e in new) / len(new)
         save_checkpoint(ckpt, "tracker", tracker_cfg, net,
-                        extra={"iteration": it, "recipe": "dagger-balance-teacher",
+                        extra={"iteration": it, "recipe": "dagger-feedforward-teacher",
                                "bc_config": asdict(cfg)})
         _save_data(out, data)
         state_path.write_text(json.dumps({"next_iteration": it + 1}))

@@ -1,4 +1,4 @@
-"""``rbfm-sdk train tracker``: the demo tracker by DAgger from the privileged balance teacher
+"""``rbfm-sdk train tracker``: the demo tracker by DAgger from the privileged walking teacher
 (:mod:`rbfm_sdk.training.tracker_bc`) on a corpus' motions, resumable."""
 
 from __future__ import annotations

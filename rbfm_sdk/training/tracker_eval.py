@@ -159,7 +159,7 @@ class PassthroughTracker:
 
 
 class TeacherTracker(PassthroughTracker):
-    """Baseline: the privileged balance teacher (needs the emulator's full state)."""
+    """Baseline: the privileged teacher (feed-forward + CoM feedback; needs the emulator)."""
 
     def __init__(self, robot: RobotConfig, backend, gains=None) -> None:
         from rbfm_sdk.training.tracker_bc import BalanceTeacher
