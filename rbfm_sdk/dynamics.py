@@ -74,6 +74,7 @@ class ReferenceDynamics:
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
         self._jac_com = np.zeros((3, m.nv))
+        self._wrench_scale = np.tile([1.0, 1.0, 1.0, MOMENT_ARM_M, MOMENT_ARM_M, MOMENT_ARM_M], 2)
 
     def frame(self, frames: np.ndarray) -> FrameDynamics:
         """Inverse dynamics at the middle of three consecutive 50 fps frames ``(3, 36)``."""
@@ -90,12 +91,13 @@ class ReferenceDynamics:
         stance = sole_z - sole_z.min() < self.contact_height_m
         feet = tuple(int(s) for s in np.flatnonzero(stance))
         jac_c = np.concatenate([self._body_jac(s) for s in feet])
-        qvel[:6] = np.linalg.lstsq(jac_c[:, :6], -jac_c[:, 6:] @ qvel[6:], rcond=None)[0]
+        base, rest = jac_c[:, :6], jac_c[:, 6:]
+        normal = base.T @ base  # least squares by the normal equations (6×6, full rank)
+        qvel[:6] = np.linalg.solve(normal, base.T @ (-rest @ qvel[6:]))
         d.qvel[:] = qvel
         mj.mj_comVel(m, d)
         jdot_v = np.concatenate([self._body_jac_dot(s) for s in feet]) @ qvel
-        qacc[:6] = np.linalg.lstsq(jac_c[:, :6], -jac_c[:, 6:] @ qacc[6:] - jdot_v,
-                                   rcond=None)[0]
+        qacc[:6] = np.linalg.solve(normal, base.T @ (-rest @ qacc[6:] - jdot_v))
         self.inverse(qvel, qacc)
         mj.mj_jacSubtreeCom(m, d, self._jac_com, 1)
         return FrameDynamics(tau_nm=self.reaction(feet).tau_nm, stance=stance,
@@ -128,8 +130,9 @@ class ReferenceDynamics:
             blocks.append(np.concatenate([self._jacp, self._jacr]))
             points.append(c)
         jac = np.concatenate(blocks)  # (6k, nv)
-        scale = np.tile(np.r_[np.ones(3), np.full(3, MOMENT_ARM_M)], len(feet))
-        lam = scale * np.linalg.lstsq(jac[:, :6].T * scale, qfrc[:6], rcond=None)[0]
+        scale = self._wrench_scale[:6 * len(feet)]
+        a = jac[:, :6].T * scale  # (6, 6k): least-norm solution of a·x = qfrc[:6]
+        lam = scale * (a.T @ np.linalg.solve(a @ a.T, qfrc[:6]))
         return Reaction(feet, lam.reshape(-1, 6), np.array(points),
                         qfrc[6:] - jac[:, 6:].T @ lam)
 
