@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rbfm_sdk import math3d
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.dynamics import ReferenceDynamics
 from rbfm_sdk.hal.types import JointCommand
@@ -50,9 +51,10 @@ class BalanceGains:
     roll (−y): ``e`` is the whole-body CoM relative to the stance feet minus the same for the
     reference (m, each in its own heading frame), ``v`` the CoM velocity minus the
     reference's (m/s). From a grid on the demo corpus' 23 test motions (lockstep, no pushes;
-    ``python benchmarks/bench_tracker.py`` reports the teacher): com_kp 4 tracks 22. A hip
-    strategy (``−u`` on the hips) tracked as many corpus motions but ran away in closed loop
-    with the planner (pelvis pitched 57° in 3.6 s of "wave right hand"): left out."""
+    ``python benchmarks/bench_tracker.py`` reports the teacher): com_kp 4 tracks 22, com_kp 6
+    tracks 20. A hip strategy (``−0.5·u`` on the stance hips: 21 tracked) ran away in closed
+    loop with the planner (at ``−u``: pelvis pitched 57° in 3.6 s of "wave right hand"): left
+    out."""
 
     com_kp: float = 4.0
     com_kd: float = 0.8
@@ -103,13 +105,9 @@ class BalanceTeacher:
 
 def _heading(quat: np.ndarray, vec: np.ndarray) -> np.ndarray:
     """The xy of world vector ``vec`` in the heading frame of orientation ``quat``."""
-    c, s = math.cos(_yaw(quat)), math.sin(_yaw(quat))
+    heading = float(math3d.yaw(quat))
+    c, s = math.cos(heading), math.sin(heading)
     return np.array([c * vec[0] + s * vec[1], -s * vec[0] + c * vec[1]])
-
-
-def _yaw(q: np.ndarray) -> float:
-    w, x, y, z = q
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 @dataclass(frozen=True, kw_only=True)
