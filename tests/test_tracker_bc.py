@@ -156,3 +156,23 @@ def test_teacher_walks_a_synthetic_walk_that_plain_pd_falls_on(robot):
     assert not plain.success
     assert taught.success and taught.mpjpe_m < 0.03, taught
     assert np.linalg.norm(end[:2] - ref[-1, :2]) < 0.3
+
+
+@pytest.mark.parametrize("action", ["walk_forward", "turn_left"])
+def test_shipped_demo_tracker_walks_a_fresh_synthetic_motion(robot, action):
+    """The network in the shipped bundle (with the runtime's feed-forward) tracks a walk and a
+    turn it never saw, open loop in the emulator, under the paper's failure definition."""
+    from pathlib import Path
+
+    import rbfm_sdk
+    from rbfm_sdk.bundle import load_bundle
+    from rbfm_sdk.training.synthetic import ScriptItem, SyntheticGenerator
+
+    _, tracker, _ = load_bundle(Path(rbfm_sdk.__file__).parent / "bundles" / "demo", robot)
+    ref = np.asarray(SyntheticGenerator(robot).generate(
+        "m", [ScriptItem(action=action, duration_s=4.0)], seed=3).frames, dtype=np.float64)
+    with MujocoBackend(robot) as backend:
+        result = track_reference(robot, backend, tracker, ref)
+        end = backend.read_state().root
+    assert result.success and result.mpjpe_m < 0.03, result
+    assert np.linalg.norm(end.pos_m[:2] - ref[-1, :2]) < 0.3
