@@ -135,17 +135,21 @@ def _bench_threads(engine_fns: dict[str, tuple], n_threads: int, size: str, inpu
 
 
 def _tracker_act(step, obs, robot) -> Callable[[], object]:
-    """The full per-tick call the runtime makes: observation building + network + action."""
+    """The full per-tick call the runtime makes: observation building + network + action
+    (+ the inverse-dynamics feed-forward when the observation spec has it, as the demo's)."""
+    from rbfm_sdk.dynamics import ReferenceDynamics
+
     n = robot.n_joints
+    dynamics = ReferenceDynamics(robot) if obs.feedforward == "inverse_dynamics" else None
     tracker = ModelTracker(step, ObservationBuilder(obs, robot.default_q, np.full(n, 0.25)),
-                           kp_nm_per_rad=robot.kp, kd_nm_s_per_rad=robot.kd)
+                           kp_nm_per_rad=robot.kp, kd_nm_s_per_rad=robot.kd, dynamics=dynamics)
     state = RobotState(timestamp_s=0.0, q_rad=robot.default_q.copy(), dq_rad_s=np.zeros(n),
                        tau_est_nm=np.zeros(n), imu_quat_wxyz=np.array([1.0, 0, 0, 0]),
                        gyro_rad_s=np.zeros(3), accel_m_s2=np.zeros(3), motor_temp_c=np.zeros(n))
     root = RootPose(pos_m=np.array([0, 0, 0.78]), quat_wxyz=np.array([1.0, 0, 0, 0]),
                     lin_vel_m_s=np.zeros(3), ang_vel_rad_s=np.zeros(3), ground_truth=True)
     goals = np.tile(np.concatenate([[0, 0, 0.78, 1, 0, 0, 0], robot.default_q]),
-                    (obs.n_goals, 1))
+                    (len(tracker.goal_offsets), 1))
     tracker.reset(state, root)
     return lambda: tracker.act(state, root, goals)
 
