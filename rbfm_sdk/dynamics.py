@@ -12,8 +12,9 @@ and lagging the motion (:class:`rbfm_sdk.models.observation.ObsSpec` ``feedforwa
 * joint velocities and accelerations are central differences of the frames; the **root's**
   velocity and acceleration are the ones that keep the stance feet still (``J_c q̇ = 0``,
   ``J_c q̈ + J̇_c q̇ = 0``), not differences of the reference's root trajectory: a planner's
-  root jitters frame to frame (the demo planner's root acceleration RMS is ~3.5 m/s² against
-  0.45 m/s² in its training corpus) and its differences would be noise torques of tens of N·m;
+  root jitters frame to frame (the demo planner's chunks from a corpus walk prefix: forward
+  root acceleration RMS 2.7–4.0 m/s² over three seeds, against 0.45 m/s² on that corpus walk)
+  and, in closed loop, its differences made the ankle feed-forward swing by ±40 N·m per tick;
 * the ground reaction is spread over the stance feet as least-norm wrenches in which a foot
   moment costs as much as a force on a ``MOMENT_ARM_M`` lever: the body's weight moves by
   transferring force between the feet, not by ankle moments.
@@ -45,9 +46,8 @@ class FrameDynamics:
 @dataclass(frozen=True)
 class Reaction:
     """Ground reaction wrenches ``(k, 6)`` (force, moment; world, about ``points_m``) of the
-    feet in ``feet`` and the joint torques ``(n,)`` that go with them."""
+    feet asked for, and the joint torques ``(n,)`` that go with them."""
 
-    feet: tuple[int, ...]
     wrenches: np.ndarray
     points_m: np.ndarray  # (k, 3): each foot's ankle origin projected on the floor
     tau_nm: np.ndarray
@@ -56,15 +56,13 @@ class Reaction:
 class ReferenceDynamics:
     """One MjModel/MjData for inverse dynamics of reference frames (not thread-safe)."""
 
-    def __init__(self, robot: RobotConfig, model=None,
-                 contact_height_m: float = CONTACT_HEIGHT_M) -> None:
+    def __init__(self, robot: RobotConfig, contact_height_m: float = CONTACT_HEIGHT_M) -> None:
         import mujoco
 
         from rbfm_sdk.g1_model import build_model
 
         self._mj = mujoco
-        self.robot = robot
-        self.model = model if model is not None else build_model(robot)
+        self.model = build_model(robot)
         self.data = mujoco.MjData(self.model)
         self.contact_height_m = contact_height_m
         m = self.model
@@ -121,7 +119,7 @@ class ReferenceDynamics:
         mj, m, d = self._mj, self.model, self.data
         qfrc = d.qfrc_inverse
         if not feet:
-            return Reaction(feet, np.zeros((0, 6)), np.zeros((0, 3)), qfrc[6:].copy())
+            return Reaction(np.zeros((0, 6)), np.zeros((0, 3)), qfrc[6:].copy())
         blocks, points = [], []
         for s in feet:
             c = d.xpos[self.feet[s]].copy()
@@ -133,7 +131,7 @@ class ReferenceDynamics:
         scale = self._wrench_scale[:6 * len(feet)]
         a = jac[:, :6].T * scale  # (6, 6k): least-norm solution of a·x = qfrc[:6]
         lam = scale * (a.T @ np.linalg.solve(a @ a.T, qfrc[:6]))
-        return Reaction(feet, lam.reshape(-1, 6), np.array(points),
+        return Reaction(lam.reshape(-1, 6), np.array(points),
                         qfrc[6:] - jac[:, 6:].T @ lam)
 
     def _body_jac(self, s: int) -> np.ndarray:

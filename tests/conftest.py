@@ -14,3 +14,14 @@ def robot():
     from rbfm_sdk.config import load_robot_config
 
     return load_robot_config()
+
+
+@pytest.fixture
+def one_torch_thread():
+    """One torch thread (as training runs): predictable on a shared 2-core machine."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -6,7 +6,6 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 from rbfm_sdk import math3d
 from rbfm_sdk.cli import main
@@ -15,14 +14,7 @@ from rbfm_sdk.training import evaluation as V
 from rbfm_sdk.training import evaluator as E
 from rbfm_sdk.training.corpus import single_label, write_corpus
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One torch thread (as training runs): predictable on a shared 2-core machine."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_fid_and_retrieval_metrics_on_known_embeddings():

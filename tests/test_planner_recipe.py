@@ -16,14 +16,7 @@ from rbfm_sdk.training import torch_frames as tf
 from rbfm_sdk.training.corpus import Motion, Segment, single_label, to_heading_batch, write_corpus
 from rbfm_sdk.training.planner_recipe import PlannerTrainer, RecipeConfig, hash_encoder
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One torch thread (as training runs): predictable on a shared 2-core machine."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 TINY = PlannerConfig(n_layers=1, d_model=32, n_heads=4)
 

@@ -27,15 +27,23 @@ def standing(robot, ticks=150):
     return ref
 
 
-def test_teacher_survives_the_push_that_fells_plain_pd(robot):
-    push = (25, "torso_link", 100.0 * np.array([0.7071, 0.7071, 0.0]))  # 100 N, 0.1 s
+def test_teacher_survives_pushes_that_fell_plain_pd(robot):
+    """100 N / 0.1 s standing pushes in 8 directions on torso and pelvis. Measured: plain PD
+    fails 9 of 16; the teacher 2 (the sagittal torso pushes, forward and back: without a hip
+    strategy or a step its ankles cannot take 0.3 m/s of CoM velocity)."""
+    failed = {"plain": [], "teacher": []}
     with MujocoBackend(robot) as backend:
-        plain = track_reference(robot, backend, PassthroughTracker(robot), standing(robot),
-                                push=push)
-        taught = track_reference(robot, backend, TeacherTracker(robot, backend),
-                                 standing(robot), push=push)
-    assert plain.fell and not plain.success
-    assert taught.success and not taught.fell and taught.mpjpe_m < 0.05
+        trackers = {"plain": PassthroughTracker(robot), "teacher": TeacherTracker(robot, backend)}
+        for body in ("torso_link", "pelvis"):
+            for k in range(8):
+                a = k * np.pi / 4
+                push = (25, body, 100.0 * np.array([np.cos(a), np.sin(a), 0.0]))
+                for name, tracker in trackers.items():
+                    r = track_reference(robot, backend, tracker, standing(robot), push=push)
+                    if not r.success:
+                        failed[name].append((body, k))
+    assert len(failed["plain"]) >= 7, failed
+    assert set(failed["teacher"]) <= {("torso_link", 0), ("torso_link", 4)}, failed
 
 
 def test_episode_labels_every_visited_state(robot):

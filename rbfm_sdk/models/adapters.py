@@ -84,9 +84,13 @@ class ModelTracker:
         self._obs = builder
         self._dynamics = dynamics if spec.feedforward == "inverse_dynamics" else None
         self.goal_offsets = spec.tracker_offsets
-        self._goal_rows = [self.goal_offsets.index(o) for o in spec.goal_offsets]
-        self._ff_rows = [self.goal_offsets.index(o) for o in FEEDFORWARD_OFFSETS
-                         if o in self.goal_offsets]
+        # the network's goals and the feed-forward's frames, picked out of goals_w into
+        # preallocated rows (no per-tick allocation)
+        self._goal_rows = np.array([self.goal_offsets.index(o) for o in spec.goal_offsets])
+        self._ff_rows = np.array([self.goal_offsets.index(o) for o in FEEDFORWARD_OFFSETS
+                                  if o in self.goal_offsets])
+        self._goals = np.zeros((len(self._goal_rows), FRAME_DIM))
+        self._ff_frames = np.zeros((len(self._ff_rows), FRAME_DIM))
         self.kp_nm_per_rad = np.array(kp_nm_per_rad, dtype=np.float64)
         self.kd_nm_s_per_rad = np.array(kd_nm_s_per_rad, dtype=np.float64)
         self.kp_nm_per_rad.flags.writeable = False
@@ -109,17 +113,26 @@ class ModelTracker:
         :attr:`goal_offsets` (zeros without the inverse-dynamics feed-forward)."""
         if self._dynamics is None:
             return np.zeros_like(self.kp_nm_per_rad)
-        tau = self._dynamics.frame(goals_w[self._ff_rows]).tau_nm
-        return tau / self.kp_nm_per_rad
+        np.take(np.asarray(goals_w, dtype=np.float64), self._ff_rows, axis=0,
+                out=self._ff_frames)
+        return self._dynamics.frame(self._ff_frames).tau_nm / self.kp_nm_per_rad
 
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
         """Joint targets ``(n,)`` rad for reference frames ``goals_w`` ``(N, 36)`` (world)
         at :attr:`goal_offsets`."""
         obs = self._obs
-        obs.observe(state, root, goals_w[self._goal_rows])
+        if self._dynamics is None:  # the goals are all of goals_w
+            obs.observe(state, root, goals_w)
+        else:
+            np.take(np.asarray(goals_w, dtype=np.float64), self._goal_rows, axis=0,
+                    out=self._goals)
+            obs.observe(state, root, self._goals)
         action = self._step(obs.proprio, obs.actions, obs.goals)
         obs.record_action(action)
-        return obs.default_q + obs.action_scale * obs.last_action + self.feedforward(goals_w)
+        q = obs.default_q + obs.action_scale * obs.last_action
+        if self._dynamics is not None:
+            q += self.feedforward(goals_w)
+        return q
 
 
 def _checked(name: str, value: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:

@@ -43,11 +43,13 @@ class EnsembleConfig:
     longest crossfade (SONIC fades over 8 frames). ``max_predictions``: predictions kept per
     tick (the oldest is evicted beyond it).
 
-    The default is ``crossfade``: with the demo bundle in closed loop (lockstep, 10 s, seeds
-    0–2, "wave right hand", "stand still", "raise both arms", "squat down", "bow") it stayed
-    up in 11 of 15 runs against 7 of 15 with ``act``. ACT's near-uniform average puts a step
-    of about half the new chunk's disagreement at the seam; the tracker's feed-forward
-    (inverse dynamics of the reference) turns such steps into torque spikes."""
+    The default is ``crossfade``: with the demo planner and the feed-forward tracker (its
+    iteration-20 checkpoint) in closed loop (``rbfm-sdk run --hal mujoco --lockstep
+    --duration 10 --seed 0|1|2 --ensemble MODE`` on "wave right hand", "stand still", "raise
+    both arms", "squat down", "bow") it stayed up in 11 of 15 runs against 7 of 15 with
+    ``act``. (Why, as we read it: with ``m = 0.01`` ACT's weights are nearly uniform, so the
+    first tick a new chunk covers moves by about half of its disagreement with the old one,
+    and the tracker's feed-forward differentiates the reference twice.)"""
 
     mode: EnsembleMode = EnsembleMode.CROSSFADE
     act_m: float = 0.01

@@ -67,13 +67,13 @@ class BalanceTeacher:
 
     goal_offsets = FEEDFORWARD_OFFSETS  # frames k, k+1, k+2: the target is for k+1
 
-    def __init__(self, robot: RobotConfig, backend, gains: BalanceGains | None = None,
+    def __init__(self, robot: RobotConfig, backend,
                  dynamics: ReferenceDynamics | None = None) -> None:
         import mujoco
 
         self._mj = mujoco
         self.dynamics = dynamics or ReferenceDynamics(robot)
-        self.robot, self.backend, self.g = robot, backend, gains or BalanceGains()
+        self.robot, self.backend, self.g = robot, backend, BalanceGains()
         m = backend.model
         self._feet = [m.body(f"{s}_ankle_roll_link").id for s in ("left", "right")]
         self._jac = np.zeros((3, m.nv))
@@ -126,7 +126,6 @@ class TrackerBCConfig:
     batch_size: int = 512
     lr: float = 1e-3
     seed: int = 0
-    gains: BalanceGains = BalanceGains()
 
 
 @dataclass
@@ -182,7 +181,7 @@ def run_episode(robot: RobotConfig, ref: np.ndarray, spec, *, student=None, beta
     m.body_mass[:] = mass
     m.body_mass[1:] *= rng.uniform(*cfg.mass_scale_range, size=m.nbody - 1)
     start_at_reference(backend, ref)
-    teacher = BalanceTeacher(robot, backend, cfg.gains)
+    teacher = BalanceTeacher(robot, backend, _reference_dynamics(robot))
     state = backend.read_state()
     builder.reset(state)
     for k in range(n_ticks):
@@ -231,6 +230,14 @@ class _Rows:
 
 
 _EMULATORS: dict = {}
+_DYNAMICS: list[ReferenceDynamics] = []
+
+
+def _reference_dynamics(robot: RobotConfig) -> ReferenceDynamics:
+    """One teacher model for every episode (like :func:`_emulator`, one robot per process)."""
+    if not _DYNAMICS:
+        _DYNAMICS.append(ReferenceDynamics(robot))
+    return _DYNAMICS[0]
 
 
 def _emulator(robot: RobotConfig, latency_s: float):

@@ -161,11 +161,11 @@ class PassthroughTracker:
 class TeacherTracker(PassthroughTracker):
     """Baseline: the privileged teacher (feed-forward + CoM feedback; needs the emulator)."""
 
-    def __init__(self, robot: RobotConfig, backend, gains=None) -> None:
+    def __init__(self, robot: RobotConfig, backend) -> None:
         from rbfm_sdk.training.tracker_bc import BalanceTeacher
 
         super().__init__(robot)
-        self._teacher = BalanceTeacher(robot, backend, gains)
+        self._teacher = BalanceTeacher(robot, backend)
         self.goal_offsets = BalanceTeacher.goal_offsets
 
     def act(self, state, root, goals_w: np.ndarray) -> np.ndarray:
