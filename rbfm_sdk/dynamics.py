@@ -15,9 +15,15 @@ and lagging the motion (:class:`rbfm_sdk.models.observation.ObsSpec` ``feedforwa
   root jitters frame to frame (the demo planner's chunks from a corpus walk prefix: forward
   root acceleration RMS 2.7–4.0 m/s² over three seeds, against 0.45 m/s² on that corpus walk)
   and, in closed loop, its differences made the ankle feed-forward swing by ±40 N·m per tick;
-* the ground reaction is spread over the stance feet as least-norm wrenches in which a foot
+* the ground reaction is spread over the feet as least-norm wrenches in which a foot
   moment costs as much as a force on a ``MOMENT_ARM_M`` lever: the body's weight moves by
-  transferring force between the feet, not by ankle moments.
+  transferring force between the feet, not by ankle moments. Between ``contact_height_m``
+  and ``SUPPORT_FADE_M`` above the lower sole the torques blend linearly from double to
+  single support on the lower foot, so a planner's feet that float a few millimetres apart do
+  not switch the reaction between the two at once: with a hard 5 mm cut, a closed-loop
+  "reach the target" chunk whose right sole hovered 6–8 mm above the left put the whole
+  weight on the left leg (37 N·m of hip and ankle roll feed-forward) while the robot stood on
+  both feet, and pushed it over sideways.
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ from rbfm_sdk.motion import FPS
 
 MOMENT_ARM_M = 0.05
 CONTACT_HEIGHT_M = 0.005
+SUPPORT_FADE_M = 0.025  # a foot this far above the lowest sole carries no reaction
 FEET = ("left_ankle_roll_link", "right_ankle_roll_link")
 
 
@@ -86,7 +93,8 @@ class ReferenceDynamics:
         mj.mj_kinematics(m, d)
         mj.mj_comPos(m, d)
         sole_z = d.geom_xpos[self.soles, 2].min(axis=-1)
-        stance = sole_z - sole_z.min() < self.contact_height_m
+        height = sole_z - sole_z.min()
+        stance = height < self.contact_height_m
         feet = tuple(int(s) for s in np.flatnonzero(stance))
         jac_c = np.concatenate([self._body_jac(s) for s in feet])
         base, rest = jac_c[:, :6], jac_c[:, 6:]
@@ -98,7 +106,7 @@ class ReferenceDynamics:
         qacc[:6] = np.linalg.solve(normal, base.T @ (-rest @ qacc[6:] - jdot_v))
         self.inverse(qvel, qacc)
         mj.mj_jacSubtreeCom(m, d, self._jac_com, 1)
-        return FrameDynamics(tau_nm=self.reaction(feet).tau_nm, stance=stance,
+        return FrameDynamics(tau_nm=self._support_torques(height), stance=stance,
                              com_m=d.subtree_com[1].copy(), com_vel_m_s=self._jac_com @ qvel,
                              feet_m=d.xpos[self.feet].copy())
 
@@ -113,6 +121,17 @@ class ReferenceDynamics:
             mj.mj_inverse(m, d)
         finally:
             m.opt.disableflags = saved
+
+    def _support_torques(self, height: np.ndarray) -> np.ndarray:
+        """Joint torques with the reaction on the feet by their sole ``height`` (2,) above
+        the lower one: double support, single, or the blend between (module doc)."""
+        lower = int(np.argmin(height))
+        w = float(np.clip((SUPPORT_FADE_M - height[1 - lower])
+                          / (SUPPORT_FADE_M - self.contact_height_m), 0.0, 1.0))
+        if w == 1.0:
+            return self.reaction((0, 1)).tau_nm
+        single = self.reaction((lower,)).tau_nm
+        return single if w == 0.0 else w * self.reaction((0, 1)).tau_nm + (1.0 - w) * single
 
     def reaction(self, feet: tuple[int, ...]) -> Reaction:
         """Spread the root rows of ``data.qfrc_inverse`` over ``feet`` (see module doc)."""

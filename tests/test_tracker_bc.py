@@ -78,6 +78,36 @@ def test_feedforward_is_the_standing_torque_over_kp(robot):
     np.testing.assert_allclose(tau[knees], needed[knees], rtol=0.3)
 
 
+def test_feedforward_fades_a_lifting_foot_out_of_the_support(robot):
+    """A foot a few millimetres above the other still carries weight, fading to none at
+    SUPPORT_FADE_M: the feed-forward changes continuously with the height (a hard 5 mm
+    contact cut moved the whole weight onto one leg at once), and a foot lifted clear of
+    the fade is a swing foot."""
+    from rbfm_sdk.dynamics import SUPPORT_FADE_M, ReferenceDynamics
+    from rbfm_sdk.training.ik import G1Kinematics
+
+    kin, dyn = G1Kinematics(robot), ReferenceDynamics(robot)
+    frame = standing(robot, 1)[0]
+    kin.set_frame(frame)
+    feet = np.array([kin.foot_pose(s)[0] for s in (0, 1)])
+
+    def lifted(dz_m: float) -> np.ndarray:
+        pos = feet.copy()
+        pos[1, 2] += dz_m
+        ik = kin.solve_legs(frame[:3], frame[3:7], frame[7:], pos, np.zeros(2), iters=20)
+        assert ik.err_m < 1e-4
+        return np.tile(np.concatenate([frame[:7], ik.q]), (3, 1))
+
+    rolls = [robot.joint_index(n) for n in ("left_hip_roll_joint", "left_ankle_roll_joint")]
+    heights = np.arange(0.0, SUPPORT_FADE_M + 0.006, 0.002)
+    tau = np.array([dyn.frame(lifted(h)).tau_nm[rolls] for h in heights])
+    steps = np.abs(np.diff(tau, axis=0)).max()
+    assert steps < 4.0, steps  # N·m per 2 mm
+    assert np.abs(tau[-1] - tau[0]).max() > 20.0  # ... from double to single support
+    np.testing.assert_allclose(tau[-1], tau[-2], atol=0.5)  # past the fade: the same swing
+    assert dyn.frame(lifted(0.008)).stance.tolist() == [True, False]  # kinematics: 5 mm cut
+
+
 def test_feedforward_removes_the_stiff_pd_sag(robot):
     """Holding the standing pose, plain PD sags under gravity; the teacher's inverse-dynamics
     offset holds the reference's angles on the joints its balance feedback leaves alone."""
