@@ -117,7 +117,38 @@ def test_cross_motion_transitions_are_continuous_and_relabelled(corpus_dir):
         step = np.linalg.norm(b.future[i, 0, :3] - b.prefix[i, -1, :3])
         assert step < 0.05  # first future frame continues the prefix
         np.testing.assert_allclose(np.linalg.norm(b.future[i, :, 3:7], axis=-1), 1.0, atol=1e-5)
-    assert {b.actions[i][0] for i in np.flatnonzero(b.transition)} <= {"walk", "stand", "reach"}
+    # only standing futures are crossfaded (blending a gait slides its feet): the walks never
+    assert {b.actions[i][0] for i in np.flatnonzero(b.transition)} <= {"stand", "reach"}
+    for i in np.flatnonzero(b.transition):
+        assert np.linalg.norm(b.future[i, -1, :2] - b.future[i, 0, :2]) < 0.05
+
+
+def _stand_then_walk(n_stand: int, n_walk: int, rng: np.random.Generator) -> np.ndarray:
+    f = np.concatenate([_walk(n_stand, 0.0, 0.0, rng), _walk(n_walk, 0.5, 0.0, rng)])
+    f[n_stand:, 0] += f[n_stand - 1, 0]
+    return f
+
+
+def test_gait_starts_are_flagged_and_drawn_start_stop_weight_times_as_often(tmp_path):
+    rng = np.random.default_rng(4)
+    motions = [single_label(f"start_{i}", _stand_then_walk(100, 200, rng), "walk",
+                            ("walk forward",), source="test") for i in range(3)]
+    write_corpus(motions, tmp_path, name="starts")
+    c = load_corpus(tmp_path)
+    plain = WindowSampler(c, split=None)
+    weighted = WindowSampler(c, split=None, start_stop_weight=4.0)
+    # flagged exactly where the prefix travels < 2 cm and the first chunk > 5 cm: at 1 cm a
+    # frame after frame 100, window starts 47 (chunk frames 67..106) to 82 (prefix 82..101)
+    m, o = plain._locate(np.flatnonzero(plain.start_stop))
+    for k in range(3):
+        np.testing.assert_array_equal(o[m == plain.motion_ids[k]], np.arange(47, 83))
+    share = plain.start_stop.mean()
+    draws = [np.isin(s._draw(20000, np.random.default_rng(5))[1], o).mean()
+             for s in (plain, weighted)]
+    assert draws[0] == pytest.approx(share, rel=0.1)
+    assert draws[1] == pytest.approx(4 * share / (1 + 3 * share), rel=0.1)
+    with pytest.raises(CorpusError, match="start_stop_weight"):
+        WindowSampler(c, split=None, start_stop_weight=0.0)
 
 
 def test_dataset_items_are_deterministic(corpus_dir):

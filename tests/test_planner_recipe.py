@@ -179,3 +179,18 @@ def test_resume_accepts_a_run_saved_before_a_recipe_field_existed(corpus_dir, tm
     again = PlannerTrainer(corpus_dir, tmp_path, _recipe(), TINY, hash_encoder())
     again.resume()
     assert again.step == 1
+
+
+def test_init_from_fine_tunes_from_a_checkpoint_and_refuses_another_size(corpus_dir, tmp_path):
+    base = PlannerTrainer(corpus_dir, tmp_path / "base", _recipe(), TINY, hash_encoder())
+    base.run()
+    ft = PlannerTrainer(corpus_dir, tmp_path / "ft", _recipe(seed=7), TINY, hash_encoder())
+    ft.init_from(tmp_path / "base" / "planner.pt")
+    assert ft.step == 0
+    for (name, a), (_, b) in zip(base.net.state_dict().items(), ft.net.state_dict().items(),
+                                 strict=True):
+        assert torch.equal(a, b), name
+    wider = PlannerTrainer(corpus_dir, tmp_path / "w", _recipe(), dataclasses.replace(
+        TINY, d_model=64), hash_encoder())
+    with pytest.raises(ValueError, match="model config"):
+        wider.init_from(tmp_path / "base" / "planner.pt")

@@ -18,6 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--minutes", type=float, default=None,
                    help="stop after this much wall time (checkpointed; --resume continues)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
+    p.add_argument("--init-from", metavar="PLANNER.pt", default=None,
+                   help="fine-tune: start from this planner checkpoint's weights (same --size)")
     p.add_argument("--steps", type=int, default=5000, help="schedule length in steps")
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=4e-4)
@@ -25,6 +27,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--size", choices=("demo", "paper", "tiny"), default="demo",
                    help="model size (tiny: 2 layers d 32, for smoke tests)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--teacher-frac", type=float, default=0.3,
+                   help="fraction of the steps with teacher-forced prefixes only (0 to fine-tune)")
+    p.add_argument("--start-stop-weight", type=float, default=4.0,
+                   help="how much more often windows where a gait starts or stops are drawn")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--text-encoder", choices=("minilm", "hash"), default="minilm",
                    help="minilm (the SDK's encoder) or hash (no semantics; smoke tests)")
@@ -40,7 +46,8 @@ def recipe_from_args(args: argparse.Namespace):  # noqa: ANN201
     from rbfm_sdk.training.planner_recipe import RecipeConfig
 
     r = RecipeConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr,
-                     ckpt_every=args.ckpt_every, seed=args.seed)
+                     ckpt_every=args.ckpt_every, seed=args.seed, teacher_frac=args.teacher_frac,
+                     start_stop_weight=args.start_stop_weight)
     if args.teacher_forcing_only:
         r = replace(r, rollout_chunks=1)
     if args.no_temporal_losses:
@@ -78,9 +85,11 @@ def run(args: argparse.Namespace) -> int:
     trainer = PlannerTrainer(args.corpus, out, recipe, cfg, encoder)
     if args.resume:
         trainer.resume()
+    elif args.init_from:
+        trainer.init_from(args.init_from)
     info = describe(trainer)
     (out / "run.json").write_text(json.dumps({"recipe": asdict(recipe), "model": cfg.to_dict(),
-                                              **info}, indent=1))
+                                              "init_from": args.init_from, **info}, indent=1))
     print(f"planner: {info['params'] / 1e6:.2f} M params, {info['train_windows']} train "
           f"windows, {info['texts']} texts; step {trainer.step}/{recipe.steps}")
     bar = ProgressBar(recipe.steps)

@@ -57,6 +57,7 @@ class RecipeConfig:
     text_dropout: float = 0.1
     target_dropout: float = 0.1
     transition_prob: float = 0.2
+    start_stop_weight: float = 4.0  # gait-start/stop windows drawn this much more often
     w_vel: float = 1.0
     w_acc: float = 1.0
     ckpt_every: int = 250
@@ -69,6 +70,9 @@ class RecipeConfig:
         for name in ("steps", "batch_size", "rollout_chunks", "ckpt_every", "log_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"RecipeConfig.{name} = {getattr(self, name)}: must be >= 1")
+        if self.start_stop_weight <= 0.0:
+            raise ValueError(f"RecipeConfig.start_stop_weight = {self.start_stop_weight}: "
+                             "must be > 0")
         if self.representation not in ("compact", "dense"):
             raise ValueError(f"RecipeConfig.representation = {self.representation!r}: "
                              "must be 'compact' or 'dense'")
@@ -114,7 +118,8 @@ class PlannerTrainer:
         self.sampler = WindowSampler(corpus, "train", prefix_len=model_cfg.prefix_len,
                                      chunk_len=model_cfg.chunk_len,
                                      n_chunks=recipe.rollout_chunks,
-                                     transition_prob=recipe.transition_prob)
+                                     transition_prob=recipe.transition_prob,
+                                     start_stop_weight=recipe.start_stop_weight)
         val_split = "val" if len(corpus.indices("val")) else "train"  # tiny corpora
         self.val_sampler = WindowSampler(corpus, val_split, prefix_len=model_cfg.prefix_len,
                                          chunk_len=model_cfg.chunk_len, n_chunks=1)
@@ -273,6 +278,17 @@ class PlannerTrainer:
                    model_cfg=self.cfg.to_dict())
         self.log.plot(self.out / "loss.png")
         return ckpt
+
+    def init_from(self, checkpoint: str | Path) -> None:
+        """Start from a planner checkpoint's weights (and its normalisation): fine-tuning
+        with this run's recipe and schedule from step 0. The model configs must match."""
+        from rbfm_sdk.models.checkpoint import read_checkpoint
+
+        cfg, state = read_checkpoint(checkpoint, "planner")
+        if PlannerConfig.from_dict(cfg) != self.cfg:
+            raise ValueError(f"{checkpoint}: its model config {cfg} differs from this run's "
+                             f"{self.cfg.to_dict()}")
+        self.net.load_state_dict(state)
 
     def resume(self) -> None:
         st = load_state(self.out / "train_state.pt", self.net, self.opt, self.rng,

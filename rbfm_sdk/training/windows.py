@@ -10,6 +10,12 @@ with probability ``transition_prob`` the future is a crossfade from the prefix m
 continuation into the future of a window from another action (both in their own heading
 frames, so both start at the origin), with the *new* action's text and target: the model
 learns to leave the current motion smoothly when a new command arrives mid-execution.
+Only windows whose futures both stand in place are crossfaded: blending two gaits (or a
+gait and a stance) averages foot positions that are on the floor in different places, so
+the blended feet slide. Starting and stopping to walk is learnt from the corpus's own
+transitions, which ``start_stop_weight`` draws more often (gait starts are ~3 % of the demo
+corpus's windows; a planner trained on them uniformly slid its feet when asked to walk from
+a standstill).
 """
 
 from __future__ import annotations
@@ -23,6 +29,10 @@ from rbfm_sdk.motion import CHUNK_LEN, PREFIX_LEN
 from rbfm_sdk.training.corpus import Corpus, CorpusError, Segment, to_heading_batch
 
 NO_TEXT = ""
+STILL_M = 0.02  # root xy travel over a span below which it stands in place...
+STILL_RAD = 0.05  # ...and heading change
+MOVING_M = 0.05  # a future travelling further (or turning further) walks
+MOVING_RAD = 0.15
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -43,13 +53,18 @@ class WindowBatch:
 
 
 class WindowSampler:
-    """Uniform over valid window starts of one split (longer motions give more windows)."""
+    """Over the valid window starts of one split (longer motions give more windows):
+    uniform, except that windows where a gait starts or stops (the prefix stands and the first
+    chunk walks, or the reverse) are ``start_stop_weight`` times as likely."""
 
     def __init__(self, corpus: Corpus, split: str | None = "train", *,
                  prefix_len: int = PREFIX_LEN, chunk_len: int = CHUNK_LEN, n_chunks: int = 1,
-                 transition_prob: float = 0.0, blend_frames: int = 20) -> None:
+                 transition_prob: float = 0.0, blend_frames: int = 20,
+                 start_stop_weight: float = 1.0) -> None:
         if not 0.0 <= transition_prob <= 1.0:
             raise CorpusError(f"transition_prob = {transition_prob}, expected in [0, 1]")
+        if start_stop_weight <= 0.0:
+            raise CorpusError(f"start_stop_weight = {start_stop_weight}, expected > 0")
         self.corpus = corpus
         self.prefix_len, self.chunk_len, self.n_chunks = prefix_len, chunk_len, n_chunks
         self.window_len = prefix_len + n_chunks * chunk_len
@@ -62,7 +77,12 @@ class WindowSampler:
         counts = n_frames[keep] - self.window_len + 1
         if counts.size == 0:
             raise CorpusError(f"split {split!r}: no motion has {self.window_len} frames")
+        self._counts = counts
         self._cum = np.cumsum(counts)
+        self._starts = self.corpus.starts[self.motion_ids]
+        self.start_stop, self._standing = self._classify_windows()
+        weights = np.where(self.start_stop, start_stop_weight, 1.0)
+        self._wcum = np.cumsum(weights)
         self._segments = {int(i): corpus.segments(int(i)) for i in self.motion_ids}
         self._seg_ends = {i: np.array([s.end for s in segs]) for i, segs in self._segments.items()}
         self.actions = sorted({s.action for segs in self._segments.values() for s in segs})
@@ -71,8 +91,45 @@ class WindowSampler:
     def n_windows(self) -> int:
         return int(self._cum[-1])
 
+    def _travel(self, first: np.ndarray, last: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Root xy distance and |heading change| between corpus frames ``first`` and ``last``."""
+        f = self.corpus.frames
+        d = np.linalg.norm(f[last, :2] - f[first, :2], axis=-1)
+        dyaw = math3d.yaw(f[last, 3:7]) - math3d.yaw(f[first, 3:7])
+        turn = np.abs((dyaw + np.pi) % (2.0 * np.pi) - np.pi)
+        return d, turn
+
+    def _classify_windows(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per flat window index: does a gait start or stop between the prefix and the first
+        chunk? And the flat indices of the windows whose whole future stands in place."""
+        k = np.repeat(np.arange(self.motion_ids.size), self._counts)
+        offsets = np.arange(self.n_windows) - np.repeat(self._cum - self._counts, self._counts)
+        s = self._starts[k] + offsets
+        p, c = self.prefix_len, self.chunk_len
+        pd, pt = self._travel(s, s + p - 1)
+        fd, ft = self._travel(s + p, s + p + c - 1)
+        still_pre = (pd < STILL_M) & (pt < STILL_RAD)
+        still_fut = (fd < STILL_M) & (ft < STILL_RAD)
+        moving_pre = (pd > MOVING_M) | (pt > MOVING_RAD)
+        moving_fut = (fd > MOVING_M) | (ft > MOVING_RAD)
+        ad, at = self._travel(s + p, s + self.window_len - 1)
+        standing = np.flatnonzero((ad < MOVING_M) & (at < MOVING_RAD))
+        return (still_pre & moving_fut) | (moving_pre & still_fut), standing
+
+    def _stands(self, motions: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Does each window's future (all chunks) stand in place?"""
+        s = self.corpus.starts[motions] + offsets + self.prefix_len
+        d, turn = self._travel(s, s + self.n_chunks * self.chunk_len - 1)
+        return (d < MOVING_M) & (turn < MOVING_RAD)
+
+    def _locate(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k = np.searchsorted(self._cum, flat, side="right")
+        offset = flat - np.concatenate([[0], self._cum[:-1]])[k]
+        return self.motion_ids[k], offset
+
     def _draw(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        flat = rng.integers(0, self.n_windows, size=n)
+        return self._locate(np.searchsorted(self._wcum, rng.random(n) * self._wcum[-1],
+                                            side="right"))
         k = np.searchsorted(self._cum, flat, side="right")
         offset = flat - np.concatenate([[0], self._cum[:-1]])[k]
         return self.motion_ids[k], offset
@@ -115,7 +172,7 @@ class WindowSampler:
         texts, actions, target, has_target = self._labels(motions, offsets, ref_w, rng)
         transition = rng.random(batch_size) < self.transition_prob
         if transition.any():
-            self._apply_transitions(win, transition, motions, texts, actions, target,
+            self._apply_transitions(win, transition, motions, offsets, texts, actions, target,
                                     has_target, rng)
         p = self.prefix_len
         return WindowBatch(prefix=win[:, :p].astype(np.float32),
@@ -124,12 +181,16 @@ class WindowSampler:
                            transition=transition)
 
     def _apply_transitions(self, win: np.ndarray, transition: np.ndarray, motions: np.ndarray,
-                           texts: list[list[str]], actions: list[list[str]],
+                           offsets: np.ndarray, texts: list[list[str]], actions: list[list[str]],
                            target: np.ndarray, has_target: np.ndarray,
                            rng: np.random.Generator) -> None:
         """In place: crossfade the future of the flagged rows into another action's future."""
+        transition &= self._stands(motions, offsets)
+        if self._standing.size == 0:
+            transition[:] = False
         rows = np.flatnonzero(transition)
-        m2, o2 = self._draw(rows.size, rng)
+        m2, o2 = self._locate(rng.choice(self._standing, size=rows.size)) if rows.size else (
+            np.zeros(0, np.int64), np.zeros(0, np.int64))
         other = self._windows(m2, o2)
         ref2 = self.corpus.frames[self.corpus.starts[m2] + o2 + self.prefix_len - 1]
         t2, a2, tg2, ht2 = self._labels(m2, o2, ref2, rng)
