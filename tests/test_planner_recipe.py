@@ -194,3 +194,38 @@ def test_init_from_fine_tunes_from_a_checkpoint_and_refuses_another_size(corpus_
         TINY, d_model=64), hash_encoder())
     with pytest.raises(ValueError, match="model config"):
         wider.init_from(tmp_path / "base" / "planner.pt")
+
+
+def test_torch_foot_kinematics_match_the_emulator_model_and_have_gradients(robot):
+    from rbfm_sdk.training.curation import Curator
+    from rbfm_sdk.training.torch_fk import FootKinematics
+
+    rng = np.random.default_rng(3)
+    frames = np.zeros((6, 36))
+    frames[:, 0:3] = [0.3, -0.2, 0.78]
+    frames[:, 3:7] = math3d.normalize(rng.normal(size=(6, 4)) * [1, 0.1, 0.1, 1] + [3, 0, 0, 0])
+    frames[:, 7:] = np.clip(robot.default_q + rng.normal(0, 0.3, (6, 29)), robot.q_min,
+                            robot.q_max)
+    geo = Curator(robot)._geometry(frames)
+    x = torch.from_numpy(frames).requires_grad_()
+    soles = FootKinematics(robot)(x)
+    np.testing.assert_allclose(soles[..., 2].detach().numpy(), geo["sole_z"], atol=1e-9)
+    np.testing.assert_allclose(soles[..., :2].detach().numpy(), geo["sole_xy"], atol=1e-9)
+    soles[:, 0, :, 2].sum().backward()  # the left soles' height: left leg joints and root
+    grad = x.grad.numpy()
+    assert np.all(grad[:, 2] == 4.0) and np.abs(grad[:, 7:13]).sum() > 0
+    np.testing.assert_array_equal(grad[:, 13:19], 0.0)  # not the right leg
+
+
+def test_contact_loss_prices_sliding_stance_feet_only(corpus_dir, tmp_path, robot):
+    tr = PlannerTrainer(corpus_dir, tmp_path, _recipe(), TINY, hash_encoder())
+    stand = np.tile(np.concatenate([[0.0, 0.0, robot.initial_root_pos_m[2], 1, 0, 0, 0],
+                                    robot.default_q]), (1, 41, 1))
+    gt = torch.from_numpy(stand)
+    assert float(tr._contact_loss(gt[:, :1], gt[:, 1:], gt[:, 1:])) == 0.0
+    slide = gt.clone()
+    slide[:, 1:, 0] += 0.006 * torch.arange(1, 41, dtype=slide.dtype)  # 0.3 m/s, feet down
+    loss = float(tr._contact_loss(gt[:, :1], gt[:, 1:], slide[:, 1:]))
+    assert loss == pytest.approx(0.3**2, rel=1e-6)
+    # a ground truth that walks the same way has no stance feet to price
+    assert float(tr._contact_loss(slide[:, :1], slide[:, 1:], gt[:, 1:])) == 0.0

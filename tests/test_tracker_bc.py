@@ -101,9 +101,9 @@ def test_feedforward_fades_a_lifting_foot_out_of_the_support(robot):
     rolls = [robot.joint_index(n) for n in ("left_hip_roll_joint", "left_ankle_roll_joint")]
     heights = np.arange(0.0, SUPPORT_FADE_M + 0.006, 0.002)
     tau = np.array([dyn.frame(lifted(h)).tau_nm[rolls] for h in heights])
-    steps = np.abs(np.diff(tau, axis=0)).max()
-    assert steps < 4.0, steps  # N·m per 2 mm
-    assert np.abs(tau[-1] - tau[0]).max() > 20.0  # ... from double to single support
+    change = np.abs(tau[-1] - tau[0])
+    assert change.max() > 20.0  # N·m, from double to single support...
+    assert np.all(np.abs(np.diff(tau, axis=0)) <= 0.25 * change + 0.5)  # ...over >= 4 steps
     np.testing.assert_allclose(tau[-1], tau[-2], atol=0.5)  # past the fade: the same swing
     assert dyn.frame(lifted(0.008)).stance.tolist() == [True, False]  # kinematics: 5 mm cut
 

@@ -38,6 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="ablation: no scheduled self-rollout prefixes")
     p.add_argument("--no-temporal-losses", action="store_true",
                    help="ablation: no velocity / acceleration losses")
+    p.add_argument("--no-contact-loss", action="store_true",
+                   help="ablation: no foot-contact loss")
     p.add_argument("--dense", action="store_true",
                    help="ablation: dense 71-dim representation instead of the compact 36")
 
@@ -52,6 +54,8 @@ def recipe_from_args(args: argparse.Namespace):  # noqa: ANN201
         r = replace(r, rollout_chunks=1)
     if args.no_temporal_losses:
         r = replace(r, w_vel=0.0, w_acc=0.0)
+    if args.no_contact_loss:
+        r = replace(r, w_contact=0.0)
     if args.dense:
         r = replace(r, representation="dense")
     return r

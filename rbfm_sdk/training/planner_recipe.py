@@ -10,6 +10,11 @@
   generates ``k ∈ [1, rollout_chunks − 1]`` chunks from the ground-truth start with a few
   DDIM steps (no gradient), each re-canonicalised to its newest frame (ego-centric reset),
   and chunk ``k`` is supervised with the ground truth.
+* **Foot-contact loss** (MDM's geometric foot loss, Tevet et al. 2023 §4): where the ground
+  truth has a foot on the floor (lowest sole < ``CONTACT_M``, sliding < ``STILL_M_PER_FRAME``)
+  the predicted soles (:class:`.torch_fk.FootKinematics`) must not move, squared velocity in
+  (m/s)², from the prefix's last frame on. The x0 MSE alone left the demo planner's feet
+  sliding on 30–60 % of the stance frames where a corpus walk starts from a standstill.
 * **Gaussian prefix noise** (domain randomisation), **independent text / target dropout**,
   **simulated cross-motion transitions** (:class:`.windows.WindowSampler`).
 
@@ -29,16 +34,21 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from rbfm_sdk.config import load_robot_config
 from rbfm_sdk.models.checkpoint import save_checkpoint
 from rbfm_sdk.models.diffusion import ddim_timesteps
 from rbfm_sdk.models.planner import PlannerConfig, PlannerNet
+from rbfm_sdk.motion import FPS
 from rbfm_sdk.training import dense
 from rbfm_sdk.training import torch_frames as tf
 from rbfm_sdk.training.corpus import load_corpus
 from rbfm_sdk.training.recipe_io import LossLog, TextBank, load_state, save_state
+from rbfm_sdk.training.torch_fk import FootKinematics
 from rbfm_sdk.training.windows import WindowBatch, WindowSampler
 
 Encoder = Callable[[list[str]], np.ndarray]
+CONTACT_M = 0.01  # ground-truth sole bottom below this height...
+STILL_M_PER_FRAME = 0.002  # ...and moving less than this per frame: the foot stands
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -60,6 +70,7 @@ class RecipeConfig:
     start_stop_weight: float = 4.0  # gait-start/stop windows drawn this much more often
     w_vel: float = 1.0
     w_acc: float = 1.0
+    w_contact: float = 1.0
     ckpt_every: int = 250
     log_every: int = 10
     val_windows: int = 96
@@ -110,7 +121,7 @@ class PlannerTrainer:
     """Owns the model, optimiser, sampler and RNGs of one training run in ``out_dir``."""
 
     def __init__(self, corpus_dir: str | Path, out_dir: str | Path, recipe: RecipeConfig,
-                 model_cfg: PlannerConfig, encoder: Encoder) -> None:
+                 model_cfg: PlannerConfig, encoder: Encoder, robot: str = "g1_29dof") -> None:
         self.recipe, self.cfg = recipe, model_cfg
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
@@ -135,6 +146,7 @@ class PlannerTrainer:
         self.val_batch = self.val_sampler.sample(recipe.val_windows,
                                                  np.random.default_rng(recipe.seed + 2))
         self.log = LossLog(self.out / "loss.csv")
+        self.feet = FootKinematics(load_robot_config(robot)) if recipe.w_contact > 0 else None
 
     # ------------------------------------------------------------------ setup
 
@@ -219,6 +231,7 @@ class PlannerTrainer:
                                  gt_prefix)
         net = self.net
         cond = self._conditions(batch, k, ref.float(), drop=drop)
+        frames_prefix, frames_x0 = prefix, x0
         both = self._enc(torch.cat([prefix, x0], dim=1))
         prefix, x0 = both[:, :p], both[:, p:]
         pn_clean = net.normalize(prefix)
@@ -233,8 +246,27 @@ class PlannerTrainer:
         l_vel = ((seq_hat.diff(dim=1) - seq.diff(dim=1)) ** 2).mean()
         l_acc = ((seq_hat.diff(n=2, dim=1) - seq.diff(n=2, dim=1)) ** 2).mean()
         r = self.recipe
-        return {"loss": l_diff + r.w_vel * l_vel + r.w_acc * l_acc, "l_diff": l_diff,
-                "l_vel": l_vel, "l_acc": l_acc}
+        out = {"loss": l_diff + r.w_vel * l_vel + r.w_acc * l_acc, "l_diff": l_diff,
+               "l_vel": l_vel, "l_acc": l_acc}
+        if self.feet is not None:
+            pred = dense.to_compact(net.denormalize(x0_hat)) if r.representation == "dense" \
+                else net.denormalize(x0_hat)
+            out["l_contact"] = self._contact_loss(frames_prefix[:, -1:], frames_x0, pred)
+            out["loss"] = out["loss"] + r.w_contact * out["l_contact"]
+        return out
+
+    def _contact_loss(self, last: Tensor, x0: Tensor, pred: Tensor) -> Tensor:
+        """Squared sole velocity (m/s)² of ``pred`` ``(B, C, 36)`` on the ground truth
+        ``x0``'s stance feet, from the prefix's ``last`` frame ``(B, 1, 36)`` on."""
+        assert self.feet is not None
+        with torch.no_grad():
+            gt = self.feet(torch.cat([last, x0], dim=1))  # (B, C+1, 2, 4, 3)
+            low = gt[..., 2].amin(dim=-1) < CONTACT_M  # (B, C+1, 2)
+            still = (gt[:, 1:] - gt[:, :-1]).norm(dim=-1).amax(dim=-1) < STILL_M_PER_FRAME
+            stance = low[:, 1:] & low[:, :-1] & still  # (B, C, 2)
+        soles = self.feet(torch.cat([last, pred], dim=1))
+        speed2 = ((soles[:, 1:] - soles[:, :-1]) * FPS).pow(2).sum(dim=-1).mean(dim=-1)
+        return (speed2 * stance).sum() / stance.sum().clamp_min(1)
 
     # ------------------------------------------------------------------ loop
 

@@ -13,7 +13,7 @@ import torch
 from rbfm_sdk.errors import RbfmError
 from rbfm_sdk.training.corpus import Corpus
 
-LOG_FIELDS = ("step", "elapsed_s", "loss", "l_diff", "l_vel", "l_acc", "p_gt", "lr",
+LOG_FIELDS = ("step", "elapsed_s", "loss", "l_diff", "l_vel", "l_acc", "l_contact", "p_gt", "lr",
               "rollout_k", "val_loss")
 
 
