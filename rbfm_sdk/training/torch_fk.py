@@ -93,5 +93,6 @@ class FootKinematics(torch.nn.Module):
                 r = r @ self.offset_r[i]
                 if col >= 0:
                     r = r @ axis_angle_matrix(self.axes[i], f[..., col])
-            feet.append(p[..., None, :] + (r[..., None, :, :] @ self.soles[side][..., None])[..., 0])
+            sole = (r[..., None, :, :] @ self.soles[side][..., None])[..., 0]
+            feet.append(p[..., None, :] + sole)
         return (torch.stack(feet, dim=-3) - self.bottom).to(frames.dtype)

@@ -130,9 +130,6 @@ class WindowSampler:
     def _draw(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         return self._locate(np.searchsorted(self._wcum, rng.random(n) * self._wcum[-1],
                                             side="right"))
-        k = np.searchsorted(self._cum, flat, side="right")
-        offset = flat - np.concatenate([[0], self._cum[:-1]])[k]
-        return self.motion_ids[k], offset
 
     def _segment_at(self, motion: int, frame: int) -> Segment:
         k = int(np.searchsorted(self._seg_ends[motion], frame, side="right"))
