@@ -9,6 +9,8 @@ so the soles are where the emulator and :class:`rbfm_sdk.dynamics.ReferenceDynam
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
 from torch import Tensor
@@ -43,13 +45,22 @@ class FootKinematics(torch.nn.Module):
     """``forward(frames (..., 36))`` → sole sphere bottoms ``(..., 2, 4, 3)`` (left, right),
     in the frames' own coordinates."""
 
+    if TYPE_CHECKING:  # buffers registered in __init__
+        offset_p: Tensor
+        offset_r: Tensor
+        axes: Tensor
+        soles: Tensor
+        bottom: Tensor
+
     def __init__(self, robot: RobotConfig) -> None:
         super().__init__()
         from rbfm_sdk.g1_model import build_model
 
         m = build_model(robot)
         self.chains: list[list[tuple[int, int]]] = []  # per foot: (body, frame index or -1)
-        offsets_p, offsets_r, axes = [], [], []
+        offsets_p: list[np.ndarray] = []
+        offsets_r: list[np.ndarray] = []
+        axes: list[np.ndarray] = []
         for foot in FEET:
             body, chain = m.body(foot).id, []
             while m.body_parentid[body] != 0:  # up to the pelvis (the free-joint body)
