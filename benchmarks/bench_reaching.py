@@ -12,6 +12,12 @@ and without the dropout: ground-truth pelvis, the scripted target itself.
     python benchmarks/bench_reaching.py                      # the shipped demo bundle
     python benchmarks/bench_reaching.py --bundle DIR --runs 10 --duration 40
     python benchmarks/bench_reaching.py --fixture            # fixture models (wiring only)
+    python benchmarks/bench_reaching.py --target circle:radius=0.15,period=20,cx=0.3,z=0.95 \
+        --text "reach the target"                            # within arm's reach, no walking
+
+The default target circles the start point at 1 m: the robot has to walk to it and along
+it. The second circles 0.15–0.45 m in front of the standing robot at chest height, within
+arm's reach, so it measures reaching a moving target without walking.
 
 Columns: ok = success (the palm of the nearer hand, from the emulator's ground-truth bodies,
 within ``--radius`` of the true target by ``--within`` s); first = first time within;

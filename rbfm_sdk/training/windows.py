@@ -112,14 +112,14 @@ class WindowSampler:
         still_fut = (fd < STILL_M) & (ft < STILL_RAD)
         moving_pre = (pd > MOVING_M) | (pt > MOVING_RAD)
         moving_fut = (fd > MOVING_M) | (ft > MOVING_RAD)
-        ad, at = self._travel(s + p, s + self.window_len - 1)
-        standing = np.flatnonzero((ad < MOVING_M) & (at < MOVING_RAD))
+        standing = np.flatnonzero(self._stands(s))
         return (still_pre & moving_fut) | (moving_pre & still_fut), standing
 
-    def _stands(self, motions: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-        """Does each window's future (all chunks) stand in place?"""
-        s = self.corpus.starts[motions] + offsets + self.prefix_len
-        d, turn = self._travel(s, s + self.n_chunks * self.chunk_len - 1)
+    def _stands(self, start: np.ndarray) -> np.ndarray:
+        """Does the future (all chunks) of the windows starting at corpus frames ``start``
+        stand in place?"""
+        first = start + self.prefix_len
+        d, turn = self._travel(first, first + self.n_chunks * self.chunk_len - 1)
         return (d < MOVING_M) & (turn < MOVING_RAD)
 
     def _locate(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -182,7 +182,7 @@ class WindowSampler:
                            target: np.ndarray, has_target: np.ndarray,
                            rng: np.random.Generator) -> None:
         """In place: crossfade the future of the flagged rows into another action's future."""
-        transition &= self._stands(motions, offsets)
+        transition &= self._stands(self.corpus.starts[motions] + offsets)
         if self._standing.size == 0:
             transition[:] = False
         rows = np.flatnonzero(transition)
