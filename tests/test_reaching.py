@@ -210,8 +210,8 @@ def test_real_time_emulated_localisation_streams_over_loopback_tcp(robot, fixtur
 def test_the_demo_bundle_reaches_a_moving_target_within_arm_reach(robot):
     """The shipped planner and tracker in the closed loop, with emulated localisation: the
     palm reaches a target circling in front of the robot (0.15 m radius, within arm's reach,
-    so no step is needed) and the robot stays up (measured: first within 0.15 m at 2.3–2.9 s
-    over four 40 s runs, none fell; ``benchmarks/bench_reaching.py`` runs the ten)."""
+    so no step is needed) and the robot stays up (``benchmarks/bench_reaching.py`` with this
+    target: first within 0.15 m at 1.7–3.5 s in ten 40 s runs, none fell)."""
     from rbfm_sdk.runtime.runner import resolve_bundle
 
     cfg = RunConfig(hal="mujoco", worker="thread", duration_s=8.0, text="reach the target",
