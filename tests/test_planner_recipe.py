@@ -181,6 +181,21 @@ def test_resume_accepts_a_run_saved_before_a_recipe_field_existed(corpus_dir, tm
     assert again.step == 1
 
 
+def test_a_run_saved_before_the_contact_loss_resumes_only_without_it(corpus_dir, tmp_path):
+    PlannerTrainer(corpus_dir, tmp_path, _recipe(), TINY, hash_encoder()).run(minutes=0.0)
+    path = tmp_path / "train_state.pt"
+    st = torch.load(path, weights_only=True)
+    del st["recipe"]["w_contact"], st["recipe"]["start_stop_weight"]  # an older run's recipe
+    torch.save(st, path)
+    now = PlannerTrainer(corpus_dir, tmp_path, _recipe(), TINY, hash_encoder())
+    with pytest.raises(ValueError, match=r"'start_stop_weight', 'w_contact'"):
+        now.resume()
+    old = PlannerTrainer(corpus_dir, tmp_path, _recipe(w_contact=0.0, start_stop_weight=1.0),
+                         TINY, hash_encoder())
+    old.resume()
+    assert old.step == 1 and old.feet is None
+
+
 def test_init_from_fine_tunes_from_a_checkpoint_and_refuses_another_size(corpus_dir, tmp_path):
     base = PlannerTrainer(corpus_dir, tmp_path / "base", _recipe(), TINY, hash_encoder())
     base.run()

@@ -47,6 +47,10 @@ from rbfm_sdk.training.torch_fk import FootKinematics
 from rbfm_sdk.training.windows import WindowBatch, WindowSampler
 
 Encoder = Callable[[list[str]], np.ndarray]
+# Recipe fields added after runs were first saved, with the value that reproduces those runs:
+# resuming one continues its own recipe (a run saved before the contact loss existed resumes
+# only with ``w_contact = 0``, ``--no-contact-loss``), never a silently changed one.
+ADDED_RECIPE_FIELDS = {"representation": "compact", "start_stop_weight": 1.0, "w_contact": 0.0}
 CONTACT_M = 0.01  # ground-truth sole bottom below this height...
 STILL_M_PER_FRAME = 0.002  # ...and moving less than this per frame: the foot stands
 
@@ -325,7 +329,7 @@ class PlannerTrainer:
     def resume(self) -> None:
         st = load_state(self.out / "train_state.pt", self.net, self.opt, self.rng,
                         recipe=asdict(self.recipe), model_cfg=self.cfg.to_dict(),
-                        recipe_defaults=asdict(RecipeConfig()))
+                        recipe_defaults=ADDED_RECIPE_FIELDS)
         self.step, self.elapsed_s = st["step"], st["elapsed_s"]
         self.log.truncate(self.step)
 
