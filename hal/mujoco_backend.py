@@ -42,6 +42,8 @@ from rbfm_sdk.hal.base import BackendOptions, RobotBackend
 from rbfm_sdk.hal.mujoco_realtime import RealtimePacer, RealtimeStats
 from rbfm_sdk.hal.types import Fault, JointCommand, RobotState, RootPose
 
+MARKER_SIZE = np.array([0.03, 0.0, 0.0])  # render_frame markers: sphere radius (m)
+MARKER_RGBA = np.array([1.0, 0.45, 0.1, 1.0], dtype=np.float32)
 _THERMAL_TAU_S = 120.0  # first-order motor thermal time constant (simple model, not measured)
 _THERMAL_RISE_C = 60.0  # steady-state rise above ambient at sustained peak torque
 
@@ -448,9 +450,12 @@ class MujocoBackend(RobotBackend):
                 self._viewer.sync()
             self._viewer_synced = time.monotonic()
 
-    def render_frame(self, width: int = 320, height: int = 240) -> np.ndarray:
-        """An offscreen RGB frame (height, width, 3) uint8 from a camera tracking the pelvis.
-        Needs a GL backend: set ``MUJOCO_GL=egl`` (or osmesa) before mujoco is imported."""
+    def render_frame(self, width: int = 320, height: int = 240,
+                     markers: Sequence[np.ndarray] = ()) -> np.ndarray:
+        """An offscreen RGB frame (height, width, 3) uint8 from a camera tracking the pelvis,
+        with an orange 3 cm sphere at each of ``markers`` (world points, e.g. a reaching
+        target). Needs a GL backend: set ``MUJOCO_GL=egl`` (or osmesa) before mujoco is
+        imported."""
         self._require_connected("render_frame")
         try:
             if self._renderer is None or (self._renderer.width, self._renderer.height) != (
@@ -465,6 +470,14 @@ class MujocoBackend(RobotBackend):
                     mujoco.mj_forward(self.model, self.data)
                     self._dirty = False
                 self._renderer.update_scene(self.data, camera=self._camera)
+            scene = self._renderer.scene
+            for point in markers:
+                if scene.ngeom >= scene.maxgeom:
+                    break
+                mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE,
+                                    MARKER_SIZE, np.asarray(point, dtype=np.float64),
+                                    np.eye(3).ravel(), MARKER_RGBA)
+                scene.ngeom += 1
             return self._renderer.render()
         except Exception as exc:
             raise HalError(f"mujoco.render_frame: no GL context ({exc}); set MUJOCO_GL=egl "

@@ -247,6 +247,15 @@ def test_offscreen_frame(robot):
         frame = sim.render_frame(width=160, height=120)
     assert frame.shape == (120, 160, 3) and frame.dtype == np.uint8
     assert frame.std() > 5  # a scene, not a blank buffer
+    with MujocoBackend(robot) as sim:
+        plain = sim.render_frame(width=320, height=240)
+        marked = sim.render_frame(width=320, height=240, markers=[np.array([0.3, 0.0, 0.95])])
+
+    def orange(f: np.ndarray) -> int:
+        r, g, b = (f[..., i].astype(int) for i in range(3))
+        return int(np.count_nonzero((r > 100) & (r > g + 40) & (g > b + 15)))
+
+    assert orange(plain) == 0 and orange(marked) >= 10  # the marker, in front of the robot
 
 
 def test_the_integrator_example_drives_both_backends(robot):

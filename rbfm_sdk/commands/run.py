@@ -11,6 +11,7 @@ emulated trackers by default, a real pose stream with ``tcp:HOST:PORT``.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -188,6 +189,8 @@ def build_config(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.video and not os.environ.get("DISPLAY"):
+        os.environ.setdefault("MUJOCO_GL", "egl")  # headless video; before mujoco is imported
     from rbfm_sdk.runtime.runner import Runtime, resolve_bundle
 
     config = build_config(args)

@@ -321,6 +321,11 @@ class ReachSession:
         log["root_err_m"].append(root_err)
         log["target_err_m"].append(target_err)
 
+    def markers(self) -> list[np.ndarray]:
+        """The true target of the newest scored tick (HAL world), to draw in a video."""
+        points = self._log["target_w"]
+        return [points[-1]] if points and np.all(np.isfinite(points[-1])) else []
+
     # ------------------------------------------------------------------ results
 
     def arrays(self, duration_s: float | None = None) -> dict[str, np.ndarray]:

@@ -224,7 +224,8 @@ class Runtime:
         if c.video:
             from rbfm_sdk.runtime.video import VideoRecorder
 
-            self._video = VideoRecorder(self.backend, c.video, fps=25)
+            self._video = VideoRecorder(self.backend, c.video, fps=25,
+                                        markers=None if reach is None else reach.markers)
             hooks.insert(0, self._video.on_tick)
         self.loop.on_tick = _chain(hooks)
         self.recorder.meta.update(self._meta())
