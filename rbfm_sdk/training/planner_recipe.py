@@ -10,11 +10,13 @@
   generates ``k ∈ [1, rollout_chunks − 1]`` chunks from the ground-truth start with a few
   DDIM steps (no gradient), each re-canonicalised to its newest frame (ego-centric reset),
   and chunk ``k`` is supervised with the ground truth.
-* **Foot-contact loss** (MDM's geometric foot loss, Tevet et al. 2023 §4): where the ground
-  truth has a foot on the floor (lowest sole < ``CONTACT_M``, sliding < ``STILL_M_PER_FRAME``)
-  the predicted soles (:class:`.torch_fk.FootKinematics`) must not move, squared velocity in
-  (m/s)², from the prefix's last frame on. The x0 MSE alone left the demo planner's feet
-  sliding on 30–60 % of the stance frames where a corpus walk starts from a standstill.
+* **Foot-contact loss** (the foot-contact term of MDM's geometric losses, Tevet et al. 2023;
+  not in the ReactiveBFM paper): where the ground truth has a foot on the floor (lowest sole
+  < ``CONTACT_M``, sliding < ``STILL_M_PER_FRAME``) the predicted soles
+  (:class:`.torch_fk.FootKinematics`) must not move, squared velocity in (m/s)², from the
+  prefix's last frame on. The x0 MSE alone left the demo planner's feet sliding on 37 %
+  (text guidance 1) to 59 % (2.5) of the frames of test-split windows where a walk starts
+  from a standstill; fine-tuned with this loss, 6.5 % / 9.8 %.
 * **Gaussian prefix noise** (domain randomisation), **independent text / target dropout**,
   **simulated cross-motion transitions** (:class:`.windows.WindowSampler`).
 
