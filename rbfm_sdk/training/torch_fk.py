@@ -3,7 +3,7 @@
 The chains (pelvis → hip pitch/roll/yaw → knee → ankle pitch/roll) and the four sole
 spheres of each foot are read from the SDK's MuJoCo model (:func:`rbfm_sdk.g1_model.build_model`),
 so the soles are where the emulator and :class:`rbfm_sdk.dynamics.ReferenceDynamics` put them
-(a test holds the two to 1e-5 m). Frames are the 36-dim layout of :mod:`rbfm_sdk.motion`
+(a test holds the two to 1e-9 m). Frames are the 36-dim layout of :mod:`rbfm_sdk.motion`
 (root pos, root quat wxyz, joints in SDK order: the MuJoCo qpos layout).
 """
 
