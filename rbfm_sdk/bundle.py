@@ -34,7 +34,7 @@ SCHEMA_VERSION = 1
 MANIFEST_NAME = "manifest.json"
 ACTION_KEYS = ("default_q_rad", "action_scale", "kp_nm_per_rad", "kd_nm_s_per_rad")
 __all__ = ["SCHEMA_VERSION", "MANIFEST_NAME", "TEXT_ENCODER_INFO", "BundleManifest",
-           "load_bundle", "read_manifest", "sha256_file"]
+           "load_bundle", "load_planner", "load_tracker", "read_manifest", "sha256_file"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -113,43 +113,70 @@ def load_bundle(
     ``warmup`` runs each model a few times (every planner condition combination) so the
     engine's first-call compilation does not land on the control path.
     """
+    manifest = read_manifest(path, robot)
+    return (_planner(manifest, engine, warmup), _tracker(manifest, engine, robot, warmup),
+            manifest)
+
+
+def load_planner(
+    path: str | Path, robot: RobotConfig, engine: str = "torchscript", warmup: bool = True,
+) -> tuple[ModelPlanner, BundleManifest]:
+    """The planner side of :func:`load_bundle` (same checks), for the planner's process."""
+    manifest = read_manifest(path, robot)
+    return _planner(manifest, engine, warmup), manifest
+
+
+def load_tracker(
+    path: str | Path, robot: RobotConfig, engine: str = "torchscript", warmup: bool = True,
+) -> tuple[ModelTracker, BundleManifest]:
+    """The tracker side of :func:`load_bundle` (same checks), for the control loop's."""
+    manifest = read_manifest(path, robot)
+    return _tracker(manifest, engine, robot, warmup), manifest
+
+
+def _model_file(manifest: BundleManifest, engine: str, model: str) -> tuple[Any, Path]:
     from rbfm_sdk.exporters.base import get_format
 
-    manifest = read_manifest(path, robot)
     files = manifest.engines.get(engine)
     if files is None:
         raise BundleError(f"bundle {manifest.path} has no {engine!r} models; it has: "
                           f"{', '.join(manifest.engines) or 'none'}")
-    fmt = get_format(engine)
+    return get_format(engine), manifest.path / files[model]
+
+
+def _planner(manifest: BundleManifest, engine: str, warmup: bool) -> ModelPlanner:
+    fmt, file = _model_file(manifest, engine, "planner")
     p = manifest.planner
     planner = ModelPlanner(
-        fmt.load_planner(manifest.path / files["planner"], p), prefix_len=p.prefix_len,
-        chunk_len=p.chunk_len, text_dim=p.text_dim, guidance_text=p.guidance_text,
-        guidance_target=p.guidance_target)
+        fmt.load_planner(file, p), prefix_len=p.prefix_len, chunk_len=p.chunk_len,
+        text_dim=p.text_dim, guidance_text=p.guidance_text, guidance_target=p.guidance_target)
+    if warmup:
+        prefix = np.tile(manifest.state_mean, (planner.prefix_len, 1))
+        text = np.full(planner.text_dim, 1.0 / math.sqrt(planner.text_dim))
+        for _ in range(2):
+            for t in (None, text):
+                for g in (None, np.array([1.0, 0.0, 0.0])):
+                    planner.plan(prefix, t, g, seed=0)
+    return planner
+
+
+def _tracker(manifest: BundleManifest, engine: str, robot: RobotConfig,
+             warmup: bool) -> ModelTracker:
+    fmt, file = _model_file(manifest, engine, "tracker")
     builder = ObservationBuilder(manifest.obs, manifest.default_q_rad, manifest.action_scale)
     dynamics = None
     if manifest.obs.feedforward == "inverse_dynamics":
         from rbfm_sdk.dynamics import ReferenceDynamics
 
         dynamics = ReferenceDynamics(robot)
-    tracker = ModelTracker(fmt.load_tracker(manifest.path / files["tracker"], manifest.obs),
-                           builder, kp_nm_per_rad=manifest.kp_nm_per_rad,
+    tracker = ModelTracker(fmt.load_tracker(file, manifest.obs), builder,
+                           kp_nm_per_rad=manifest.kp_nm_per_rad,
                            kd_nm_s_per_rad=manifest.kd_nm_s_per_rad, dynamics=dynamics)
     if warmup:
-        _warm_up(planner, tracker, manifest)
-    return planner, tracker, manifest
-
-
-def _warm_up(planner: ModelPlanner, tracker: ModelTracker, m: BundleManifest) -> None:
-    prefix = np.tile(m.state_mean, (planner.prefix_len, 1))
-    text = np.full(planner.text_dim, 1.0 / math.sqrt(planner.text_dim))
-    for _ in range(2):
-        for t in (None, text):
-            for g in (None, np.array([1.0, 0.0, 0.0])):
-                planner.plan(prefix, t, g, seed=0)
-    obs = tracker.observation
-    for _ in range(3):
-        tracker.forward_raw(obs.proprio, obs.actions, obs.goals)
+        obs = tracker.observation
+        for _ in range(3):
+            tracker.forward_raw(obs.proprio, obs.actions, obs.goals)
+    return tracker
 
 
 def _check_files(root: Path, raw: dict) -> list[str]:

@@ -80,13 +80,14 @@ class ReferenceDynamics:
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
         self._jac_com = np.zeros((3, m.nv))
+        self._v01, self._v12 = np.zeros(m.nv), np.zeros(m.nv)  # per-call buffers (50 Hz)
         self._wrench_scale = np.tile([1.0, 1.0, 1.0, MOMENT_ARM_M, MOMENT_ARM_M, MOMENT_ARM_M], 2)
 
     def frame(self, frames: np.ndarray) -> FrameDynamics:
         """Inverse dynamics at the middle of three consecutive 50 fps frames ``(3, 36)``."""
         mj, m, d = self._mj, self.model, self.data
         dt = 1.0 / FPS
-        v01, v12 = np.zeros(m.nv), np.zeros(m.nv)
+        v01, v12 = self._v01, self._v12
         mj.mj_differentiatePos(m, v01, dt, frames[0], frames[1])
         mj.mj_differentiatePos(m, v12, dt, frames[1], frames[2])
         qvel, qacc = 0.5 * (v01 + v12), (v12 - v01) / dt

@@ -77,6 +77,11 @@ def yaw(q: FloatArray) -> FloatArray:
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+def wrap_angle(a: ScalarOrArray) -> FloatArray:
+    """Angles (rad) wrapped into [−π, π)."""
+    return (np.asarray(a, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi
+
+
 def tilt(q: FloatArray) -> FloatArray:
     """Angle (rad) between the body z axis and world z (0 upright, π upside down)."""
     q = np.asarray(q, dtype=np.float64)

@@ -72,6 +72,16 @@ def test_load_returns_working_planner_and_tracker(robot, bundle):
     np.testing.assert_array_equal(tracker.kp_nm_per_rad, robot.kp)
     with pytest.raises(Exception, match="planner input prefix_h: shape"):
         planner.plan(np.zeros((19, 36)), None, None)
+    # each process's half alone (planner worker / control loop) gives the same models
+    from rbfm_sdk.bundle import load_planner, load_tracker
+
+    only_planner, _ = load_planner(bundle, robot)
+    np.testing.assert_array_equal(
+        only_planner.plan(np.tile(stand, (20, 1)), None, np.array([1.0, 0.5, 0.0]), seed=3), chunk)
+    only_tracker, _ = load_tracker(bundle, robot)
+    only_tracker.reset(state, root)
+    np.testing.assert_array_equal(
+        only_tracker.act(state, root, np.tile(stand, (len(tracker.goal_offsets), 1))), q)
 
 
 def test_corrupted_file_is_named(robot, bundle):

@@ -60,15 +60,12 @@ class BundleModels:
     engine: str = "torchscript"
     preload_text: bool = True
 
-    def _load(self, warmup: bool) -> tuple[Any, Any, Any]:
-        from rbfm_sdk.bundle import load_bundle
-
-        return load_bundle(self.path, load_robot_config(self.robot), self.engine, warmup=warmup)
-
     def load_planner(self) -> tuple[Planner, TextEncoder | None]:
+        """In the planner's process: the planner only (no tracker, no feed-forward model)."""
+        from rbfm_sdk.bundle import load_planner
         from rbfm_sdk.text import MODEL_NAME, MiniLMTextEncoder
 
-        planner, _, manifest = self._load(warmup=True)
+        planner, manifest = load_planner(self.path, load_robot_config(self.robot), self.engine)
         name = manifest.text_encoder.get("name")
         if name != MODEL_NAME:
             raise BundleError(f"bundle {self.path}: text encoder {name!r} is not available "
@@ -79,7 +76,11 @@ class BundleModels:
         return planner, encoder
 
     def load_tracker(self) -> Tracker:
-        return self._load(warmup=False)[1]
+        """In the control loop's process: the tracker only (the runtime warms it up)."""
+        from rbfm_sdk.bundle import load_tracker
+
+        return load_tracker(self.path, load_robot_config(self.robot), self.engine,
+                            warmup=False)[0]
 
 
 def resolve_bundle(path: str | None, *, preload_text: bool = True) -> BundleModels:

@@ -114,7 +114,7 @@ def plan_gait(cmd: np.ndarray, start_xy: np.ndarray, start_yaw: float, params: G
 
     def settled(k: int) -> bool:
         return all(np.linalg.norm(feet[s][0] - _stance_xy(xy[k], yaw[k], s, w)) < 0.015
-                   and abs(_wrap(feet[s][1] - yaw[k])) < 0.05 for s in (0, 1))
+                   and abs(math3d.wrap_angle(feet[s][1] - yaw[k])) < 0.05 for s in (0, 1))
 
     while i < n - n_ds - n_sw:
         window = active[i:i + n_ds + n_sw].any()
@@ -145,11 +145,12 @@ def plan_gait(cmd: np.ndarray, start_xy: np.ndarray, start_yaw: float, params: G
         u = (np.arange(lift, land) - lift + 1) / n_sw
         blend = u ** 3 * (10 - 15 * u + 6 * u * u)
         foot_xy[lift:land, side] = (1 - blend)[:, None] * feet[side][0] + blend[:, None] * new[0]
-        foot_yaw[lift:land, side] = feet[side][1] + blend * _wrap(new[1] - feet[side][1])
+        turn = math3d.wrap_angle(new[1] - feet[side][1])
+        foot_yaw[lift:land, side] = feet[side][1] + blend * turn
         foot_z[lift:land, side] = params.swing_height_m * 16 * u * u * (1 - u) ** 2
         contact[lift:land - 1, side] = False
         filled[side] = land
-        feet[side] = (new[0], feet[side][1] + _wrap(new[1] - feet[side][1]))
+        feet[side] = (new[0], feet[side][1] + math3d.wrap_angle(new[1] - feet[side][1]))
         side, i, n_steps = stance, land, n_steps + 1
     for s in (0, 1):
         foot_xy[filled[s]:, s] = feet[s][0]
@@ -170,10 +171,6 @@ def _lead_foot(c: np.ndarray, default: int) -> int:
     if abs(c[2]) > 0.1:
         return 0 if c[2] > 0 else 1
     return default
-
-
-def _wrap(a: float | np.ndarray) -> float | np.ndarray:
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 def _interp_keys(keys: list[tuple[int, np.ndarray]], n: int) -> np.ndarray:

@@ -100,7 +100,7 @@ def _approach_cmd(cmd: np.ndarray, start: int, goal_xy: np.ndarray, start_xy: np
     for i in range(start, cmd.shape[0]):
         d = goal_xy - p
         dist = float(np.linalg.norm(d))
-        err = float((np.arctan2(d[1], d[0]) - th + np.pi) % (2 * np.pi) - np.pi)
+        err = float(math3d.wrap_angle(np.arctan2(d[1], d[0]) - th))
         if dist < 0.06:
             v_des = w_des = 0.0
         else:

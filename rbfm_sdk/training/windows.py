@@ -95,8 +95,7 @@ class WindowSampler:
         """Root xy distance and |heading change| between corpus frames ``first`` and ``last``."""
         f = self.corpus.frames
         d = np.linalg.norm(f[last, :2] - f[first, :2], axis=-1)
-        dyaw = math3d.yaw(f[last, 3:7]) - math3d.yaw(f[first, 3:7])
-        turn = np.abs((dyaw + np.pi) % (2.0 * np.pi) - np.pi)
+        turn = np.abs(math3d.wrap_angle(math3d.yaw(f[last, 3:7]) - math3d.yaw(f[first, 3:7])))
         return d, turn
 
     def _classify_windows(self) -> tuple[np.ndarray, np.ndarray]:
