@@ -12,6 +12,7 @@ import pytest
 from rbfm_sdk.errors import ConfigError, RbfmError
 from rbfm_sdk.hal.mock import MockBackend
 from rbfm_sdk.runtime.commands import (
+    Command,
     CommandServer,
     CommandState,
     parse_script,
@@ -23,9 +24,11 @@ from tests.fixtures.models import write_fixture_models
 
 
 def test_parse_script_sorts_and_names_bad_entries():
-    assert parse_script("5:turn left; 0:walk forward;") == [(0.0, "walk forward"),
-                                                            (5.0, "turn left")]
-    for bad in ("walk", "x:walk", "-1:walk", "3:", "nan:walk"):
+    assert parse_script("5:turn left; 0:walk forward;2:cmd_vel=0.5,0,-0.25") == [
+        (0.0, Command(text="walk forward")), (2.0, Command(cmd_vel=(0.5, 0.0, -0.25))),
+        (5.0, Command(text="turn left"))]
+    for bad in ("walk", "x:walk", "-1:walk", "3:", "nan:walk", "1:cmd_vel=1,2",
+                "1:cmd_vel=1,nan,0", "1:cmd_vel=a,b,c"):
         with pytest.raises(ConfigError, match="--script entry 0"):
             parse_script(bad)
 
@@ -34,7 +37,8 @@ def test_parse_script_sorts_and_names_bad_entries():
     ([], "JSON object"), ({}, "JSON object"), ({"txt": "hi"}, "unknown key"),
     ({"text": ""}, "non-empty"), ({"text": 3}, "non-empty"), ({"target": [1, 2]}, "x, y, z"),
     ({"target": [1, 2, float("nan")]}, "finite"), ({"target": [1, True, 2]}, "x, y, z"),
-    ({"stop": "yes"}, "true or false"),
+    ({"stop": "yes"}, "true or false"), ({"cmd_vel": [0.5, 0]}, "vx, vy, wz"),
+    ({"cmd_vel": [0.5, 0, float("inf")]}, "finite"), ({"cmd_vel": "0.5,0,0"}, "vx, vy, wz"),
 ])
 def test_invalid_messages_say_what_is_wrong(msg, error):
     with pytest.raises(ValueError, match=error):
@@ -48,6 +52,9 @@ def test_schedule_and_live_commands_update_the_state():
     state.push(validate_message({"target": [1.0, 2.0, 0.5]}))
     assert state.poll(1.02, 51) and state.seq == 2
     np.testing.assert_allclose(state.target_w, [1.0, 2.0, 0.5])
+    state.push(validate_message({"cmd_vel": [0.4, -0.1, 0.3]}))
+    assert state.poll(1.04, 52) and state.seq == 3
+    np.testing.assert_allclose(state.cmd_vel, [0.4, -0.1, 0.3])
     state.push(validate_message({"target": None}))
     assert state.poll(1.04, 52) and state.target_w is None
 

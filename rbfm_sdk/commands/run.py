@@ -35,6 +35,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--script", default=None,
                         help='timed text commands "SECONDS:text;…", '
                              'e.g. "0:walk forward;5:turn left"')
+    parser.add_argument("--policy", default=None, metavar="NAME|SPEC.yaml",
+                        help="drive an RL velocity policy instead of the planner + tracker "
+                             "(shipped: holosoma-loco; or your own spec YAML)")
+    parser.add_argument("--cmd-vel", default=None, metavar="VX,VY,WZ",
+                        help="--policy: velocity command (m/s, m/s, rad/s, heading frame; "
+                             "default 0,0,0); change it live with `rbfm-sdk send --cmd-vel` "
+                             "or by --script 'T:cmd_vel=VX,VY,WZ'")
     parser.add_argument("--target", default=None, metavar="SPEC",
                         help="reaching target in the robot world (origin at the initial "
                              "footprint, x ahead; m, s since the start): KIND:NAME=VALUE,... "
@@ -162,6 +169,7 @@ def resolve_lockstep(args: argparse.Namespace) -> bool:
 def build_config(args: argparse.Namespace) -> Any:
     from rbfm_sdk.errors import ConfigError
     from rbfm_sdk.runtime.chunks import EnsembleConfig
+    from rbfm_sdk.runtime.commands import parse_cmd_vel
     from rbfm_sdk.runtime.replan import ReplanConfig
     from rbfm_sdk.runtime.runner import RunConfig
 
@@ -185,7 +193,8 @@ def build_config(args: argparse.Namespace) -> Any:
                             timeout_s=args.planner_timeout, seed=args.seed),
         pushes=tuple(parse_push(p) for p in args.push),
         port=None if args.no_listen else args.port, out_dir=out, video=args.video,
-        rt_priority=args.rt_priority, reference=args.reference)
+        rt_priority=args.rt_priority, reference=args.reference, policy=args.policy,
+        cmd_vel=parse_cmd_vel(args.cmd_vel) if args.cmd_vel else (0.0, 0.0, 0.0))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -194,7 +203,8 @@ def run(args: argparse.Namespace) -> int:
     from rbfm_sdk.runtime.runner import Runtime, resolve_bundle
 
     config = build_config(args)
-    models = resolve_bundle(args.bundle, preload_text=bool(args.text or args.script))
+    models = None if config.policy else resolve_bundle(args.bundle,
+                                                        preload_text=bool(args.text or args.script))
     signal.signal(signal.SIGTERM, _raise_interrupt)
     with Runtime(config, models) as rt:
         if rt.server is not None:

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-HELP = "send a text/target/stop command to a running `rbfm-sdk run`"
+HELP = "send a text/target/cmd_vel/stop command to a running `rbfm-sdk run`"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -15,6 +15,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("text", nargs="?", default=None, help='e.g. "wave right hand"')
     parser.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"),
                         help="target position (m, world frame)")
+    parser.add_argument("--cmd-vel", default=None, metavar="VX,VY,WZ",
+                        help="velocity command of a --policy run (m/s, m/s, rad/s)")
     parser.add_argument("--clear-text", action="store_true", help="drop the text condition")
     parser.add_argument("--clear-target", action="store_true", help="drop the target")
     parser.add_argument("--stop", action="store_true", help="stop the run (ramp, then damp)")
@@ -25,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from rbfm_sdk.errors import ConfigError
-    from rbfm_sdk.runtime.commands import send_command
+    from rbfm_sdk.runtime.commands import parse_cmd_vel, send_command
 
     message: dict = {}
     if args.text is not None:
@@ -36,11 +38,13 @@ def run(args: argparse.Namespace) -> int:
         message["target"] = list(args.target)
     if args.clear_target:
         message["target"] = None
+    if args.cmd_vel is not None:
+        message["cmd_vel"] = list(parse_cmd_vel(args.cmd_vel))
     if args.stop:
         message["stop"] = True
     if not message:
-        raise ConfigError("nothing to send: give a text, --target X Y Z, --clear-text, "
-                          "--clear-target or --stop")
+        raise ConfigError("nothing to send: give a text, --target X Y Z, --cmd-vel VX,VY,WZ, "
+                          "--clear-text, --clear-target or --stop")
     answer = send_command(message, port=args.port, timeout_s=args.timeout)
     if not answer.get("ok"):
         print(f"rbfm-sdk send: refused: {answer.get('error')}", file=sys.stderr)

@@ -1,12 +1,14 @@
 """Commands for the planner: a timed schedule from the command line and a live channel.
 
 * :func:`parse_script` turns ``"0:walk forward;5:turn left"`` into a schedule (seconds of
-  run time → text).
+  run time → command); an entry ``T:cmd_vel=VX,VY,WZ`` sets the velocity command of a
+  velocity policy (``rbfm-sdk run --policy``).
 * :class:`CommandServer` listens on a loopback TCP socket for JSON lines and answers each
   with one JSON line::
 
       {"text": "wave right hand"}        -> {"ok": true, "seq": 3}
       {"target": [1.0, 0.5, 0.8]}        -> {"ok": true, "seq": 4}
+      {"cmd_vel": [0.5, 0.0, 0.0]}       -> {"ok": true, "seq": 5}  (m/s, m/s, rad/s)
       {"target": null} / {"text": null}  -> clears it
       {"stop": true}                     -> asks the run to stop
       anything else                      -> {"ok": false, "error": "..."} (counted)
@@ -17,6 +19,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import queue
@@ -42,14 +45,16 @@ class Command:
 
     text: str | None = None
     target_w: tuple[float, float, float] | None = None
+    cmd_vel: tuple[float, float, float] | None = None  # [vx, vy, wz] heading frame
     clear: tuple[str, ...] = ()
     stop: bool = False
     received_s: float = 0.0  # time.monotonic() on arrival
     source: str = "cli"
 
 
-def parse_script(script: str) -> list[tuple[float, str]]:
-    """``"T:text;T:text"`` → sorted ``[(t_s, text)]``; errors name the bad entry."""
+def parse_script(script: str) -> list[tuple[float, Command]]:
+    """``"T:text;T:cmd_vel=VX,VY,WZ"`` → sorted ``[(t_s, Command)]``; errors name the bad
+    entry."""
     out = []
     for i, entry in enumerate(p.strip() for p in script.split(";")):
         if not entry:
@@ -60,19 +65,41 @@ def parse_script(script: str) -> list[tuple[float, str]]:
         except ValueError:
             t_s = math.nan
         if not sep or not text.strip() or not math.isfinite(t_s) or t_s < 0:
-            raise ConfigError(f"--script entry {i} {entry!r}: expected 'SECONDS:text' with "
-                              f"SECONDS >= 0, e.g. '0:walk forward;5:turn left'")
-        out.append((t_s, text.strip()))
+            raise ConfigError(f"--script entry {i} {entry!r}: expected 'SECONDS:text' or "
+                              f"'SECONDS:cmd_vel=VX,VY,WZ' with SECONDS >= 0, e.g. "
+                              f"'0:walk forward;5:turn left'")
+        text = text.strip()
+        if text.startswith("cmd_vel="):
+            try:
+                vel = parse_cmd_vel(text.removeprefix("cmd_vel="))
+            except ConfigError as exc:
+                raise ConfigError(f"--script entry {i} {entry!r}: {exc}") from None
+            out.append((t_s, Command(cmd_vel=vel)))
+        else:
+            out.append((t_s, Command(text=text)))
     return sorted(out, key=lambda e: e[0])
+
+
+def parse_cmd_vel(spec: str) -> tuple[float, float, float]:
+    """``"VX,VY,WZ"`` (m/s, m/s, rad/s, heading frame) → a tuple of three finite floats."""
+    try:
+        values = tuple(float(v) for v in spec.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise ConfigError(f"cmd_vel {spec!r}: expected VX,VY,WZ (three finite numbers: m/s, "
+                          f"m/s, rad/s), e.g. 0.5,0,0")
+    return values[0], values[1], values[2]
 
 
 def validate_message(raw: Any) -> Command:
     """A decoded JSON message → :class:`Command`; :class:`ValueError` says what is wrong."""
     if not isinstance(raw, dict) or not raw:
-        raise ValueError("expected a JSON object with 'text', 'target' or 'stop'")
-    unknown = sorted(set(raw) - {"text", "target", "stop"})
+        raise ValueError("expected a JSON object with 'text', 'target', 'cmd_vel' or 'stop'")
+    unknown = sorted(set(raw) - {"text", "target", "cmd_vel", "stop"})
     if unknown:
-        raise ValueError(f"unknown key(s) {', '.join(unknown)}; valid: text, target, stop")
+        raise ValueError(f"unknown key(s) {', '.join(unknown)}; valid: text, target, cmd_vel, "
+                         f"stop")
     clear: list[str] = []
     text = raw.get("text")
     if "text" in raw and text is None:
@@ -85,26 +112,39 @@ def validate_message(raw: Any) -> Command:
     if "target" in raw and target is None:
         clear.append("target")
     elif target is not None:
-        ok = (isinstance(target, list) and len(target) == 3
-              and all(isinstance(v, int | float) and not isinstance(v, bool)
-                      and math.isfinite(v) for v in target))
-        if not ok:
+        if not _three_finite(target):
             raise ValueError("'target' must be [x, y, z]: three finite numbers (m, world)")
         target_w = (float(target[0]), float(target[1]), float(target[2]))
+    vel = raw.get("cmd_vel")
+    cmd_vel = None
+    if vel is not None:
+        if not _three_finite(vel):
+            raise ValueError("'cmd_vel' must be [vx, vy, wz]: three finite numbers (m/s, m/s, "
+                             "rad/s, heading frame)")
+        cmd_vel = (float(vel[0]), float(vel[1]), float(vel[2]))
     stop = raw.get("stop", False)
     if not isinstance(stop, bool):
         raise ValueError("'stop' must be true or false")
     return Command(text=text.strip() if isinstance(text, str) else None, target_w=target_w,
-                   clear=tuple(clear), stop=stop, received_s=time.monotonic(), source="socket")
+                   cmd_vel=cmd_vel, clear=tuple(clear), stop=stop, received_s=time.monotonic(),
+                   source="socket")
+
+
+def _three_finite(v: Any) -> bool:
+    return (isinstance(v, list) and len(v) == 3
+            and all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+                    for x in v))
 
 
 class CommandState:
     """The current command as the loop sees it; fed by a schedule and a live queue."""
 
     def __init__(self, text: str | None = None, target_w=None,
-                 schedule: list[tuple[float, str]] | None = None) -> None:
+                 schedule: list[tuple[float, Command]] | None = None,
+                 cmd_vel=(0.0, 0.0, 0.0)) -> None:
         self.text = text
         self.target_w = None if target_w is None else np.asarray(target_w, dtype=np.float64)
+        self.cmd_vel = np.asarray(cmd_vel, dtype=np.float64)
         self.seq = 0
         self.stop_requested = False
         self.last_received_s = 0.0
@@ -127,8 +167,8 @@ class CommandState:
         """Apply due scheduled and queued commands; True if the command changed."""
         changed = False
         while self._schedule and self._schedule[0][0] <= now_s:
-            _, text = self._schedule.pop(0)
-            changed |= self._apply(Command(text=text, received_s=time.monotonic()), tick, 0)
+            _, cmd = self._schedule.pop(0)
+            changed |= self._apply(dataclasses.replace(cmd, received_s=time.monotonic()), tick, 0)
         while not self._live.empty():  # cheap check first: nothing queued on most ticks
             try:
                 live_seq, cmd = self._live.get_nowait()
@@ -144,11 +184,13 @@ class CommandState:
             self.text = cmd.text
         if cmd.target_w is not None:
             self.target_w = np.asarray(cmd.target_w, dtype=np.float64)
+        if cmd.cmd_vel is not None:
+            self.cmd_vel = np.asarray(cmd.cmd_vel, dtype=np.float64)
         if "text" in cmd.clear:
             self.text = None
         if "target" in cmd.clear:
             self.target_w = None
-        if cmd.text is None and cmd.target_w is None and not cmd.clear:
+        if cmd.text is None and cmd.target_w is None and cmd.cmd_vel is None and not cmd.clear:
             return False
         self.seq += 1
         self.last_received_s = cmd.received_s

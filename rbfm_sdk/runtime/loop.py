@@ -32,8 +32,7 @@ from rbfm_sdk.motion import FRAME_DIM, JOINTS, PREFIX_LEN, ROOT_POS, ROOT_QUAT
 from rbfm_sdk.runtime.chunks import ChunkBuffer
 from rbfm_sdk.runtime.clock import Clock
 from rbfm_sdk.runtime.commands import CommandState
-from rbfm_sdk.runtime.reference import ReferencePlayer
-from rbfm_sdk.runtime.replan import Delivery, Replanner
+from rbfm_sdk.runtime.replan import Delivery, PlanSource
 from rbfm_sdk.runtime.safety import Mode, Supervisor
 from rbfm_sdk.runtime.telemetry import RunRecorder
 
@@ -99,7 +98,7 @@ class ControlLoop:
         backend: RobotBackend,
         clock: Clock,
         tracker: Tracker,
-        replanner: Replanner | ReferencePlayer,
+        replanner: PlanSource,
         supervisor: Supervisor,
         buffer: ChunkBuffer,
         recorder: RunRecorder,

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -53,6 +54,23 @@ class Delivery:
     reply: PlanReply
     latency_s: float
     latency_ticks: int
+
+
+class PlanSource(Protocol):
+    """What the control loop needs of whatever fills its chunk buffer: the planner's
+    :class:`Replanner`, the open-loop :class:`~rbfm_sdk.runtime.reference.ReferencePlayer`
+    or a velocity policy's :class:`~rbfm_sdk.policies.velocity.VelocityReference`."""
+
+    requests: int
+    late_replies: int
+    dead: bool
+
+    def due(self, k: int, remaining: int, cmd_seq: int) -> bool: ...
+
+    def submit(self, k0: int, prefix_w: np.ndarray, text: str | None,
+               target_w: np.ndarray | None, cmd_seq: int) -> object: ...
+
+    def collect(self, k: int) -> tuple[Delivery | None, str | None]: ...
 
 
 class Replanner:

@@ -31,7 +31,7 @@ from rbfm_sdk.runtime.commands import CommandServer, CommandState, parse_script
 from rbfm_sdk.runtime.loop import ControlLoop
 from rbfm_sdk.runtime.planner_worker import PlannerWorker, make_worker
 from rbfm_sdk.runtime.reference import ReferencePlayer, load_reference
-from rbfm_sdk.runtime.replan import ReplanConfig, Replanner
+from rbfm_sdk.runtime.replan import PlanSource, ReplanConfig, Replanner
 from rbfm_sdk.runtime.safety import Supervisor, SupervisorConfig
 from rbfm_sdk.runtime.telemetry import RunRecorder
 
@@ -132,6 +132,8 @@ class RunConfig:
     video: str | None = None
     rt_priority: int | None = None  # real time: SCHED_FIFO priority of the loop's thread
     reference: str | None = None  # track this motion (.npz 'frames') open loop: no planner
+    policy: str | None = None  # an RL velocity policy (spec name or YAML) instead of the pair
+    cmd_vel: tuple[float, float, float] = (0.0, 0.0, 0.0)  # its command [vx, vy, wz]
 
     def __post_init__(self) -> None:
         if not self.duration_s > 0:
@@ -148,6 +150,16 @@ class RunConfig:
         if self.reference and (self.text or self.script or self.target_w or self.reaching):
             raise ConfigError("--reference tracks a given motion with no planner: it takes "
                               "no --text, --script or --target")
+        if self.policy and (self.text or self.target_w or self.reaching or self.reference):
+            raise ConfigError("--policy drives a velocity policy: it takes --cmd-vel (and "
+                              "--script 'T:cmd_vel=VX,VY,WZ'), not --text, --target or "
+                              "--reference")
+        if self.script and self.policy is None and "cmd_vel=" in self.script:
+            raise ConfigError("--script cmd_vel=… entries command a velocity policy: add "
+                              "--policy NAME")
+        if any(v != 0.0 for v in self.cmd_vel) and self.policy is None:
+            raise ConfigError("--cmd-vel commands a velocity policy: add --policy NAME "
+                              "(e.g. holosoma-loco)")
         if self.video and not self.lockstep:
             raise ConfigError("--video renders ~60 ms a frame on this CPU: use it with "
                               "--lockstep (a real-time run would miss its deadlines)")
@@ -190,24 +202,35 @@ class Runtime:
     def _open(self) -> None:
         c, r = self.config, self.robot
         reference = load_reference(c.reference) if c.reference else None
-        if reference is None:
+        policy = None
+        if c.policy is not None:
+            from rbfm_sdk.policies import PolicyTracker
+
+            policy = PolicyTracker.load(c.policy, r)  # checked (hash, shapes, joints) first
+        elif reference is None:
             self.worker = make_worker(c.worker, self.models, torch_threads=c.torch_threads)
             self.worker.start()  # the planner loads in parallel with everything below
-        tracker = self.models.load_tracker()
+        tracker: Tracker = policy if policy is not None else self.models.load_tracker()
         if c.loop_torch_threads > 0 and "torch" in sys.modules:
             import torch  # the tracker's intra-op threads: more only steal the loop's core
 
             torch.set_num_threads(c.loop_torch_threads)
         self.backend = self._backend_given or self._make_backend()
-        commands = CommandState(text=c.text, target_w=c.target_w,
+        commands = CommandState(text=c.text, target_w=c.target_w, cmd_vel=c.cmd_vel,
                                 schedule=parse_script(c.script) if c.script else None)
         if c.port is not None:
             self.server = CommandServer(commands, c.port)
             self.server.start()
         clock = self._make_clock()
         sup = Supervisor(r, c.supervisor, emit=self.recorder.emit)
-        replanner: Replanner | ReferencePlayer
-        if reference is not None:
+        replanner: PlanSource
+        if policy is not None:
+            from rbfm_sdk.policies import VelocityReference
+
+            replanner = VelocityReference(commands, policy.default_q, r.initial_root_pos_m[2],
+                                          n_buf=c.replan.n_buf,
+                                          lookahead=max(policy.goal_offsets))
+        elif reference is not None:
             replanner = ReferencePlayer(reference, n_buf=c.replan.n_buf)
         else:
             assert self.worker is not None
@@ -294,7 +317,8 @@ class Runtime:
                 "ensemble": c.ensemble.mode.value, "act_m": c.ensemble.act_m,
                 "n_buf": c.replan.n_buf, "lockstep_latency_ticks": c.replan.lockstep_latency_ticks,
                 "text": c.text, "script": c.script, "duration_s": c.duration_s,
-                "models": type(self.models).__name__,
+                "models": type(self.models).__name__ if c.policy is None else None,
+                "policy": c.policy, "cmd_vel": list(c.cmd_vel),
                 "port": None if self.server is None else self.server.port,
                 "reaching": None if c.reaching is None else {
                     **dataclasses.asdict(c.reaching),

@@ -1,0 +1,16 @@
+"""Expert policies: RL policies (ONNX) whose observation/action contract is data.
+
+Below the runtime: a policy knows the HAL's value types (:class:`RobotState`), not its
+backends, and runs through the same loop and safety supervisor as the planner + tracker pair
+(:class:`PolicyTracker` is a :class:`~rbfm_sdk.interfaces.Tracker`). Shipped specs live in
+``specs/``; ``holosoma-loco`` is holosoma's G1 29-DoF walking policy. See ``docs/policies.md``
+for writing the spec of your own policy.
+"""
+
+from rbfm_sdk.policies.onnx_policy import OnnxPolicy
+from rbfm_sdk.policies.spec import PolicySpec, available_specs, load_spec
+from rbfm_sdk.policies.tracker import PolicyTracker
+from rbfm_sdk.policies.velocity import VelocityReference, integrate_twist, twist_from_frames
+
+__all__ = ["OnnxPolicy", "PolicySpec", "PolicyTracker", "VelocityReference", "available_specs",
+           "integrate_twist", "load_spec", "twist_from_frames"]

@@ -1,0 +1,61 @@
+"""An RL velocity policy behind the runtime's :class:`~rbfm_sdk.interfaces.Tracker` interface.
+
+The loop hands every tracker the reference window ``goals_w`` at ``goal_offsets``;
+:class:`PolicyTracker` turns the window into the policy's velocity command
+(:func:`~rbfm_sdk.policies.velocity.twist_from_frames` between the first and last goal) and
+runs the policy. So one loop, one supervisor and one chunk buffer drive both the planner +
+BFM tracker pair and an RL expert: with :class:`~rbfm_sdk.policies.velocity.VelocityReference`
+the reference *is* the velocity command (``rbfm-sdk run --policy holosoma-loco --cmd-vel``);
+with the planner it is the expert following planned root motion.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.hal.types import RobotState, RootPose
+from rbfm_sdk.motion import FPS
+from rbfm_sdk.policies.onnx_policy import OnnxPolicy
+from rbfm_sdk.policies.spec import PolicySpec, load_spec
+from rbfm_sdk.policies.velocity import twist_from_frames
+
+TWIST_WINDOW = 10  # ticks (0.2 s) between the goals the command is read from
+TWIST_FILTER_S = 0.1  # first-order low-pass on the command read from the reference
+
+
+class PolicyTracker:
+    """:class:`~rbfm_sdk.interfaces.Tracker` over an :class:`OnnxPolicy`. ``last_twist``:
+    the twist read from the latest window; ``twist``: the command sent, low-passed with
+    ``filter_s`` (a planner's chunks wobble tick to tick — ±0.16 m/s measured on the demo
+    planner's "walk forward" — and a single tick read as a stop would reset the gait clock).
+    """
+
+    goal_offsets: tuple[int, ...] = (0, TWIST_WINDOW)
+
+    def __init__(self, policy: OnnxPolicy, filter_s: float = TWIST_FILTER_S) -> None:
+        self.policy = policy
+        self.kp_nm_per_rad = policy.kp_nm_per_rad
+        self.kd_nm_s_per_rad = policy.kd_nm_s_per_rad
+        self.default_q = policy.default_q
+        self.last_twist = np.zeros(3)
+        self.twist = np.zeros(3)
+        self._gain = 1.0 / (1.0 + filter_s * FPS)
+        self._fresh = True
+
+    @classmethod
+    def load(cls, spec: str | PolicySpec, robot: RobotConfig) -> PolicyTracker:
+        return cls(OnnxPolicy(load_spec(spec) if isinstance(spec, str) else spec, robot))
+
+    def reset(self, state: RobotState, root: RootPose) -> None:
+        self.policy.reset()
+        self._fresh = True
+
+    def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
+        self.last_twist = twist_from_frames(goals_w[0], goals_w[-1], TWIST_WINDOW / FPS)
+        if self._fresh:
+            self.twist[:] = self.last_twist
+            self._fresh = False
+        else:
+            self.twist += self._gain * (self.last_twist - self.twist)
+        return self.policy.step(state, root, self.twist)

@@ -1,0 +1,225 @@
+"""Expert policies: the spec as data, load-time checks on the real holosoma ONNX model, the
+velocity ↔ reference round trip, and the policy walking the real MuJoCo emulator through
+the runtime (loop, supervisor, live TCP commands, pushes)."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rbfm_sdk import math3d
+from rbfm_sdk.errors import ConfigError
+from rbfm_sdk.policies import (
+    OnnxPolicy,
+    PolicyTracker,
+    available_specs,
+    integrate_twist,
+    load_spec,
+    twist_from_frames,
+)
+from rbfm_sdk.policies.spec import SPEC_DIR, parse_spec
+from rbfm_sdk.runtime.commands import send_command
+from rbfm_sdk.runtime.runner import Push, RunConfig, Runtime
+
+SPEC_YAML = SPEC_DIR / "holosoma_loco.yaml"
+
+
+@pytest.fixture(scope="module")
+def raw_spec():
+    return yaml.safe_load(SPEC_YAML.read_text())
+
+
+def spec_with(raw, tmp_path, edit):
+    """A spec file of one's own: the shipped one edited, pointing at the same model."""
+    raw = copy.deepcopy(raw)
+    edit(raw)
+    path = tmp_path / "my_policy.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    return path
+
+
+def test_the_shipped_spec_describes_a_100_wide_observation(robot):
+    assert "holosoma-loco" in available_specs()
+    policy = OnnxPolicy(load_spec("holosoma-loco"), robot)
+    # holosoma concatenates its terms alphabetically (policies/base.py sorts them)
+    assert [name for name, *_ in policy._layout] == [
+        "actions", "base_ang_vel", "command_ang_vel", "command_lin_vel", "cos_phase",
+        "dof_pos", "dof_vel", "projected_gravity", "sin_phase"]
+    assert policy.obs_dim == 100 and policy.joint_names == robot.joint_names
+    # gains come from the ONNX metadata, in the policy's order, mapped by name
+    hip = robot.joint_index("left_hip_roll_joint")
+    assert policy.kp_nm_per_rad[hip] == pytest.approx(99.098427777)
+    assert policy.kd_nm_s_per_rad[hip] == pytest.approx(6.308801854)
+    knee = robot.joint_index("right_knee_joint")
+    assert policy.default_q[knee] == pytest.approx(0.669)
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda r: r["source"].update(sha256="0" * 64), "sha256"),
+    (lambda r: r["model"].update(input="obs"), "model's inputs are actor_obs"),
+    (lambda r: r["model"].update(output="actions"), "model's outputs are action"),
+    (lambda r: r["observation"]["terms"].append({"name": "base_lin_vel"}),
+     "make 103 values .* takes 100"),
+    (lambda r: r["observation"].update(history_length=2), "make 200 values"),
+    (lambda r: r["joints"].update(names_metadata="joint_names"), "has no 'joint_names'"),
+    (lambda r: r["joints"]["default_q_rad"].pop("left_knee_joint"), "lacks .*left_knee_joint"),
+    (lambda r: r["joints"]["default_q_rad"].update(left_knee_joint=3.5),
+     "left_knee_joint = 3.5: outside"),
+    (lambda r: r.update(rate_hz=100), "rate_hz = 100"),
+])
+def test_a_spec_that_does_not_match_its_model_is_refused(robot, raw_spec, tmp_path, edit,
+                                                         message):
+    path = spec_with(raw_spec, tmp_path, edit)
+    with pytest.raises(ConfigError, match=message):
+        OnnxPolicy(load_spec(str(path)), robot)
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda r: r["observation"]["terms"].append({"name": "lidar"}), "unknown term.*valid"),
+    (lambda r: r["observation"].update(order="random"), "order = random"),
+    (lambda r: r["action"].update(scale=-1), "scale = -1"),
+    (lambda r: r["action"].update(feedback="raw"), "feedback = raw"),
+    (lambda r: r.pop("phase"), "no phase: section"),
+    (lambda r: r["command"].update(vx_m_s=[0.2, 1.0]), "lo <= 0 <= hi"),
+    (lambda r: r["source"].update(path="x.onnx"), "exactly one of 'package'"),
+    (lambda r: r.update(extra=1), "unknown key.*extra"),
+    (lambda r: r["observation"]["terms"].append({"name": "dof_vel"}), "dof_vel twice"),
+])
+def test_a_malformed_spec_names_the_field(raw_spec, tmp_path, edit, message):
+    with pytest.raises(ConfigError, match=message):
+        parse_spec(yaml.safe_load(spec_with(raw_spec, tmp_path, edit).read_text()),
+                   source="my_policy.yaml")
+
+
+def test_unknown_policy_names_the_shipped_ones():
+    with pytest.raises(ConfigError, match="shipped: .*holosoma-loco"):
+        load_spec("no-such-policy")
+
+
+def test_phase_clock_follows_holosoma(robot):
+    """Advances 2π/(50·1 s) per tick from [0, π]; a zero command holds both feet at π; the
+    first moving tick after standing restarts at [0, π] (locomotion.py update_phase_time)."""
+    policy = OnnxPolicy(load_spec("holosoma-loco"), robot)
+    step = 2 * np.pi / 50
+    walk, stand = np.array([0.5, 0, 0]), np.zeros(3)
+    policy._advance_phase(walk)
+    np.testing.assert_allclose(policy.phase, [step, -np.pi + step])
+    policy._advance_phase(stand)
+    np.testing.assert_allclose(policy.phase, [np.pi, np.pi])
+    policy._advance_phase(walk)
+    np.testing.assert_allclose(policy.phase, [0.0, np.pi])
+    for _ in range(60):
+        policy._advance_phase(walk)
+    assert np.all(policy.phase >= -np.pi) and np.all(policy.phase < np.pi)
+
+
+def test_observation_terms_are_read_from_the_state(robot):
+    from rbfm_sdk.hal import create_backend
+
+    policy = OnnxPolicy(load_spec("holosoma-loco"), robot)
+    tilt = math3d.from_axis_angle(np.array([1.0, 0.0, 0.0]), 0.3)
+    with create_backend("mujoco", robot, initial_root_quat_wxyz=tilt.tolist()) as hal:
+        state = hal.read_state()
+    obs = policy.observe(state, state.root, np.array([0.3, -0.2, 0.1]))[0]
+    col = dict(zip([n for n, *_ in policy._layout],
+                   np.cumsum([0] + [d for _, d, *_ in policy._layout])[:-1], strict=True))
+    np.testing.assert_allclose(obs[col["command_lin_vel"]:][:2], [0.3, -0.2], atol=1e-6)
+    np.testing.assert_allclose(obs[col["command_ang_vel"]], 0.1, atol=1e-6)
+    # gravity in the pelvis frame of a body rolled by +0.3 rad about x
+    np.testing.assert_allclose(obs[col["projected_gravity"]:][:3],
+                               [0.0, -np.sin(0.3), -np.cos(0.3)], atol=1e-5)
+    np.testing.assert_allclose(obs[col["dof_pos"]:][:29], state.q_rad - policy.default_q,
+                               atol=1e-6)
+    np.testing.assert_allclose(obs[col["dof_vel"]:][:29], 0.05 * state.dq_rad_s, atol=1e-6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(vx=st.floats(-1, 1), vy=st.floats(-1, 1), wz=st.floats(-1.5, 1.5),
+       yaw=st.floats(-3.1, 3.1), n=st.integers(1, 40))
+def test_a_twist_integrated_into_frames_reads_back_exactly(vx, vy, wz, yaw, n):
+    poses = integrate_twist(0.3, -0.7, yaw, np.array([vx, vy, wz]), n)
+    start = np.zeros(36)
+    start[0:2] = [0.3, -0.7]
+    start[3:7] = math3d.from_yaw(yaw)
+    end = np.zeros(36)
+    end[0:2] = poses[-1, :2]
+    end[3:7] = math3d.from_yaw(poses[-1, 2])
+    np.testing.assert_allclose(twist_from_frames(start, end, n / 50), [vx, vy, wz], atol=1e-6)
+
+
+def _run(robot, **kw):
+    cfg = RunConfig(hal="mujoco", lockstep=True, policy="holosoma-loco", **kw)
+    with Runtime(cfg, robot=robot) as rt:
+        summary = rt.run()
+        arrays = rt.recorder.arrays()
+    return summary, arrays
+
+
+def _displacement(arrays):
+    m = arrays["measured"]
+    yaws = np.unwrap(math3d.yaw(m[:, 3:7]))
+    return m[-1, :2] - m[0, :2], float(yaws[-1] - yaws[0])
+
+
+@pytest.mark.slow
+def test_the_loco_expert_walks_forward_and_stands_in_the_emulator(robot):
+    summary, arrays = _run(robot, duration_s=8.0, cmd_vel=(0.5, 0.0, 0.0))
+    (dx, dy), _ = _displacement(arrays)
+    assert summary["falls"] == 0 and summary["faults"] == 0
+    assert dx > 2.0 and abs(dy) < 0.4, (dx, dy)  # measured: 2.6 m ahead
+    # every command stayed in the joint limits (the supervisor's filter)
+    q = arrays["command_q"]
+    assert np.all(q >= robot.q_min - 1e-9) and np.all(q <= robot.q_max + 1e-9)
+    summary, arrays = _run(robot, duration_s=6.0)
+    (dx, dy), _ = _displacement(arrays)
+    assert summary["falls"] == 0 and np.hypot(dx, dy) < 0.2
+
+
+@pytest.mark.slow
+def test_a_script_turns_the_expert_and_a_push_does_not_fell_it(robot):
+    summary, arrays = _run(robot, duration_s=9.0, script="0:cmd_vel=0.4,0,0;3:cmd_vel=0,0,0.8",
+                           pushes=(Push(t_s=5.0, body="pelvis", force_n=(0.0, 100.0, 0.0)),))
+    _, turned = _displacement(arrays)
+    assert summary["falls"] == 0
+    assert turned > 2.5, turned  # 0.8 rad/s for 6 s
+
+
+@pytest.mark.slow
+def test_cmd_vel_sent_over_the_socket_starts_a_walk(robot):
+    cfg = RunConfig(hal="mujoco", lockstep=True, policy="holosoma-loco", duration_s=6.0, port=0)
+    with Runtime(cfg, robot=robot) as rt:
+        loop = rt.loop
+        loop.clock.start()
+        while loop.tick < 50:
+            loop.step(cfg.duration_s)
+        x_before = float(loop._frame[0])
+        answer = send_command({"cmd_vel": [0.5, 0.0, 0.0]}, port=rt.server.port)
+        while loop.tick < 250:
+            loop.step(cfg.duration_s)
+        x_after = float(loop._frame[0])
+        twist = loop.tracker.twist.copy()
+    assert answer["ok"]
+    np.testing.assert_allclose(twist, [0.5, 0.0, 0.0], atol=1e-6)
+    assert x_after - x_before > 0.8  # 4 s at ~0.38 m/s
+
+
+def test_policy_runs_refuse_planner_commands():
+    with pytest.raises(ConfigError, match="--policy .* not --text"):
+        RunConfig(policy="holosoma-loco", text="walk forward")
+    with pytest.raises(ConfigError, match="add --policy"):
+        RunConfig(cmd_vel=(0.5, 0.0, 0.0))
+    with pytest.raises(ConfigError, match="add --policy"):
+        RunConfig(script="0:cmd_vel=0.5,0,0")
+
+
+def test_policy_tracker_is_a_runtime_tracker(robot):
+    from rbfm_sdk.interfaces import Tracker
+
+    tracker = PolicyTracker.load("holosoma-loco", robot)
+    assert isinstance(tracker, Tracker)
+    assert tracker.goal_offsets[0] == 0
