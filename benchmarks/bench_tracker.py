@@ -1,7 +1,8 @@
 """Tracking quality in the emulator: success / fall rate / root-relative MPJPE, with and
 without 100 N / 0.1 s pushes, for a tracker against baselines measured in the same run:
-plain PD passthrough of the reference and the privileged teacher the demo tracker is
-distilled from (:mod:`rbfm_sdk.training.tracker_bc`).
+plain PD passthrough of the reference, the privileged teacher the demo tracker is
+distilled from (:mod:`rbfm_sdk.training.tracker_bc`) and holosoma's RL locomotion expert
+following the reference's root twist (:mod:`rbfm_sdk.policies`).
 
     python benchmarks/bench_tracker.py --corpus DIR [--bundle DIR] [--split test]
 
@@ -32,6 +33,7 @@ def main() -> None:
     import rbfm_sdk
     from rbfm_sdk.bundle import load_bundle
     from rbfm_sdk.config import load_robot_config
+    from rbfm_sdk.policies import PolicyTracker
     from rbfm_sdk.training.corpus import load_corpus
     from rbfm_sdk.training.tracker_cli import references
     from rbfm_sdk.training.tracker_eval import PassthroughTracker, TeacherTracker, evaluate
@@ -45,6 +47,9 @@ def main() -> None:
     candidates = {
         "PD passthrough (baseline)": PassthroughTracker(robot),
         "privileged teacher (baseline)": lambda backend: TeacherTracker(robot, backend),
+        # holosoma's RL walking policy, following the reference's root twist (its arms stay
+        # at its default pose: the MPJPE criterion fails it on arm-heavy motions)
+        "loco expert (baseline)": PolicyTracker.load("holosoma-loco", robot),
         "bundle tracker": tracker,
     }
     for kind, refs in subsets.items():

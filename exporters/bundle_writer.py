@@ -49,9 +49,13 @@ def export_bundle(
     formats: tuple[str | ModelFormat, ...] = ("torchscript",), overwrite: bool = False,
     kp_nm_per_rad: np.ndarray | None = None, kd_nm_s_per_rad: np.ndarray | None = None,
     parity_tol: float = PARITY_TOL, parity_seed: int = 0,
+    locomotion_expert: str | None = None,
 ) -> ExportResult:
-    """Write and check a bundle; gains default to the robot config's."""
+    """Write and check a bundle; gains default to the robot config's. ``locomotion_expert``:
+    a policy spec name (``holosoma-loco``) that takes over while the reference walks
+    (:mod:`rbfm_sdk.policies.blend`); its model hash is pinned in the manifest."""
     out = Path(out_dir)
+    expert = None if locomotion_expert is None else expert_entry(locomotion_expert)
     if out.exists() and not overwrite:
         raise BundleError(f"{out}: already exists (pass overwrite to replace it)")
     _check_against_robot(planner_cfg, tracker_cfg, robot)
@@ -91,6 +95,8 @@ def export_bundle(
             engines=engines, parity=parity, files=_hashes(tmp),
             kp=kp, kd=kd,
         )
+        if expert is not None:
+            manifest["locomotion_expert"] = expert
         (tmp / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
         tmp.chmod(0o755)  # mkdtemp makes it private; a bundle is readable like any file
         _move_into_place(tmp, out)
@@ -136,6 +142,17 @@ def relative_error(value: np.ndarray, reference: np.ndarray) -> float:
         return float("inf")
     scale = max(float(np.max(np.abs(reference))), 1e-12)
     return float(np.max(np.abs(value - reference))) / scale
+
+
+def expert_entry(policy: str) -> dict:
+    """The manifest's ``locomotion_expert`` for a policy spec (checked: it must load)."""
+    from dataclasses import asdict
+
+    from rbfm_sdk.policies.blend import BlendConfig
+    from rbfm_sdk.policies.spec import load_spec
+
+    spec = load_spec(policy)
+    return {"policy": spec.name, "model_sha256": spec.sha256, "blend": asdict(BlendConfig())}
 
 
 def build_manifest(

@@ -24,6 +24,7 @@ import numpy as np
 
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import BundleError, ConfigError
+from rbfm_sdk.interfaces import Tracker
 from rbfm_sdk.models.adapters import ModelPlanner, ModelTracker
 from rbfm_sdk.models.configs import PlannerConfig, TrackerConfig
 from rbfm_sdk.models.observation import ObservationBuilder, ObsSpec
@@ -59,10 +60,43 @@ class BundleManifest:
     engines: dict[str, dict[str, str]]
     files: dict[str, dict[str, Any]]
     raw: dict[str, Any]
+    locomotion_expert: LocomotionExpert | None = None
 
     @property
     def obs(self) -> ObsSpec:
         return self.tracker.obs
+
+
+@dataclass(frozen=True, kw_only=True)
+class LocomotionExpert:
+    """The manifest's optional ``locomotion_expert``: an RL policy (a shipped spec name) that
+    takes over while the reference walks (:class:`~rbfm_sdk.policies.blend.GaitBlendTracker`).
+    ``model_sha256`` pins the policy's model file; ``blend`` the hand-over thresholds."""
+
+    policy: str
+    model_sha256: str
+    blend: dict[str, float]
+
+
+def _parse_expert(raw: Any) -> LocomotionExpert:
+    from rbfm_sdk.policies.blend import BlendConfig
+    from rbfm_sdk.policies.spec import load_spec
+
+    if not isinstance(raw, dict) or set(raw) != {"policy", "model_sha256", "blend"}:
+        raise ConfigError("locomotion_expert must be an object with policy, model_sha256 "
+                          "and blend")
+    spec = load_spec(str(raw["policy"]))
+    if raw["model_sha256"] != spec.sha256:
+        raise ConfigError(f"locomotion_expert.model_sha256 = {raw['model_sha256']!r}, but "
+                          f"policy {spec.name!r} of this SDK pins {spec.sha256}")
+    blend = raw["blend"]
+    if not isinstance(blend, dict):
+        raise ConfigError("locomotion_expert.blend must be an object")
+    try:
+        BlendConfig(**blend)
+    except TypeError as exc:
+        raise ConfigError(f"locomotion_expert.blend: {exc}") from None
+    return LocomotionExpert(policy=spec.name, model_sha256=spec.sha256, blend=dict(blend))
 
 
 def sha256_file(path: Path) -> str:
@@ -107,7 +141,7 @@ def read_manifest(path: str | Path, robot: RobotConfig) -> BundleManifest:
 
 def load_bundle(
     path: str | Path, robot: RobotConfig, engine: str = "torchscript", warmup: bool = True,
-) -> tuple[ModelPlanner, ModelTracker, BundleManifest]:
+) -> tuple[ModelPlanner, Tracker, BundleManifest]:
     """``(planner, tracker, manifest)`` on ``engine`` after all checks passed.
 
     ``warmup`` runs each model a few times (every planner condition combination) so the
@@ -128,7 +162,7 @@ def load_planner(
 
 def load_tracker(
     path: str | Path, robot: RobotConfig, engine: str = "torchscript", warmup: bool = True,
-) -> tuple[ModelTracker, BundleManifest]:
+) -> tuple[Tracker, BundleManifest]:
     """The tracker side of :func:`load_bundle` (same checks), for the control loop's."""
     manifest = read_manifest(path, robot)
     return _tracker(manifest, engine, robot, warmup), manifest
@@ -161,7 +195,19 @@ def _planner(manifest: BundleManifest, engine: str, warmup: bool) -> ModelPlanne
 
 
 def _tracker(manifest: BundleManifest, engine: str, robot: RobotConfig,
-             warmup: bool) -> ModelTracker:
+             warmup: bool) -> Tracker:
+    """The bundle's BFM tracker; with a ``locomotion_expert``, wrapped in the gait blend."""
+    bfm = _bfm_tracker(manifest, engine, robot, warmup)
+    expert = manifest.locomotion_expert
+    if expert is None:
+        return bfm
+    from rbfm_sdk.policies.blend import BlendConfig, GaitBlendTracker
+
+    return GaitBlendTracker.with_expert(bfm, expert.policy, robot, BlendConfig(**expert.blend))
+
+
+def _bfm_tracker(manifest: BundleManifest, engine: str, robot: RobotConfig,
+                 warmup: bool) -> ModelTracker:
     fmt, file = _model_file(manifest, engine, "tracker")
     builder = ObservationBuilder(manifest.obs, manifest.default_q_rad, manifest.action_scale)
     dynamics = None
@@ -218,6 +264,8 @@ def _parse(root: Path, raw: dict) -> BundleManifest:
         state_std=np.asarray(raw["planner"]["state_std"], dtype=np.float64),
         text_encoder=dict(raw["text_encoder"]), engines=dict(raw["engines"]),
         files=dict(raw["files"]), raw=raw, **arrays,
+        locomotion_expert=(_parse_expert(raw["locomotion_expert"])
+                           if "locomotion_expert" in raw else None),
     )
 
 

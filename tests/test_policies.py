@@ -223,3 +223,126 @@ def test_policy_tracker_is_a_runtime_tracker(robot):
     tracker = PolicyTracker.load("holosoma-loco", robot)
     assert isinstance(tracker, Tracker)
     assert tracker.goal_offsets[0] == 0
+
+
+# ---------------------------------------------------------------- the gait blend
+
+
+class _StillSkills:
+    """A stand-in for the BFM tracker: fixed targets and gains (the lowest layer here)."""
+
+    def __init__(self, robot):
+        self.goal_offsets = (1, 2, 5)
+        self.kp_nm_per_rad = np.full(robot.n_joints, 200.0)
+        self.kd_nm_s_per_rad = np.full(robot.n_joints, 5.0)
+        self.q = robot.default_q + 0.05
+        self.resets = 0
+
+    def reset(self, state, root):
+        self.resets += 1
+
+    def act(self, state, root, goals_w):
+        assert goals_w.shape == (3, 36)
+        return self.q
+
+
+def _moving_goals(offsets, speed_m_s, k):
+    goals = np.zeros((len(offsets), 36))
+    goals[:, 0] = [speed_m_s * (k + o) / 50 for o in offsets]
+    goals[:, 2] = 0.78
+    goals[:, 3] = 1.0
+    return goals
+
+
+def test_the_blend_hands_a_walk_to_the_expert_and_blends_torques_exactly(robot):
+    from rbfm_sdk.hal import create_backend
+    from rbfm_sdk.policies.blend import BlendConfig, GaitBlendTracker
+
+    skills = _StillSkills(robot)
+    cfg = BlendConfig()
+    blend = GaitBlendTracker.with_expert(skills, "holosoma-loco", robot, cfg)
+    assert blend.goal_offsets == (0, 1, 2, 5, 10)
+    with create_backend("mujoco", robot) as hal:
+        state = hal.read_state()
+    blend.reset(state, state.root)
+    assert skills.resets == 1
+    for k in range(30):  # a standing reference: the BFM alone
+        q = blend.act(state, state.root, _moving_goals(blend.goal_offsets, 0.0, k))
+    assert blend.alpha == 0.0
+    np.testing.assert_allclose(q, skills.q)
+    np.testing.assert_allclose(blend.kp_nm_per_rad, skills.kp_nm_per_rad)
+    alphas = []
+    for k in range(30, 80):  # 0.4 m/s: the expert takes over after engage_s, over fade_s
+        q = blend.act(state, state.root, _moving_goals(blend.goal_offsets, 0.4, k))
+        alphas.append(blend.alpha)
+        if 0.2 < blend.alpha < 0.8:
+            a, e = blend.alpha, blend.expert
+            q_e = e.policy._q_out
+            for q_meas in (robot.default_q, robot.default_q - 0.1):
+                tau = blend.kp_nm_per_rad * (q - q_meas)
+                want = (a * e.kp_nm_per_rad * (q_e - q_meas)
+                        + (1 - a) * skills.kp_nm_per_rad * (skills.q - q_meas))
+                np.testing.assert_allclose(tau, want, atol=1e-9)
+    engage = round(cfg.engage_s * 50)
+    assert all(a == 0.0 for a in alphas[:engage - 1])  # a lurch shorter than engage_s: no
+    assert alphas[-1] == 1.0 and np.all(np.diff(alphas) <= 1 / (50 * cfg.fade_s) + 1e-12)
+    np.testing.assert_allclose(blend.kp_nm_per_rad, blend.expert.kp_nm_per_rad)
+
+
+def _demo_variant(tmp_path, edit):
+    import json
+
+    from rbfm_sdk.runtime.runner import DEMO_BUNDLE
+
+    out = tmp_path / "bundle"
+    import shutil
+
+    shutil.copytree(DEMO_BUNDLE, out)
+    manifest = json.loads((out / "manifest.json").read_text())
+    edit(manifest["locomotion_expert"])
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    return out
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda e: e.update(model_sha256="0" * 64), "model_sha256 .* pins c9d310"),
+    (lambda e: e.update(policy="no-such-policy"), "no such policy"),
+    (lambda e: e["blend"].update(fade_s=0), "fade_s = 0: must be a number > 0"),
+    (lambda e: e["blend"].update(fade=1), "unexpected keyword argument 'fade'"),
+    (lambda e: e.pop("blend"), "policy, model_sha256 and blend"),
+])
+def test_a_bundle_with_a_bad_locomotion_expert_is_rejected(robot, tmp_path, edit, message):
+    from rbfm_sdk.bundle import read_manifest
+    from rbfm_sdk.errors import BundleError
+
+    with pytest.raises(BundleError, match=message):
+        read_manifest(_demo_variant(tmp_path, edit), robot)
+
+
+@pytest.mark.slow
+def test_the_demo_bundle_walks_forward_and_waves_in_the_closed_loop(robot):
+    """The shipped bundle from a standstill, lockstep: "walk forward" is handed to the
+    expert and walks; "wave right hand" stays with the BFM tracker (the arm moves)."""
+    from rbfm_sdk.runtime.runner import Runtime
+
+    cfg = RunConfig(hal="mujoco", lockstep=True, duration_s=12.0, text="walk forward",
+                    worker="thread")
+    with Runtime(cfg, robot=robot) as rt:
+        alphas = []
+        rt.loop.on_tick = lambda k: alphas.append(rt.loop.tracker.alpha)
+        summary = rt.run()
+        arrays = rt.recorder.arrays()
+    (dx, dy), _ = _displacement(arrays)
+    assert summary["falls"] == 0
+    assert np.hypot(dx, dy) > 1.5 and dx > 1.0, (dx, dy)  # measured: 2.4 m in 12 s
+    assert np.mean(alphas) > 0.8
+    cfg = RunConfig(hal="mujoco", lockstep=True, duration_s=8.0, text="wave right hand",
+                    worker="thread")
+    with Runtime(cfg, robot=robot) as rt:
+        alphas = []
+        rt.loop.on_tick = lambda k: alphas.append(rt.loop.tracker.alpha)
+        summary = rt.run()
+        arrays = rt.recorder.arrays()
+    right_arm = arrays["measured"][:, 7 + robot.joint_index("right_shoulder_roll_joint")]
+    assert summary["falls"] == 0 and max(alphas) == 0.0
+    assert np.ptp(right_arm) > 0.3

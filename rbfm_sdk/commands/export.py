@@ -21,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", dest="formats", action="append", metavar="ENGINE",
                         help="model format(s) to write (repeatable; default: torchscript)")
     parser.add_argument("--force", action="store_true", help="replace an existing --out")
+    parser.add_argument("--locomotion-expert", default=None, metavar="POLICY",
+                        help="an RL policy spec (e.g. holosoma-loco) that takes over from the "
+                             "tracker while the reference walks (rbfm_sdk.policies.blend)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -59,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
         robot=robot, out_dir=args.out, formats=tuple(args.formats or ("torchscript",)),
         overwrite=args.force, kp_nm_per_rad=None if gains is None else np.asarray(gains[0]),
         kd_nm_s_per_rad=None if gains is None else np.asarray(gains[1]),
+        locomotion_expert=args.locomotion_expert,
     )
     print(f"wrote {result.path}")
     for name, entry in result.manifest["files"].items():

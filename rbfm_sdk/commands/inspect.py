@@ -69,6 +69,13 @@ def format_manifest(m: Any) -> str:
         f"text encoder    {m.text_encoder['name']} ({m.text_encoder['dim']}-d, pip "
         f"{m.text_encoder['package']})",
         f"  licence       {m.text_encoder['licence_note']}",
+    ]
+    if m.locomotion_expert is not None:
+        e, b = m.locomotion_expert, m.locomotion_expert.blend
+        lines.append(f"locomotion      {e.policy} (model sha256 {e.model_sha256[:16]}) takes over "
+                     f"above {b['walk_on_m_s']} m/s or {b['turn_on_rad_s']} rad/s of planned "
+                     f"twist, fade {b['fade_s']} s")
+    lines += [
         "files",
     ]
     for name, entry in m.files.items():

@@ -29,6 +29,9 @@ class PolicyTracker:
     the twist read from the latest window; ``twist``: the command sent, low-passed with
     ``filter_s`` (a planner's chunks wobble tick to tick — ±0.16 m/s measured on the demo
     planner's "walk forward" — and a single tick read as a stop would reset the gait clock).
+    ``stand_below = (v_m_s, wz_rad_s)``: a filtered twist below both is sent as an exact zero,
+    the expert's stand mode (a planner's standing chunks drift by a few cm/s, which would
+    otherwise keep the expert stepping in place).
     """
 
     goal_offsets: tuple[int, ...] = (0, TWIST_WINDOW)
@@ -42,6 +45,8 @@ class PolicyTracker:
         self.twist = np.zeros(3)
         self._gain = 1.0 / (1.0 + filter_s * FPS)
         self._fresh = True
+        self.stand_below: tuple[float, float] | None = None
+        self._zero = np.zeros(3)
 
     @classmethod
     def load(cls, spec: str | PolicySpec, robot: RobotConfig) -> PolicyTracker:
@@ -58,4 +63,8 @@ class PolicyTracker:
             self._fresh = False
         else:
             self.twist += self._gain * (self.last_twist - self.twist)
+        sb = self.stand_below
+        if sb is not None and np.hypot(self.twist[0], self.twist[1]) < sb[0] \
+                and abs(self.twist[2]) < sb[1]:
+            return self.policy.step(state, root, self._zero)
         return self.policy.step(state, root, self.twist)

@@ -1,0 +1,140 @@
+"""A tracker that hands locomotion to an RL expert: the BFM tracker for whole-body skills,
+the loco expert while the reference walks or turns, blended across the switch.
+
+The demo BFM tracker was distilled on a CPU from a model-based teacher that cannot step
+(README, "What the demo bundle can and cannot do"): it holds gestures, raises, squats and
+bows, but every closed-loop walk fell within seconds. holosoma's RL policy walks, turns and
+absorbs pushes, but only knows velocity commands. :class:`GaitBlendTracker` runs both on
+every tick (so each keeps its own history and clock) and mixes their commands by how much
+the reference moves — the planned root twist in the heading frame, read over the next
+0.2 s (:class:`~rbfm_sdk.policies.tracker.PolicyTracker`):
+
+* the weight ``α`` of the expert rises towards 1 once the filtered twist has been above
+  ``walk_on_m_s`` / ``turn_on_rad_s`` for ``engage_s`` (a stationary skill's chunk that
+  lurches for a tick is not a walk), and falls towards 0 only once the reference has been
+  below the ``off`` share of them *and* the measured pelvis below ``off · walk_on_m_s`` for
+  ``settle_s`` (stopping a walk is locomotion too: handing a still-moving robot to the BFM
+  at the end of a 20 s "walk forward" felled it in STOPPING), at ``1 / fade_s`` per second;
+* a robot whose pelvis moves faster than ``rescue_m_s`` while the reference stands still is
+  stumbling (a push, or the BFM losing its balance): the expert takes over at once with a
+  zero command — its stand mode steps to catch the robot — and hands back once settled
+  (not in the first ``rescue_after_s`` after a reset: the demo BFM's engagement from the
+  start-up ramp moves the pelvis at up to ~0.3 m/s for a few ticks, and is no stumble);
+* the two PD laws are blended in torque, not in targets (they have different gains):
+  ``kp = α kp_e + (1−α) kp_t``, ``kd`` likewise, ``q* = (α kp_e q_e + (1−α) kp_t q_t) / kp``,
+  so the commanded torque is exactly the blend of the two controllers' torques.
+
+This is the label source issue 13 asks DAgger to distil into one BFM (the expert labels
+locomotion frames, the BFM / teacher the stationary ones). Until that distillation exists,
+bundles opt into the blend with a ``locomotion_expert`` entry in their manifest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.errors import ConfigError
+from rbfm_sdk.hal.types import RobotState, RootPose
+from rbfm_sdk.interfaces import Tracker
+from rbfm_sdk.motion import FPS
+from rbfm_sdk.policies.tracker import PolicyTracker
+
+
+@dataclass(frozen=True, kw_only=True)
+class BlendConfig:
+    """When the expert takes over. Defaults: the demo planner's standing chunks wobble at
+    up to ~0.05 m/s of root speed; its walking chunks move at 0.2–0.3 m/s."""
+
+    walk_on_m_s: float = 0.12
+    turn_on_rad_s: float = 0.3
+    off: float = 0.5  # the stationary threshold as a share of the "on" thresholds
+    fade_s: float = 0.4
+    engage_s: float = 0.3
+    settle_s: float = 1.0
+    rescue_m_s: float = 0.3
+    rescue_after_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("walk_on_m_s", "turn_on_rad_s", "fade_s", "engage_s", "settle_s",
+                     "rescue_m_s", "rescue_after_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and v > 0):
+                raise ConfigError(f"locomotion_expert.{name} = {v!r}: must be a number > 0")
+        if not 0 < self.off < 1:
+            raise ConfigError(f"locomotion_expert.off = {self.off!r}: must be in (0, 1)")
+
+
+class GaitBlendTracker:
+    """See the module docstring. ``alpha``: the expert's weight on the latest tick."""
+
+    def __init__(self, skills: Tracker, expert: PolicyTracker,
+                 config: BlendConfig | None = None) -> None:
+        self.skills, self.expert = skills, expert
+        self.config = config if config is not None else BlendConfig()
+        offsets = sorted(set(skills.goal_offsets) | set(expert.goal_offsets))
+        self.goal_offsets = tuple(offsets)
+        self._skills_rows = np.array([offsets.index(o) for o in skills.goal_offsets])
+        self._expert_rows = np.array([offsets.index(o) for o in expert.goal_offsets])
+        self.kp_nm_per_rad = np.array(skills.kp_nm_per_rad, dtype=np.float64)
+        self.kd_nm_s_per_rad = np.array(skills.kd_nm_s_per_rad, dtype=np.float64)
+        self._q = np.zeros_like(self.kp_nm_per_rad)
+        self._step = 1.0 / (FPS * self.config.fade_s)
+        self._settle = round(self.config.settle_s * FPS)
+        self._engage = round(self.config.engage_s * FPS)
+        self._moving = 0  # consecutive ticks with the reference moving
+        self._rescue_from = round(self.config.rescue_after_s * FPS)
+        self._ticks = 0  # since the last reset
+        self.alpha = 0.0
+        self.walking = False
+        self._still = 0  # consecutive ticks with reference and robot still
+        c = self.config
+        expert.stand_below = (c.off * c.walk_on_m_s, c.off * c.turn_on_rad_s)
+
+    @classmethod
+    def with_expert(cls, skills: Tracker, policy: str, robot: RobotConfig,
+                    config: BlendConfig | None = None) -> GaitBlendTracker:
+        return cls(skills, PolicyTracker.load(policy, robot), config)
+
+    def reset(self, state: RobotState, root: RootPose) -> None:
+        self.skills.reset(state, root)
+        self.expert.reset(state, root)
+        self.alpha, self.walking, self._still, self._moving = 0.0, False, 0, 0
+        self._ticks = 0
+
+    def _update_alpha(self, root: RootPose) -> None:
+        c = self.config
+        vx, vy, wz = self.expert.twist
+        speed, turn = float(np.hypot(vx, vy)), abs(float(wz))
+        robot_speed = float(np.hypot(root.lin_vel_m_s[0], root.lin_vel_m_s[1]))
+        self._ticks += 1
+        if speed > c.walk_on_m_s or turn > c.turn_on_rad_s:
+            self._moving, self._still = self._moving + 1, 0
+            self.walking |= self._moving >= self._engage
+        else:
+            self._moving = 0
+            still = (speed < c.off * c.walk_on_m_s and turn < c.off * c.turn_on_rad_s
+                     and robot_speed < c.off * c.walk_on_m_s)
+            self._still = self._still + 1 if still else 0
+            self.walking &= self._still < self._settle
+            self.walking |= robot_speed > c.rescue_m_s and self._ticks >= self._rescue_from
+        self._fade()
+
+    def _fade(self) -> None:
+        target = 1.0 if self.walking else 0.0
+        self.alpha += float(np.clip(target - self.alpha, -self._step, self._step))
+
+    def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
+        q_e = self.expert.act(state, root, goals_w[self._expert_rows])
+        q_t = self.skills.act(state, root, goals_w[self._skills_rows])
+        self._update_alpha(root)
+        a = self.alpha
+        kp_e, kp_t = self.expert.kp_nm_per_rad, self.skills.kp_nm_per_rad
+        np.add(a * kp_e, (1.0 - a) * kp_t, out=self.kp_nm_per_rad)
+        np.add(a * self.expert.kd_nm_s_per_rad, (1.0 - a) * self.skills.kd_nm_s_per_rad,
+               out=self.kd_nm_s_per_rad)
+        np.divide(a * kp_e * q_e + (1.0 - a) * kp_t * np.asarray(q_t), self.kp_nm_per_rad,
+                  out=self._q, where=self.kp_nm_per_rad > 0)
+        return self._q
