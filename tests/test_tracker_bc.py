@@ -207,6 +207,7 @@ def test_shipped_demo_tracker_walks_a_fresh_synthetic_motion(robot, action):
     from rbfm_sdk.training.synthetic import ScriptItem, SyntheticGenerator
 
     _, tracker, _ = load_bundle(Path(rbfm_sdk.__file__).parent / "bundles" / "demo", robot)
+    tracker = tracker.skills  # the BFM network itself, without the bundle's gait blend
     ref = np.asarray(SyntheticGenerator(robot).generate(
         "m", [ScriptItem(action=action, duration_s=4.0)], seed=3).frames, dtype=np.float64)
     with MujocoBackend(robot) as backend:

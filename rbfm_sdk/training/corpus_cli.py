@@ -8,7 +8,8 @@ import json
 import sys
 import time
 
-HELP = "build a curated motion corpus (synthetic, or imported LAFAN1 CSV / GMR pkl / npz)"
+HELP = ("build a motion corpus (synthetic, recorded under an RL expert in the emulator, or "
+        "imported LAFAN1 CSV / GMR pkl / npz)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -22,6 +23,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="force the import format")
     p.add_argument("--text", action="append", help="label text for imported files "
                    "(repeatable paraphrases; default: from the file name)")
+    p.add_argument("--expert", default=None, metavar="POLICY",
+                   help="record a dynamically verified locomotion corpus under this RL policy "
+                        "(e.g. holosoma-loco) in the emulator instead of generating kinematic "
+                        "motion (--hours of kept clips)")
     p.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
 
 
@@ -32,15 +37,19 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     if args.files:
         card = _import(args, robot)
+    elif args.expert:
+        from rbfm_sdk.training.expert_corpus import ExpertCorpusConfig, build_expert_corpus
+
+        card = build_expert_corpus(robot, args.out, hours=args.hours,
+                                   cfg=ExpertCorpusConfig(policy=args.expert, seed=args.seed),
+                                   progress=_progress)
+        if sys.stdout.isatty():
+            print()
     else:
         from rbfm_sdk.training.synthetic import build_corpus
 
-        def progress(stage: str, done: int, total: int) -> None:
-            if sys.stdout.isatty():
-                print(f"\r{stage}: {done}/{total}", end="", flush=True)
-
         card = build_corpus(robot, args.out, hours=args.hours, seed=args.seed,
-                            progress=progress)
+                            progress=_progress)
         if sys.stdout.isatty():
             print()
     cur = card["curation"]
@@ -48,9 +57,15 @@ def run(args: argparse.Namespace) -> int:
           f"{len(card['actions'])} actions, {card['distinct_texts']} texts "
           f"({time.monotonic() - t0:.0f} s)")
     print("curation:", json.dumps({k: cur[k] for k in ("checked", "kept", "rejected",
-                                                         "repaired", "generation_failed")
+                                                         "repaired", "generation_failed",
+                                                         "clips", "discarded_fell_or_missed")
                                     if k in cur}))
     return 0
+
+
+def _progress(stage: str, done: int, total: int) -> None:
+    if sys.stdout.isatty():
+        print(f"\r{stage}: {done}/{total}", end="", flush=True)
 
 
 def _import(args: argparse.Namespace, robot) -> dict:  # noqa: ANN001

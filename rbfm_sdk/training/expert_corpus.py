@@ -1,0 +1,309 @@
+"""A dynamically verified locomotion corpus: what the emulated G1 *did* under the RL expert.
+
+The paper's planner corpus is dynamically verified — part of it synthesised by executing a
+pretrained physics policy in simulation (§3.1, appendix; PhysHSI). Here the physics policy
+is holosoma's loco expert (:mod:`rbfm_sdk.policies`), driven by scripted velocity programs
+that **start and end at a standstill** (the gait starts and stops the kinematic corpus
+lacked), in the project's MuJoCo emulator, with domain randomisation per clip (floor
+friction, link masses, command latency) and pushes on a share of the clips. Every frame is
+the measured 36-dim state at 50 Hz; a clip in which the pelvis drops below
+``fall_height_m`` is discarded, never repaired.
+
+Programs (one clip each): walk forward / backward / sideways at a drawn speed, turn in place,
+walk in an arc, a speed change, and *walk to a target* (a pursuit controller feeding the
+expert's command until the pelvis is within ``stop_radius_m`` of a target placed around the
+robot; the target is recorded with the segment, the planner's target condition). Segments:
+``stand`` before and after, the action in between; a pushed clip labels the second after the
+push ``recover_balance``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rbfm_sdk import math3d
+from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.hal.types import JointCommand
+from rbfm_sdk.motion import FPS, FRAME_DIM
+from rbfm_sdk.training.actions import _speed_words, _texts
+from rbfm_sdk.training.corpus import Motion, Segment, write_corpus
+
+DT_S = 1.0 / FPS
+RAMP_S = 0.6  # command ramps up and down (smoothstep) over this long
+PREROLL_TICKS = 75  # 1.5 s standing under the expert before a clip is recorded
+
+# action -> (text bases, command sampler (rng -> [vx, vy, wz]), slow, fast thresholds)
+PROGRAMS: dict[str, tuple[tuple[str, ...], Callable[[np.random.Generator], np.ndarray],
+                          float, float]] = {
+    "walk_forward": (("walk forward", "walk ahead", "move forward", "go straight"),
+                     lambda r: np.array([r.uniform(0.2, 0.7), 0.0, 0.0]), 0.35, 0.55),
+    "walk_backward": (("walk backward", "step back", "walk backwards", "back up"),
+                      lambda r: np.array([-r.uniform(0.15, 0.45), 0.0, 0.0]), 0.22, 0.33),
+    "walk_left": (("walk to the left", "walk sideways to the left", "sidestep to the left",
+                   "shuffle left"), lambda r: np.array([0.0, r.uniform(0.15, 0.4), 0.0]),
+                  0.2, 0.3),
+    "walk_right": (("walk to the right", "walk sideways to the right",
+                    "sidestep to the right", "shuffle right"),
+                   lambda r: np.array([0.0, -r.uniform(0.15, 0.4), 0.0]), 0.2, 0.3),
+    "turn_left": (("turn left", "turn around to the left", "rotate to the left in place"),
+                  lambda r: np.array([0.0, 0.0, r.uniform(0.4, 1.0)]), 0.55, 0.75),
+    "turn_right": (("turn right", "turn around to the right", "rotate to the right in place"),
+                   lambda r: np.array([0.0, 0.0, -r.uniform(0.4, 1.0)]), 0.55, 0.75),
+    "walk_arc_left": (("walk in a circle to the left", "walk forward while turning left",
+                       "curve left while walking"),
+                      lambda r: np.array([r.uniform(0.3, 0.6), 0.0, r.uniform(0.3, 0.6)]),
+                      0.4, 0.55),
+    "walk_arc_right": (("walk in a circle to the right", "walk forward while turning right",
+                        "curve right while walking"),
+                       lambda r: np.array([r.uniform(0.3, 0.6), 0.0, -r.uniform(0.3, 0.6)]),
+                       0.4, 0.55),
+}
+TARGET_TEXTS = ("walk to the target", "go to the target", "approach the target",
+                "walk over to the goal")
+STAND_TEXTS = ("stand still", "stand idle", "stay in place", "remain standing")
+RECOVER_TEXTS = ("recover balance", "catch your balance", "regain balance after a push")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExpertCorpusConfig:
+    """Clip counts, durations and the domain randomisation (per clip)."""
+
+    policy: str = "holosoma-loco"
+    seed: int = 0
+    hold_s: tuple[float, float] = (3.0, 8.0)  # the commanded motion
+    stand_s: tuple[float, float] = (1.0, 2.0)  # before, and (+1 s) after
+    target_fraction: float = 0.2  # of the clips: walk to a target
+    change_fraction: float = 0.15  # of the plain programs: a second speed halfway
+    push_fraction: float = 0.3
+    push_force_n: tuple[float, float] = (40.0, 100.0)
+    friction_range: tuple[float, float] = (0.6, 1.2)
+    mass_scale_range: tuple[float, float] = (0.9, 1.1)
+    latency_s: tuple[float, float] = (0.0, 0.01)
+    stop_radius_m: float = 0.45
+    fall_height_m: float = 0.5
+
+
+def _smoothstep(u: np.ndarray) -> np.ndarray:
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def velocity_program(cmd: np.ndarray, stand0: int, hold: int, stand1: int,
+                     cmd2: np.ndarray | None = None) -> np.ndarray:
+    """Per-tick commands ``(T, 3)``: still, ramp up, hold (``cmd2`` from halfway), ramp down,
+    still."""
+    ramp = int(round(RAMP_S * FPS))
+    n = stand0 + ramp + hold + ramp + stand1
+    t = np.arange(n)
+    env = (_smoothstep((t - stand0) / ramp)
+           * (1.0 - _smoothstep((t - stand0 - ramp - hold) / ramp)))
+    out = env[:, None] * cmd[None, :]
+    if cmd2 is not None:
+        half = stand0 + ramp + hold // 2
+        blend = _smoothstep((t - half) / ramp)[:, None]
+        out = env[:, None] * ((1.0 - blend) * cmd + blend * cmd2)
+    return out
+
+
+def pursuit_command(pos_xy: np.ndarray, yaw: float, target_xy: np.ndarray,
+                    stop_radius_m: float) -> np.ndarray:
+    """Heading-frame ``[vx, vy, wz]`` towards the target: turn towards it, walk while roughly
+    facing it, slow down inside 1 m, zero within ``stop_radius_m``."""
+    d = target_xy - pos_xy
+    dist = float(np.hypot(*d))
+    if dist < stop_radius_m:
+        return np.zeros(3)
+    bearing = float(math3d.wrap_angle(np.arctan2(d[1], d[0]) - yaw))
+    wz = float(np.clip(1.5 * bearing, -0.8, 0.8))
+    vx = float(np.clip(0.6 * (dist - stop_radius_m) + 0.15, 0.0, 0.5)) * max(
+        0.0, np.cos(bearing))
+    return np.array([vx, 0.0, wz])
+
+
+class ExpertRecorder:
+    """Runs clips on one lockstep emulator (rebuilt per command-latency step) under the
+    expert and records the measured frames."""
+
+    def __init__(self, robot: RobotConfig, cfg: ExpertCorpusConfig) -> None:
+        from rbfm_sdk.policies import OnnxPolicy, load_spec
+
+        self.robot, self.cfg = robot, cfg
+        self.policy = OnnxPolicy(load_spec(cfg.policy), robot)
+        self._emulators: dict[int, tuple] = {}
+
+    def _emulator(self, latency_s: float):
+        from rbfm_sdk.hal.mujoco_backend import MujocoBackend, MujocoOptions
+
+        steps = int(round(latency_s / 0.002))
+        if steps not in self._emulators:
+            b = MujocoBackend(self.robot, MujocoOptions(command_latency_s=steps * 0.002,
+                                                        initial_q_rad=self.policy.default_q))
+            b.connect()
+            self._emulators[steps] = (b, b.model.geom_friction[:, 0].copy(),
+                                      b.model.body_mass.copy())
+        return self._emulators[steps]
+
+    def _act(self, backend, cmd: np.ndarray, state=None) -> None:
+        r = self.robot
+        state = backend.read_state() if state is None else state
+        q = self.policy.step(state, state.root, cmd)
+        backend.write_command(JointCommand.position(
+            r, np.clip(q, r.q_min, r.q_max), self.policy.kp_nm_per_rad,
+            self.policy.kd_nm_s_per_rad))
+
+    def close(self) -> None:
+        for b, *_ in self._emulators.values():
+            b.close()
+
+    def record(self, commands: np.ndarray | None, rng: np.random.Generator, *,
+               target_w: np.ndarray | None = None, max_ticks: int = 0, pursue_from: int = 0,
+               push_tick: int | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+        """Frames ``(T, 36)`` and the commands actually sent ``(T, 3)``, or ``None`` if the
+        robot fell. ``commands``: the velocity program; or ``target_w`` with ``max_ticks``
+        for the pursuit controller from tick ``pursue_from`` (the clip ends 1.5 s after it
+        stopped; ``None`` if it never got there)."""
+        c = self.cfg
+        backend, friction, mass = self._emulator(float(rng.uniform(*c.latency_s)))
+        m = backend.model
+        m.geom_friction[:, 0] = friction * rng.uniform(*c.friction_range)
+        m.body_mass[:] = mass
+        m.body_mass[1:] *= rng.uniform(*c.mass_scale_range, size=m.nbody - 1)
+        backend.reset(q_rad=self.policy.default_q)
+        self.policy.reset()
+        for _ in range(PREROLL_TICKS):  # settle under the expert, standing (not recorded)
+            self._act(backend, np.zeros(3))
+            backend.advance(DT_S)
+        n = len(commands) if commands is not None else max_ticks
+        frames = np.zeros((n, FRAME_DIM))
+        sent = np.zeros((n, 3))
+        stopped_at = -1
+        for k in range(n):
+            state = backend.read_state()
+            root = state.root
+            assert root is not None
+            if root.pos_m[2] < c.fall_height_m:
+                return None
+            frames[k, 0:3], frames[k, 3:7], frames[k, 7:] = root.pos_m, root.quat_wxyz, state.q_rad
+            if commands is not None:
+                cmd = commands[k]
+            else:
+                assert target_w is not None
+                cmd = pursuit_command(root.pos_m[:2], float(math3d.yaw(root.quat_wxyz)),
+                                      target_w[:2], c.stop_radius_m)
+                if k < pursue_from:
+                    cmd = np.zeros(3)
+                elif stopped_at < 0 and not cmd.any():
+                    stopped_at = k
+                if stopped_at >= 0:
+                    cmd = np.zeros(3)
+                    if k - stopped_at >= int(1.5 * FPS):
+                        frames, sent = frames[:k + 1], sent[:k + 1]
+                        break
+            sent[k] = cmd
+            self._act(backend, cmd, state)
+            if push_tick is not None and k == push_tick:
+                ang = rng.uniform(-np.pi, np.pi)
+                f = rng.uniform(*c.push_force_n)
+                backend.push(str(rng.choice(["torso_link", "pelvis"])),
+                             (f * np.cos(ang), f * np.sin(ang), 0.0), 0.1)
+            backend.advance(DT_S)
+        if commands is None and stopped_at < 0:
+            return None  # never reached the target in time
+        return frames, sent
+
+
+def _seg(start: int, end: int, action: str, texts: tuple[str, ...],
+         target: np.ndarray | None = None) -> Segment:
+    return Segment(start=start, end=end, action=action, texts=texts,
+                   target_w=None if target is None else (float(target[0]), float(target[1]),
+                                                         float(target[2])))
+
+
+def _clip(rec: ExpertRecorder, i: int, rng: np.random.Generator) -> Motion | None:
+    c = rec.cfg
+    stand0 = int(rng.uniform(*c.stand_s) * FPS)
+    stand1 = int((rng.uniform(*c.stand_s) + 1.0) * FPS)
+    hold = int(rng.uniform(*c.hold_s) * FPS)
+    ramp = int(round(RAMP_S * FPS))
+    stand_texts = _texts(STAND_TEXTS, ("",), rng)
+    pushed = rng.uniform() < c.push_fraction
+    if rng.uniform() < c.target_fraction:
+        dist, ang = rng.uniform(1.0, 3.0), rng.uniform(-np.pi, np.pi)
+        target = np.array([dist * np.cos(ang), dist * np.sin(ang), rng.uniform(0.8, 1.1)])
+        out = rec.record(None, rng, target_w=target, max_ticks=int(20 * FPS),
+                         pursue_from=stand0)
+        if out is None:
+            return None
+        frames, sent = out
+        moving = np.flatnonzero(np.abs(sent).sum(1) > 0)
+        end = int(moving[-1]) + 1 if moving.size else stand0 + 1
+        segs = [_seg(0, stand0, "stand", stand_texts),
+                _seg(stand0, end, "walk_to_target", _texts(TARGET_TEXTS, ("",), rng), target)]
+        if end < len(frames):
+            segs.append(_seg(end, len(frames), "stand", stand_texts))
+        return Motion(name=f"expert_target_{i:05d}", frames=frames.astype(np.float32),
+                      segments=tuple(segs), source="expert:holosoma-loco")
+    action = str(rng.choice(list(PROGRAMS)))
+    bases, sample, slow, fast = PROGRAMS[action]
+    cmd = sample(rng)
+    cmd2 = None
+    if rng.uniform() < c.change_fraction and action in ("walk_forward", "walk_backward"):
+        cmd2 = sample(rng)
+    program = velocity_program(cmd, stand0, hold, stand1, cmd2)
+    speed = float(np.hypot(cmd[0], cmd[1]) or abs(cmd[2]))
+    push_tick = int(rng.integers(stand0 + ramp, stand0 + ramp + hold)) if pushed else None
+    out = rec.record(program, rng, push_tick=push_tick)
+    if out is None:
+        return None
+    frames, _ = out
+    words = ("",) if cmd2 is not None else _speed_words(speed, slow, fast)
+    a0, a1 = stand0, stand0 + 2 * ramp + hold
+    segs = [_seg(0, a0, "stand", stand_texts), _seg(a0, a1, action, _texts(bases, words, rng)),
+            _seg(a1, len(frames), "stand", stand_texts)]
+    if push_tick is not None:  # the second after the push: a recovery, labelled as such
+        p0, p1 = push_tick, min(push_tick + FPS, a1)
+        segs = [segs[0], _seg(a0, p0, action, segs[1].texts),
+                _seg(p0, p1, "recover_balance", _texts(RECOVER_TEXTS, ("",), rng)),
+                *([_seg(p1, a1, action, segs[1].texts)] if p1 < a1 else []), segs[2]]
+    name = f"expert_{action}_{i:05d}{'_push' if pushed else ''}"
+    return Motion(name=name, frames=frames.astype(np.float32), segments=tuple(segs),
+                  source="expert:holosoma-loco")
+
+
+def build_expert_corpus(robot: RobotConfig, out_dir: str | Path, *, hours: float,
+                        cfg: ExpertCorpusConfig | None = None,
+                        progress: Callable[[str, int, int], None] | None = None) -> dict:
+    """Record clips until ``hours`` of kept motion; write the corpus and its card (how many
+    hours the expert made, with which randomisation, how many clips fell)."""
+    cfg = cfg or ExpertCorpusConfig()
+    rng = np.random.default_rng(cfg.seed)
+    rec = ExpertRecorder(robot, cfg)
+    motions: list[Motion] = []
+    frames = fell = 0
+    goal = int(hours * 3600 * FPS)
+    t0 = time.monotonic()
+    try:
+        i = 0
+        while frames < goal:
+            m = _clip(rec, i, rng)
+            i += 1
+            if m is None:
+                fell += 1
+                continue
+            motions.append(m)
+            frames += m.n_frames
+            if progress is not None:
+                progress("expert clips", frames, goal)
+    finally:
+        rec.close()
+    wall = time.monotonic() - t0
+    curation = {"generator": "expert", "policy": cfg.policy, "clips": i, "kept": len(motions),
+                "discarded_fell_or_missed": fell, "wall_s": round(wall, 1),
+                "randomisation": asdict(cfg)}
+    return write_corpus(motions, out_dir, name=f"rbfm-expert-{cfg.policy}-seed{cfg.seed}",
+                        curation=curation)

@@ -1,0 +1,62 @@
+"""The dynamically verified corpus: clips recorded from the MuJoCo physics under the real
+holosoma expert, starting and ending at a standstill, written and read back as a corpus."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rbfm_sdk import math3d
+from rbfm_sdk.training.corpus import load_corpus
+from rbfm_sdk.training.expert_corpus import (
+    ExpertCorpusConfig,
+    ExpertRecorder,
+    build_expert_corpus,
+    pursuit_command,
+    velocity_program,
+)
+
+
+def test_a_velocity_program_starts_and_ends_still():
+    cmd = velocity_program(np.array([0.5, 0.0, 0.2]), stand0=50, hold=100, stand1=60)
+    assert np.all(cmd[:50] == 0) and np.all(cmd[-60:] == 0)
+    np.testing.assert_allclose(cmd[50 + 30 + 10], [0.5, 0.0, 0.2])
+    assert np.all(np.abs(np.diff(cmd, axis=0)) < 0.05)  # ramped, no step
+
+
+def test_pursuit_turns_towards_the_target_and_stops_at_it():
+    left = pursuit_command(np.zeros(2), 0.0, np.array([0.0, 2.0]), 0.45)
+    assert left[2] > 0 and left[0] < 0.05  # facing away: turn first
+    ahead = pursuit_command(np.zeros(2), 0.0, np.array([2.0, 0.0]), 0.45)
+    assert ahead[0] > 0.3 and abs(ahead[2]) < 1e-9
+    assert not pursuit_command(np.zeros(2), 0.0, np.array([0.3, 0.1]), 0.45).any()
+
+
+@pytest.mark.slow
+def test_recorded_clips_are_the_physics_and_start_and_end_at_rest(robot, tmp_path):
+    card = build_expert_corpus(robot, tmp_path / "c", hours=0.012,
+                               cfg=ExpertCorpusConfig(seed=3, push_fraction=0.5))
+    corpus = load_corpus(tmp_path / "c")
+    assert card["curation"]["generator"] == "expert" and card["motions"] >= 3
+    for i in range(len(corpus.records)):
+        f = corpus.motion_frames(i).astype(np.float64)
+        speed = np.hypot(*np.diff(f[:, :2], axis=0).T) * 50
+        assert speed[:10].max() < 0.1 and speed[-10:].max() < 0.15  # from and to rest
+        assert 0.6 < f[:, 2].min() and f[:, 2].max() < 0.9  # standing height: no fall
+        segs = corpus.segments(i)
+        assert segs[0].action == "stand" and segs[-1].action == "stand"
+
+
+@pytest.mark.slow
+def test_walking_forward_under_the_expert_moves_forward(robot):
+    rec = ExpertRecorder(robot, ExpertCorpusConfig(friction_range=(1.0, 1.0),
+                                                   mass_scale_range=(1.0, 1.0)))
+    program = velocity_program(np.array([0.5, 0.0, 0.0]), stand0=50, hold=200, stand1=50)
+    out = rec.record(program, np.random.default_rng(0))
+    rec.close()
+    assert out is not None
+    frames, sent = out
+    np.testing.assert_allclose(sent, program)
+    d = frames[-1, :2] - frames[0, :2]
+    assert d[0] > 1.2 and abs(d[1]) < 0.5, d  # measured 1.85 m ahead, 0.33 m right
+    assert abs(float(math3d.wrap_angle(math3d.yaw(frames[-1, 3:7])))) < 0.3
