@@ -127,3 +127,39 @@ def test_cli_moving_target_run_writes_the_reaching_summary(bundle, tmp_path, cap
     assert log["ee_w"].shape == (len(log["t_s"]), 3) and len(log["t_s"]) > 10
     (loss,) = r["losses"]  # stale 0.1 s into the gap, back just after it
     assert 0.68 <= loss["start_s"] <= 0.72 and 0.9 < loss["end_s"] <= 0.96
+
+
+@pytest.mark.parametrize(("argv", "expected"), [
+    (["--policy", "holosoma-loco", "--cmd-vel", "0.5,0"], ["cmd_vel '0.5,0'", "VX,VY,WZ"]),
+    (["--policy", "holosoma-loco", "--text", "walk"], ["not --text"]),
+    (["--policy", "nope"], ["no such policy", "holosoma-loco"]),
+    (["--cmd-vel", "0.5,0,0"], ["add --policy"]),
+])
+def test_policy_option_errors(argv, expected, capsys):
+    rc = main(["run", "--hal", "mock", "--lockstep", "--no-listen", *argv])
+    err = capsys.readouterr().err
+    assert rc == 2
+    for part in expected:
+        assert part in err
+
+
+def test_policy_run_on_the_mock_hal_sends_the_policy_gains_then_damps(robot, tmp_path):
+    """The expert through the CLI path on the mock HAL (the ideal servo): ACTIVE sends the
+    policy's own gains; the servo's jump to the first targets reads as a joint-velocity
+    fault, and the fault path ends in damping."""
+    from rbfm_sdk.hal.mock import MockBackend
+
+    args = _args("--hal", "mock", "--lockstep", "--no-listen", "--duration", "1",
+                 "--policy", "holosoma-loco", "--cmd-vel", "0.3,0,0", "--out", str(tmp_path))
+    cfg = build_config(args)
+    mock = MockBackend(robot)
+    with Runtime(cfg, backend=mock, robot=robot) as rt:
+        summary = rt.run()
+        meta = rt.recorder.meta
+    assert meta["policy"] == "holosoma-loco" and meta["cmd_vel"] == [0.3, 0.0, 0.0]
+    assert "HOLD->ACTIVE" in summary["transitions"]
+    assert summary["fault_kinds"] == ["joint_velocity"] and summary["final_mode"] == "DAMPING"
+    hip = robot.joint_index("left_hip_roll_joint")
+    kps = [c.kp_nm_per_rad[hip] for c in mock.commands]
+    assert any(kp == pytest.approx(99.098427777) for kp in kps)  # the ONNX metadata's gain
+    assert kps[-1] == 0.0 and mock.commands[-1].kd_nm_s_per_rad[hip] > 0  # damping

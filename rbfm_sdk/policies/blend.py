@@ -12,14 +12,18 @@ the reference moves — the planned root twist in the heading frame, read over t
 * the weight ``α`` of the expert rises towards 1 once the filtered twist has been above
   ``walk_on_m_s`` / ``turn_on_rad_s`` for ``engage_s`` (a stationary skill's chunk that
   lurches for a tick is not a walk), and falls towards 0 only once the reference has been
-  below the ``off`` share of them *and* the measured pelvis below ``off · walk_on_m_s`` for
+  below the ``off`` share of them *and* the pelvis speed below ``settled_m_s`` for
   ``settle_s`` (stopping a walk is locomotion too: handing a still-moving robot to the BFM
   at the end of a 20 s "walk forward" felled it in STOPPING), at ``1 / fade_s`` per second;
 * a robot whose pelvis moves faster than ``rescue_m_s`` while the reference stands still is
   stumbling (a push, or the BFM losing its balance): the expert takes over at once with a
-  zero command — its stand mode steps to catch the robot — and hands back once settled
+  zero command — its stand mode steps to catch the robot — fading in over ``rescue_fade_s``
+  instead of ``fade_s`` (a slow hand-over let a drifting robot fall), and hands back once settled
   (not in the first ``rescue_after_s`` after a reset: the demo BFM's engagement from the
-  start-up ramp moves the pelvis at up to ~0.3 m/s for a few ticks, and is no stumble);
+  start-up ramp moves the pelvis at up to ~0.3 m/s for a few ticks, and is no stumble).
+  The pelvis speed is low-passed over ``speed_filter_s``: with the emulated mocap stream the
+  localised velocity is off by 0.07 m/s (p50) / 0.19 m/s (p99) from the truth, and raw it
+  triggered false rescues (the expert then held the arms down in 3 of 10 in-reach runs);
 * the two PD laws are blended in torque, not in targets (they have different gains):
   ``kp = α kp_e + (1−α) kp_t``, ``kd`` likewise, ``q* = (α kp_e q_e + (1−α) kp_t q_t) / kp``,
   so the commanded torque is exactly the blend of the two controllers' torques.
@@ -46,9 +50,11 @@ from rbfm_sdk.policies.tracker import PolicyTracker
 @dataclass(frozen=True, kw_only=True)
 class BlendConfig:
     """When the expert takes over. Defaults: the demo planner's standing chunks wobble at
-    up to ~0.05 m/s of root speed; its walking chunks move at 0.2–0.3 m/s."""
+    a few cm/s of root speed; its walking chunks move at 0.2–0.3 m/s, its approach to a
+    target at ~0.1 m/s (which the BFM alone cannot walk: at 0.12 the robot shuffled under
+    the BFM towards a 1 m target and fell sideways)."""
 
-    walk_on_m_s: float = 0.12
+    walk_on_m_s: float = 0.08
     turn_on_rad_s: float = 0.3
     off: float = 0.5  # the stationary threshold as a share of the "on" thresholds
     fade_s: float = 0.4
@@ -56,10 +62,14 @@ class BlendConfig:
     settle_s: float = 1.0
     rescue_m_s: float = 0.3
     rescue_after_s: float = 0.5
+    rescue_fade_s: float = 0.1
+    settled_m_s: float = 0.15
+    speed_filter_s: float = 0.1
 
     def __post_init__(self) -> None:
         for name in ("walk_on_m_s", "turn_on_rad_s", "fade_s", "engage_s", "settle_s",
-                     "rescue_m_s", "rescue_after_s"):
+                     "rescue_m_s", "rescue_after_s", "rescue_fade_s", "settled_m_s",
+                     "speed_filter_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and v > 0):
                 raise ConfigError(f"locomotion_expert.{name} = {v!r}: must be a number > 0")
@@ -82,11 +92,15 @@ class GaitBlendTracker:
         self.kd_nm_s_per_rad = np.array(skills.kd_nm_s_per_rad, dtype=np.float64)
         self._q = np.zeros_like(self.kp_nm_per_rad)
         self._step = 1.0 / (FPS * self.config.fade_s)
+        self._rescue_step = 1.0 / (FPS * self.config.rescue_fade_s)
+        self.rescuing = False
         self._settle = round(self.config.settle_s * FPS)
         self._engage = round(self.config.engage_s * FPS)
         self._moving = 0  # consecutive ticks with the reference moving
         self._rescue_from = round(self.config.rescue_after_s * FPS)
         self._ticks = 0  # since the last reset
+        self._speed = 0.0  # low-passed pelvis speed (m/s)
+        self._speed_gain = 1.0 / (1.0 + self.config.speed_filter_s * FPS)
         self.alpha = 0.0
         self.walking = False
         self._still = 0  # consecutive ticks with reference and robot still
@@ -102,13 +116,15 @@ class GaitBlendTracker:
         self.skills.reset(state, root)
         self.expert.reset(state, root)
         self.alpha, self.walking, self._still, self._moving = 0.0, False, 0, 0
-        self._ticks = 0
+        self._ticks, self.rescuing, self._speed = 0, False, 0.0
 
     def _update_alpha(self, root: RootPose) -> None:
         c = self.config
         vx, vy, wz = self.expert.twist
         speed, turn = float(np.hypot(vx, vy)), abs(float(wz))
-        robot_speed = float(np.hypot(root.lin_vel_m_s[0], root.lin_vel_m_s[1]))
+        raw = float(np.hypot(root.lin_vel_m_s[0], root.lin_vel_m_s[1]))
+        self._speed += self._speed_gain * (raw - self._speed)
+        robot_speed = self._speed
         self._ticks += 1
         if speed > c.walk_on_m_s or turn > c.turn_on_rad_s:
             self._moving, self._still = self._moving + 1, 0
@@ -116,15 +132,18 @@ class GaitBlendTracker:
         else:
             self._moving = 0
             still = (speed < c.off * c.walk_on_m_s and turn < c.off * c.turn_on_rad_s
-                     and robot_speed < c.off * c.walk_on_m_s)
+                     and robot_speed < c.settled_m_s)
             self._still = self._still + 1 if still else 0
             self.walking &= self._still < self._settle
-            self.walking |= robot_speed > c.rescue_m_s and self._ticks >= self._rescue_from
+            if robot_speed > c.rescue_m_s and self._ticks >= self._rescue_from:
+                self.walking = self.rescuing = True
+        self.rescuing &= self.walking
         self._fade()
 
     def _fade(self) -> None:
         target = 1.0 if self.walking else 0.0
-        self.alpha += float(np.clip(target - self.alpha, -self._step, self._step))
+        up = self._rescue_step if self.rescuing else self._step
+        self.alpha += float(np.clip(target - self.alpha, -self._step, up))
 
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
         q_e = self.expert.act(state, root, goals_w[self._expert_rows])
