@@ -23,7 +23,9 @@ the reference moves — the planned root twist in the heading frame, read over t
   start-up ramp moves the pelvis at up to ~0.3 m/s for a few ticks, and is no stumble).
   The pelvis speed is low-passed over ``speed_filter_s``: with the emulated mocap stream the
   localised velocity is off by 0.07 m/s (p50) / 0.19 m/s (p99) from the truth, and raw it
-  triggered false rescues (the expert then held the arms down in 3 of 10 in-reach runs);
+  triggered false rescues (the expert then held the arms down: 2 of 10 in-reach runs
+  failed). The speed is the root source's (the emulator's truth, or localisation); a robot
+  with neither reports zero, and then only the reference decides;
 * the two PD laws are blended in torque, not in targets (they have different gains):
   ``kp = α kp_e + (1−α) kp_t``, ``kd`` likewise, ``q* = (α kp_e q_e + (1−α) kp_t q_t) / kp``,
   so the commanded torque is exactly the blend of the two controllers' torques.

@@ -214,16 +214,15 @@ class OnnxPolicy:
 
     def _term(self, name: str, state: RobotState, root: RootPose | None,
               cmd: np.ndarray) -> np.ndarray:
-        q_inv = math3d.conj(state.imu_quat_wxyz)
         if name == "base_ang_vel":
             return state.gyro_rad_s
         if name == "projected_gravity":
-            return math3d.rotate(q_inv, GRAVITY_W)
+            return math3d.rotate(math3d.conj(state.imu_quat_wxyz), GRAVITY_W)
         if name == "base_lin_vel":
             if root is None:
                 raise ConfigError(f"policy {self.spec.name!r}: base_lin_vel needs a root "
                                   f"velocity estimate; this backend gives none")
-            return math3d.rotate(q_inv, root.lin_vel_m_s)
+            return math3d.rotate(math3d.conj(state.imu_quat_wxyz), root.lin_vel_m_s)
         if name == "command_lin_vel":
             return cmd[:2]
         if name == "command_ang_vel":
