@@ -10,7 +10,7 @@ for writing the spec of your own policy.
 from rbfm_sdk.policies.onnx_policy import OnnxPolicy
 from rbfm_sdk.policies.spec import PolicySpec, available_specs, load_spec
 from rbfm_sdk.policies.tracker import PolicyTracker
-from rbfm_sdk.policies.velocity import VelocityReference, integrate_twist, twist_from_frames
+from rbfm_sdk.policies.velocity import integrate_twist, twist_from_frames
 
-__all__ = ["OnnxPolicy", "PolicySpec", "PolicyTracker", "VelocityReference", "available_specs",
-           "integrate_twist", "load_spec", "twist_from_frames"]
+__all__ = ["OnnxPolicy", "PolicySpec", "PolicyTracker", "available_specs", "integrate_twist",
+           "load_spec", "twist_from_frames"]

@@ -4,7 +4,7 @@ The loop hands every tracker the reference window ``goals_w`` at ``goal_offsets`
 :class:`PolicyTracker` turns the window into the policy's velocity command
 (:func:`~rbfm_sdk.policies.velocity.twist_from_frames` between the first and last goal) and
 runs the policy. So one loop, one supervisor and one chunk buffer drive both the planner +
-BFM tracker pair and an RL expert: with :class:`~rbfm_sdk.policies.velocity.VelocityReference`
+BFM tracker pair and an RL expert: with :class:`~rbfm_sdk.runtime.reference.VelocityReference`
 the reference *is* the velocity command (``rbfm-sdk run --policy holosoma-loco --cmd-vel``);
 with the planner it is the expert following planned root motion.
 """

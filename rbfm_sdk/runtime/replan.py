@@ -59,7 +59,7 @@ class Delivery:
 class PlanSource(Protocol):
     """What the control loop needs of whatever fills its chunk buffer: the planner's
     :class:`Replanner`, the open-loop :class:`~rbfm_sdk.runtime.reference.ReferencePlayer`
-    or a velocity policy's :class:`~rbfm_sdk.policies.velocity.VelocityReference`."""
+    or a velocity policy's :class:`~rbfm_sdk.runtime.reference.VelocityReference`."""
 
     requests: int
     late_replies: int

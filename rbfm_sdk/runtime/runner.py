@@ -30,7 +30,7 @@ from rbfm_sdk.runtime.clock import Clock, StepClock, WallClock
 from rbfm_sdk.runtime.commands import CommandServer, CommandState, parse_script
 from rbfm_sdk.runtime.loop import ControlLoop
 from rbfm_sdk.runtime.planner_worker import PlannerWorker, make_worker
-from rbfm_sdk.runtime.reference import ReferencePlayer, load_reference
+from rbfm_sdk.runtime.reference import ReferencePlayer, VelocityReference, load_reference
 from rbfm_sdk.runtime.replan import PlanSource, ReplanConfig, Replanner
 from rbfm_sdk.runtime.safety import Supervisor, SupervisorConfig
 from rbfm_sdk.runtime.telemetry import RunRecorder
@@ -225,8 +225,6 @@ class Runtime:
         sup = Supervisor(r, c.supervisor, emit=self.recorder.emit)
         replanner: PlanSource
         if policy is not None:
-            from rbfm_sdk.policies import VelocityReference
-
             replanner = VelocityReference(commands, policy.default_q, r.initial_root_pos_m[2],
                                           n_buf=c.replan.n_buf,
                                           lookahead=max(policy.goal_offsets))
