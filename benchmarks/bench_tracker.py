@@ -22,7 +22,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--corpus", required=True)
     parser.add_argument("--bundle", default=None, help="default: the shipped demo bundle")
-    parser.add_argument("--split", default="test")
+    parser.add_argument("--split", default="test", help="train, val, test or all")
     parser.add_argument("--max-motions", type=int, default=0, help="0: all of the split")
     parser.add_argument("--out", default=None, help="write the table as JSON here")
     args = parser.parse_args()
@@ -40,7 +40,8 @@ def main() -> None:
 
     robot = load_robot_config()
     corpus = load_corpus(args.corpus)
-    subsets = {kind: references(corpus, args.split, kind)[: args.max_motions or None]
+    split = None if args.split == "all" else args.split
+    subsets = {kind: references(corpus, split, kind)[: args.max_motions or None]
                for kind in ("stationary", "locomotion")}
     demo = Path(rbfm_sdk.__file__).parent / "bundles" / "demo"
     _, tracker, _ = load_bundle(args.bundle or demo, robot)
