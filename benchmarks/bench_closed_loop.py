@@ -99,8 +99,8 @@ def run_case(bundle: str, text: str, seed: int, duration_s: float,
         return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
 
     yaws = np.unwrap(math3d.yaw(m[:, 3:7]))
-    up = math3d.rotate(m[:, 3:7], np.array([1.0, 0.0, 0.0]))  # pelvis x axis in the world
-    pitch = np.arcsin(np.clip(-up[:, 2], -1.0, 1.0))
+    fwd = math3d.rotate(m[:, 3:7], np.array([1.0, 0.0, 0.0]))  # pelvis x axis in the world
+    pitch = np.arcsin(np.clip(-fwd[:, 2], -1.0, 1.0))
     r = {"t": t, "q": m[:, 7:], "names": list(robot.joint_names), "d": local(-1),
          "d8": local(int(np.searchsorted(t, 8.0)) if t[-1] > 8 else -1),
          "yaw": float(yaws[-1] - yaws[0]), "drift": float(np.hypot(*local(-1))),

@@ -53,7 +53,6 @@ def test_walking_forward_under_the_expert_moves_forward(robot):
                                                    mass_scale_range=(1.0, 1.0)))
     program = velocity_program(np.array([0.5, 0.0, 0.0]), stand0=50, hold=200, stand1=50)
     out = rec.record(program, np.random.default_rng(0))
-    rec.close()
     assert out is not None
     frames, sent = out
     np.testing.assert_allclose(sent, program)

@@ -291,12 +291,11 @@ def test_the_blend_hands_a_walk_to_the_expert_and_blends_torques_exactly(robot):
 
 def _demo_variant(tmp_path, edit):
     import json
+    import shutil
 
     from rbfm_sdk.runtime.runner import DEMO_BUNDLE
 
     out = tmp_path / "bundle"
-    import shutil
-
     shutil.copytree(DEMO_BUNDLE, out)
     manifest = json.loads((out / "manifest.json").read_text())
     edit(manifest["locomotion_expert"])
@@ -319,30 +318,30 @@ def test_a_bundle_with_a_bad_locomotion_expert_is_rejected(robot, tmp_path, edit
         read_manifest(_demo_variant(tmp_path, edit), robot)
 
 
-@pytest.mark.slow
-def test_the_demo_bundle_walks_forward_and_waves_in_the_closed_loop(robot):
-    """The shipped bundle from a standstill, lockstep: "walk forward" is handed to the
-    expert and walks; "wave right hand" stays with the BFM tracker (the arm moves)."""
+def _demo_run(robot, text, duration_s):
+    """The shipped bundle, closed loop, lockstep: (summary, per-tick arrays, blend weights)."""
     from rbfm_sdk.runtime.runner import Runtime
 
-    cfg = RunConfig(hal="mujoco", lockstep=True, duration_s=12.0, text="walk forward",
+    cfg = RunConfig(hal="mujoco", lockstep=True, duration_s=duration_s, text=text,
                     worker="thread")
     with Runtime(cfg, robot=robot) as rt:
         alphas = []
         rt.loop.on_tick = lambda k: alphas.append(rt.loop.tracker.alpha)
         summary = rt.run()
         arrays = rt.recorder.arrays()
+    return summary, arrays, np.array(alphas)
+
+
+@pytest.mark.slow
+def test_the_demo_bundle_walks_forward_and_waves_in_the_closed_loop(robot):
+    """The shipped bundle from a standstill: "walk forward" is handed to the expert and
+    walks; "wave right hand" stays with the BFM tracker (the arm moves)."""
+    summary, arrays, alphas = _demo_run(robot, "walk forward", 12.0)
     (dx, dy), _ = _displacement(arrays)
     assert summary["falls"] == 0
-    assert np.hypot(dx, dy) > 1.5 and dx > 1.0, (dx, dy)  # measured: 2.4 m in 12 s
+    assert np.hypot(dx, dy) > 1.5 and dx > 1.0, (dx, dy)  # measured: 1.92 m ahead, 1.24 m right
     assert np.mean(alphas) > 0.8
-    cfg = RunConfig(hal="mujoco", lockstep=True, duration_s=8.0, text="wave right hand",
-                    worker="thread")
-    with Runtime(cfg, robot=robot) as rt:
-        alphas = []
-        rt.loop.on_tick = lambda k: alphas.append(rt.loop.tracker.alpha)
-        summary = rt.run()
-        arrays = rt.recorder.arrays()
+    summary, arrays, alphas = _demo_run(robot, "wave right hand", 8.0)
     right_arm = arrays["measured"][:, 7 + robot.joint_index("right_shoulder_roll_joint")]
-    assert summary["falls"] == 0 and max(alphas) == 0.0
+    assert summary["falls"] == 0 and alphas.max() == 0.0
     assert np.ptp(right_arm) > 0.3

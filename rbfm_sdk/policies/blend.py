@@ -45,7 +45,7 @@ from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.hal.types import RobotState, RootPose
 from rbfm_sdk.interfaces import Tracker
-from rbfm_sdk.motion import FPS
+from rbfm_sdk.motion import FPS, FRAME_DIM
 from rbfm_sdk.policies.tracker import PolicyTracker
 
 
@@ -86,6 +86,10 @@ class GaitBlendTracker:
                  config: BlendConfig | None = None) -> None:
         self.skills, self.expert = skills, expert
         self.config = config if config is not None else BlendConfig()
+        for name, kp in (("tracker", skills.kp_nm_per_rad), ("expert", expert.kp_nm_per_rad)):
+            if not np.all(np.asarray(kp) > 0):
+                raise ConfigError(f"locomotion_expert: the {name}'s kp must be > 0 on every "
+                                  f"joint (the torque blend divides by the blended stiffness)")
         offsets = sorted(set(skills.goal_offsets) | set(expert.goal_offsets))
         self.goal_offsets = tuple(offsets)
         self._skills_rows = np.array([offsets.index(o) for o in skills.goal_offsets])
@@ -93,6 +97,9 @@ class GaitBlendTracker:
         self.kp_nm_per_rad = np.array(skills.kp_nm_per_rad, dtype=np.float64)
         self.kd_nm_s_per_rad = np.array(skills.kd_nm_s_per_rad, dtype=np.float64)
         self._q = np.zeros_like(self.kp_nm_per_rad)
+        self._tmp = np.zeros_like(self.kp_nm_per_rad)
+        self._skills_goals = np.zeros((len(skills.goal_offsets), FRAME_DIM))
+        self._expert_goals = np.zeros((len(expert.goal_offsets), FRAME_DIM))
         self._step = 1.0 / (FPS * self.config.fade_s)
         self._rescue_step = 1.0 / (FPS * self.config.rescue_fade_s)
         self.rescuing = False
@@ -148,14 +155,22 @@ class GaitBlendTracker:
         self.alpha += float(np.clip(target - self.alpha, -self._step, up))
 
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
-        q_e = self.expert.act(state, root, goals_w[self._expert_rows])
-        q_t = self.skills.act(state, root, goals_w[self._skills_rows])
+        np.take(goals_w, self._expert_rows, axis=0, out=self._expert_goals)
+        np.take(goals_w, self._skills_rows, axis=0, out=self._skills_goals)
+        q_e = self.expert.act(state, root, self._expert_goals)
+        q_t = np.asarray(self.skills.act(state, root, self._skills_goals))
         self._update_alpha(root)
-        a = self.alpha
-        kp_e, kp_t = self.expert.kp_nm_per_rad, self.skills.kp_nm_per_rad
-        np.add(a * kp_e, (1.0 - a) * kp_t, out=self.kp_nm_per_rad)
-        np.add(a * self.expert.kd_nm_s_per_rad, (1.0 - a) * self.skills.kd_nm_s_per_rad,
-               out=self.kd_nm_s_per_rad)
-        np.divide(a * kp_e * q_e + (1.0 - a) * kp_t * np.asarray(q_t), self.kp_nm_per_rad,
-                  out=self._q, where=self.kp_nm_per_rad > 0)
-        return self._q
+        a, b = self.alpha, 1.0 - self.alpha
+        kp_e, kp_t, kp, q = (self.expert.kp_nm_per_rad, self.skills.kp_nm_per_rad,
+                             self.kp_nm_per_rad, self._q)
+        np.multiply(a, kp_e, out=kp)  # kp = a·kp_e + b·kp_t
+        kp += np.multiply(b, kp_t, out=self._tmp)
+        np.multiply(a, self.expert.kd_nm_s_per_rad, out=self.kd_nm_s_per_rad)
+        self.kd_nm_s_per_rad += np.multiply(b, self.skills.kd_nm_s_per_rad, out=self._tmp)
+        np.multiply(kp_e, q_e, out=q)  # q* = (a·kp_e·q_e + b·kp_t·q_t) / kp
+        q *= a
+        np.multiply(kp_t, q_t, out=self._tmp)
+        self._tmp *= b
+        q += self._tmp
+        q /= kp  # kp > 0: both trackers hold every joint with a positive stiffness
+        return q

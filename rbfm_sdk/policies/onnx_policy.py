@@ -15,7 +15,6 @@ buffers are preallocated; the step allocates only ONNX Runtime's output.
 from __future__ import annotations
 
 import csv
-import hashlib
 import io
 import json
 import os
@@ -25,20 +24,13 @@ from typing import Any
 import numpy as np
 
 from rbfm_sdk import math3d
+from rbfm_sdk.bundle import sha256_file
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.hal.types import RobotState, RootPose
 from rbfm_sdk.policies.spec import TERM_DIMS, PolicySpec
 
 GRAVITY_W = np.array([0.0, 0.0, -1.0])
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _session(path: Path, what: str) -> Any:
@@ -81,7 +73,7 @@ class OnnxPolicy:
         path = spec.model_path()
         if not path.is_file():
             raise ConfigError(f"{what}: model file {path} not found")
-        digest = file_sha256(path)
+        digest = sha256_file(path)
         if digest != spec.sha256:
             raise ConfigError(f"{what}: {path.name} has sha256 {digest}, the spec pins "
                               f"{spec.sha256} (a different or corrupted model)")

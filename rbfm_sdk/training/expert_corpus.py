@@ -32,6 +32,7 @@ from rbfm_sdk.hal.types import JointCommand
 from rbfm_sdk.motion import FPS, FRAME_DIM
 from rbfm_sdk.training.actions import _speed_words, _texts
 from rbfm_sdk.training.corpus import Motion, Segment, write_corpus
+from rbfm_sdk.training.tracker_bc import cached_emulator
 
 DT_S = 1.0 / FPS
 RAMP_S = 0.6  # command ramps up and down (smoothstep) over this long
@@ -126,27 +127,15 @@ def pursuit_command(pos_xy: np.ndarray, yaw: float, target_xy: np.ndarray,
 
 
 class ExpertRecorder:
-    """Runs clips on one lockstep emulator (rebuilt per command-latency step) under the
-    expert and records the measured frames."""
+    """Runs clips under the expert on the training emulators (one per command-latency step,
+    shared with DAgger: :func:`~rbfm_sdk.training.tracker_bc.cached_emulator`) and records
+    the measured frames."""
 
     def __init__(self, robot: RobotConfig, cfg: ExpertCorpusConfig) -> None:
         from rbfm_sdk.policies import OnnxPolicy, load_spec
 
         self.robot, self.cfg = robot, cfg
         self.policy = OnnxPolicy(load_spec(cfg.policy), robot)
-        self._emulators: dict[int, tuple] = {}
-
-    def _emulator(self, latency_s: float):
-        from rbfm_sdk.hal.mujoco_backend import MujocoBackend, MujocoOptions
-
-        steps = int(round(latency_s / 0.002))
-        if steps not in self._emulators:
-            b = MujocoBackend(self.robot, MujocoOptions(command_latency_s=steps * 0.002,
-                                                        initial_q_rad=self.policy.default_q))
-            b.connect()
-            self._emulators[steps] = (b, b.model.geom_friction[:, 0].copy(),
-                                      b.model.body_mass.copy())
-        return self._emulators[steps]
 
     def _act(self, backend, cmd: np.ndarray, state=None) -> None:
         r = self.robot
@@ -156,10 +145,6 @@ class ExpertRecorder:
             r, np.clip(q, r.q_min, r.q_max), self.policy.kp_nm_per_rad,
             self.policy.kd_nm_s_per_rad))
 
-    def close(self) -> None:
-        for b, *_ in self._emulators.values():
-            b.close()
-
     def record(self, commands: np.ndarray | None, rng: np.random.Generator, *,
                target_w: np.ndarray | None = None, max_ticks: int = 0, pursue_from: int = 0,
                push_tick: int | None = None) -> tuple[np.ndarray, np.ndarray] | None:
@@ -168,7 +153,7 @@ class ExpertRecorder:
         for the pursuit controller from tick ``pursue_from`` (the clip ends 1.5 s after it
         stopped; ``None`` if it never got there)."""
         c = self.cfg
-        backend, friction, mass = self._emulator(float(rng.uniform(*c.latency_s)))
+        backend, friction, mass = cached_emulator(self.robot, float(rng.uniform(*c.latency_s)))
         m = backend.model
         m.geom_friction[:, 0] = friction * rng.uniform(*c.friction_range)
         m.body_mass[:] = mass
@@ -287,20 +272,17 @@ def build_expert_corpus(robot: RobotConfig, out_dir: str | Path, *, hours: float
     frames = fell = 0
     goal = int(hours * 3600 * FPS)
     t0 = time.monotonic()
-    try:
-        i = 0
-        while frames < goal:
-            m = _clip(rec, i, rng)
-            i += 1
-            if m is None:
-                fell += 1
-                continue
-            motions.append(m)
-            frames += m.n_frames
-            if progress is not None:
-                progress("expert clips", frames, goal)
-    finally:
-        rec.close()
+    i = 0
+    while frames < goal:
+        m = _clip(rec, i, rng)
+        i += 1
+        if m is None:
+            fell += 1
+            continue
+        motions.append(m)
+        frames += m.n_frames
+        if progress is not None:
+            progress("expert clips", frames, goal)
     wall = time.monotonic() - t0
     curation = {"generator": "expert", "policy": cfg.policy, "clips": i, "kept": len(motions),
                 "discarded_fell_or_missed": fell, "wall_s": round(wall, 1),

@@ -166,7 +166,7 @@ def run_episode(robot: RobotConfig, ref: np.ndarray, spec, *, student=None, beta
     """
     from rbfm_sdk.models.observation import ObservationBuilder
 
-    backend, friction, mass = _emulator(robot, float(rng.uniform(0.0,
+    backend, friction, mass = cached_emulator(robot, float(rng.uniform(0.0,
                                                                  cfg.max_command_latency_s)))
     n_ticks = min(len(ref), int(cfg.episode_s * spec.fps))
     builder = ObservationBuilder(spec, robot.default_q, np.full(robot.n_joints,
@@ -234,13 +234,13 @@ _DYNAMICS: list[ReferenceDynamics] = []
 
 
 def _reference_dynamics(robot: RobotConfig) -> ReferenceDynamics:
-    """One teacher model for every episode (like :func:`_emulator`, one robot per process)."""
+    """One teacher model for every episode (like :func:`cached_emulator`, one robot per process)."""
     if not _DYNAMICS:
         _DYNAMICS.append(ReferenceDynamics(robot))
     return _DYNAMICS[0]
 
 
-def _emulator(robot: RobotConfig, latency_s: float):
+def cached_emulator(robot: RobotConfig, latency_s: float):
     """A connected lockstep emulator per command-latency step (2 ms), reused across episodes
     (building the model costs ~0.3 s); nominal friction and masses are kept to restore."""
     from rbfm_sdk.hal.mujoco_backend import MujocoBackend, MujocoOptions
