@@ -10,6 +10,8 @@ beside this one (see :mod:`rbfm_sdk.exporters.base`).
 from __future__ import annotations
 
 import contextlib
+import copy
+import re
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -53,6 +55,53 @@ def load_module(path: Path) -> Any:
             return torch.jit.load(str(path), map_location="cpu")
     except (RuntimeError, ValueError, OSError) as exc:
         raise BundleError(f"{path.name}: not a loadable TorchScript file ({exc})") from exc
+
+
+_CONSTANT = re.compile(r"CONSTANTS\.(c\d+)")
+
+
+def unfreeze_into(module: nn.Module, path: Path, *, learned_buffers: tuple[str, ...] = ()
+                  ) -> None:
+    """Load the weights of the frozen file ``path`` back into the eager ``module``.
+
+    Freezing turns weights into numbered constants (equal ones merged). Freezing a copy of
+    ``module`` whose parameters (and ``learned_buffers``) hold distinct random values gives
+    the same code up to those numbers; read side by side, each use of a constant in the copy
+    names the tensor — reshaped, or one of its rows — that the same use in ``path`` holds. Other
+    buffers keep ``module``'s values (they must follow from its config). Raises
+    :class:`BundleError` when ``path`` was not frozen from this architecture and config, or
+    when some parameter is held by no constant; ``module`` changes only on success.
+    """
+    learned = sorted({n for n, _ in module.named_parameters()} | set(learned_buffers))
+    probe = {k: v.detach().clone() for k, v in module.state_dict().items()}
+    gen = torch.Generator().manual_seed(0)
+    for i, name in enumerate(learned):
+        probe[name] = torch.randn(probe[name].shape, generator=gen) + 10.0 * i
+    twin = copy.deepcopy(module)
+    twin.load_state_dict(probe)
+    code, ours = script_module(twin).code_with_constants
+    their_code, theirs = load_module(path).code_with_constants
+    if _CONSTANT.sub("C", code) != _CONSTANT.sub("C", their_code):
+        raise BundleError(f"{path.name}: not frozen from this SDK's {type(module).__name__} "
+                          "with this config (the frozen code differs)")
+    same = dict(zip(_CONSTANT.findall(code), _CONSTANT.findall(their_code), strict=True))
+    out = {k: v.detach().clone() for k, v in module.state_dict().items()}
+    rows_done = {k: torch.zeros(probe[k].shape[:1] or (1,), dtype=torch.bool) for k in learned}
+    for cname, c in ours.const_mapping.items():
+        value = theirs.const_mapping[same[cname]]
+        for k in learned:
+            v = probe[k]  # a constant may be a tensor reshaped (a view), or one of its rows
+            if v.numel() == c.numel() and torch.equal(v.reshape(-1), c.reshape(-1)):
+                out[k] = value.reshape(v.shape).clone()
+                rows_done[k][:] = True
+            elif v.dim() == 2 and c.numel() == v.shape[1]:
+                rows = (v == c.reshape(-1)).all(dim=1)
+                out[k][rows] = value.reshape(-1)
+                rows_done[k] |= rows
+    missing = [k for k in learned if not bool(rows_done[k].all())]
+    if missing:
+        raise BundleError(f"{path.name}: no frozen constant holds {', '.join(missing)}")
+    module.load_state_dict(out)
 
 
 class TorchScriptFormat(ModelFormat):

@@ -64,6 +64,23 @@ def test_round_trip_and_card(corpus_dir):
     assert "| walk |" in (corpus_dir / "CARD.md").read_text()
 
 
+def test_corpora_merge_back_to_back_and_refuse_a_repeated_motion(corpus_dir, tmp_path):
+    rng = np.random.default_rng(1)
+    other = tmp_path / "other"
+    write_corpus([single_label("turn_0", _walk(120, 0.0, 2.0, rng), "turn", ("turn left",),
+                               source="test")], other, name="other")
+    one, two = load_corpus(corpus_dir), load_corpus(other)
+    both = load_corpus([corpus_dir, other])
+    assert both.name == "tiny+other"
+    assert len(both.records) == 8 and both.frames.shape[0] == 1100 + 120
+    np.testing.assert_array_equal(both.motion_frames(7), two.motion_frames(0))
+    np.testing.assert_array_equal(both.motion_frames(6), one.motion_frames(6))
+    assert both.motion(6).segments[1].target_w == (1.0, 2.0, 1.0)
+    assert [m["root"] for m in both.card["merged"]] == [str(corpus_dir), str(other)]
+    with pytest.raises(CorpusError, match=r"'walk_0' is in both"):
+        load_corpus([corpus_dir, corpus_dir])
+
+
 def test_split_is_deterministic_and_roughly_proportional():
     names = [f"m{i}" for i in range(2000)]
     splits = [hash_split(n) for n in names]

@@ -19,7 +19,9 @@ from rbfm_sdk.models.adapters import torch_sample_fn, torch_step_fn
 from rbfm_sdk.models.checkpoint import (
     load_planner_checkpoint,
     load_tracker_checkpoint,
+    read_checkpoint,
     save_checkpoint,
+    tracker_gains,
 )
 from rbfm_sdk.models.planner import PlannerConfig, build_planner
 from rbfm_sdk.models.tracker import TrackerConfig, build_tracker
@@ -83,6 +85,37 @@ def test_torchscript_round_trip_reproduces_eager(robot, tmp_path):
             rng.normal(size=(obs.history_len - 1, 29)).astype(np.float32),
             rng.normal(size=(obs.n_goals, obs.goal_dim)).astype(np.float32))
     assert relative_error(loaded_t(*args), eager_t(*args)) <= 1e-5
+
+
+def test_a_bundles_frozen_models_read_back_into_their_eager_weights(robot, tmp_path):
+    planner, tracker = tiny_models(5)
+    make_tiny_bundle(robot, tmp_path / "b", seed=5)
+    for kind, model in (("planner", planner.net), ("tracker", tracker)):
+        cfg, state = read_checkpoint(tmp_path / "b", kind)
+        assert cfg == (TINY_PLANNER if kind == "planner" else TINY_TRACKER).to_dict()
+        want = model.state_dict()
+        assert sorted(state) == sorted(want)
+        for k, v in want.items():
+            assert torch.equal(state[k], v), (kind, k)
+    assert tracker_gains(tmp_path / "b") == (list(robot.kp), list(robot.kd))
+    # a bundle re-exported from a bundle computes what it did
+    assert main(["export", "--planner", str(tmp_path / "b"), "--tracker", str(tmp_path / "b"),
+                 "--out", str(tmp_path / "again")]) == 0
+    fmt, rng = TorchScriptFormat(), np.random.default_rng(0)
+    args = (rng.normal(size=(20, 36)).astype(np.float32), rng.normal(size=384).astype(np.float32),
+            rng.normal(size=3).astype(np.float32), True, True, 11, 2.5, 1.5)
+    a, b = (fmt.load_planner(tmp_path / d / "planner.pt", TINY_PLANNER)(*args)
+            for d in ("b", "again"))
+    np.testing.assert_array_equal(a, b)
+    again = json.loads((tmp_path / "again" / "manifest.json").read_text())
+    assert again["action"]["kp_nm_per_rad"] == list(robot.kp)
+    # another architecture's bundle is refused, naming the file
+    m = json.loads((tmp_path / "b" / "manifest.json").read_text())
+    m["planner"]["config"] = PlannerConfig(n_layers=1, d_model=32, n_heads=2,
+                                           sample_steps=3).to_dict()
+    (tmp_path / "b" / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(BundleError, match=r"planner.pt: not frozen from .* code differs"):
+        read_checkpoint(tmp_path / "b", "planner")
 
 
 class _DriftingTorchScript(TorchScriptFormat):

@@ -22,9 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", metavar="CKPT", help="planner checkpoint (.pt)")
     src.add_argument("--bundle", metavar="DIR", help="exported bundle (TorchScript planner)")
-    p.add_argument("--corpus", required=True, metavar="DIR")
+    p.add_argument("--corpus", required=True, nargs="+", metavar="DIR",
+                   help="corpus directory (several: merged in this order)")
     p.add_argument("--evaluator", metavar="PT",
-                   help="retrieval evaluator (default: <corpus>/evaluator.pt; trained if absent)")
+                   help="retrieval evaluator (default: <first corpus>/evaluator.pt; trained "
+                        "if absent)")
     p.add_argument("--evaluator-steps", type=int, default=1500)
     p.add_argument("--windows", type=int, default=192, help="test windows to generate")
     p.add_argument("--rollouts", type=int, default=8, help="perturbed-prefix rollouts")
@@ -53,9 +55,12 @@ def run(args: argparse.Namespace) -> int:
     robot = load_robot_config(args.robot)
     corpus = load_corpus(args.corpus)
     encoder = default_encoder() if args.text_encoder == "minilm" else hash_encoder()
-    cache = Path(args.corpus) / f"text_embeddings_{args.text_encoder}.npz"
+    # caches live in the first corpus directory; a merge gets its own (named by its parts)
+    home = Path(args.corpus[0])
+    tag = "" if len(args.corpus) == 1 else "_" + corpus.name.replace("+", "_")
+    cache = home / f"text_embeddings_{args.text_encoder}{tag}.npz"
     bank = TextBank.for_corpus(corpus, encoder, cache)
-    ev_path = Path(args.evaluator) if args.evaluator else Path(args.corpus) / "evaluator.pt"
+    ev_path = Path(args.evaluator) if args.evaluator else home / f"evaluator{tag}.pt"
     if ev_path.exists():
         ev = E.load_evaluator(ev_path)
     else:

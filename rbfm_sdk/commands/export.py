@@ -8,8 +8,10 @@ HELP = "checkpoints (or fresh weights) -> a checked model bundle (TorchScript + 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--planner", metavar="CKPT", help="planner checkpoint (.pt)")
-    parser.add_argument("--tracker", metavar="CKPT", help="tracker checkpoint (.pt)")
+    parser.add_argument("--planner", metavar="CKPT",
+                        help="planner checkpoint (.pt), or a bundle to take the planner from")
+    parser.add_argument("--tracker", metavar="CKPT",
+                        help="tracker checkpoint (.pt), or a bundle to take the tracker from")
     parser.add_argument("--random-init", action="store_true",
                         help="use freshly initialised weights for any model without a "
                              "checkpoint (smoke use only: the motions are meaningless)")

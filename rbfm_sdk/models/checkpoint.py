@@ -48,7 +48,8 @@ def save_checkpoint(
 
 
 def read_checkpoint(path: str | Path, kind: str) -> tuple[dict, dict]:
-    """``(config dict, state_dict)`` of a checkpoint of ``kind``; errors name the file."""
+    """``(config dict, state_dict)`` of a checkpoint of ``kind`` — or of a bundle directory's
+    model of that kind (:func:`_from_bundle`); errors name the file."""
     payload = _read(path, kind)
     return payload["config"], payload["state_dict"]
 
@@ -63,6 +64,8 @@ def tracker_gains(path: str | Path) -> tuple[list[float], list[float]] | None:
 
 def _read(path: str | Path, kind: str) -> dict:
     path = Path(path)
+    if path.is_dir():
+        return _from_bundle(path, kind)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
@@ -77,6 +80,44 @@ def _read(path: str | Path, kind: str) -> dict:
             f"{path}: version = {payload.get('version')!r}; this SDK reads {CHECKPOINT_VERSION}"
         )
     return payload
+
+
+def _from_bundle(root: Path, kind: str) -> dict:
+    """A checkpoint payload read back from a bundle's frozen TorchScript model
+    (:func:`rbfm_sdk.exporters.torchscript.unfreeze_into`), so a shipped model can be
+    fine-tuned or re-exported without its training checkpoint; the tracker's ``extra`` holds
+    the manifest's gains. Errors name the bundle."""
+    import json
+
+    from rbfm_sdk.exporters.torchscript import unfreeze_into
+
+    try:
+        manifest = json.loads((root / "manifest.json").read_text())
+        config = manifest[kind]["config"]
+        planner_cfg = PlannerConfig.from_dict(config) if kind == "planner" else None
+        tracker_cfg = TrackerConfig.from_dict(config) if kind == "tracker" else None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise BundleError(f"{root}: no readable {kind} entry in manifest.json ({exc})") from exc
+    extra: dict[str, Any] = {"from_bundle": str(root)}
+    if planner_cfg is not None:
+        sampler = build_planner(planner_cfg)  # what the export froze: the sampler around the net
+        unfreeze_into(sampler, root / "planner.pt",
+                      learned_buffers=("net.state_mean", "net.state_std"))
+        model: nn.Module = sampler.net
+        mean = torch.tensor(manifest["planner"]["state_mean"], dtype=torch.float32)
+        if not torch.allclose(sampler.net.state_mean, mean):
+            raise BundleError(f"{root}: planner.pt's state_mean differs from the manifest's")
+    else:
+        assert tracker_cfg is not None
+        model = build_tracker(tracker_cfg)
+        unfreeze_into(model, root / "tracker.pt")
+        extra.update(kp_nm_per_rad=manifest["action"]["kp_nm_per_rad"],
+                     kd_nm_s_per_rad=manifest["action"]["kd_nm_s_per_rad"])
+    parsed = planner_cfg if planner_cfg is not None else tracker_cfg
+    assert parsed is not None
+    return {"format": f"rbfm-{kind}", "version": CHECKPOINT_VERSION, "config": parsed.to_dict(),
+            "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()},
+            "extra": extra}
 
 
 def load_planner_checkpoint(path: str | Path) -> tuple[PlannerConfig, PlannerSampler]:

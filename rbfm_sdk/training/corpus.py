@@ -278,8 +278,11 @@ class Corpus:
                       segments=self.segments(i), source=r["source"], split=r["split"])
 
 
-def load_corpus(root: Path | str) -> Corpus:
-    """Load ``index.json`` and every shard of a corpus directory."""
+def load_corpus(root: Path | str | Sequence[Path | str]) -> Corpus:
+    """Load ``index.json`` and every shard of a corpus directory; several directories are
+    merged in the order given (:func:`merge_corpora`)."""
+    if not isinstance(root, (str, Path)):
+        return merge_corpora([load_corpus(r) for r in root])
     root = Path(root)
     try:
         index = json.loads((root / "index.json").read_text())
@@ -310,6 +313,29 @@ def load_corpus(root: Path | str) -> Corpus:
     return Corpus(root=root, name=index["name"], frames=frames,
                   starts=np.array(starts, dtype=np.int64), records=tuple(index["motions"]),
                   card=card)
+
+
+def merge_corpora(corpora: Sequence[Corpus]) -> Corpus:
+    """One corpus of several, back to back (motion names must stay unique: a name seen
+    twice is an error naming both directories). The card lists each source's card."""
+    if not corpora:
+        raise CorpusError("no corpus to merge")
+    if len(corpora) == 1:
+        return corpora[0]
+    seen: dict[str, Path] = {}
+    for c in corpora:
+        for r in c.records:
+            if r["name"] in seen:
+                raise CorpusError(f"motion {r['name']!r} is in both {seen[r['name']]} "
+                                  f"and {c.root}")
+            seen[r["name"]] = c.root
+    offsets = np.cumsum([0] + [c.frames.shape[0] for c in corpora[:-1]])
+    starts = [c.starts + o for c, o in zip(corpora, offsets, strict=True)]
+    return Corpus(root=corpora[0].root, name="+".join(c.name for c in corpora),
+                  frames=np.concatenate([c.frames for c in corpora]),
+                  starts=np.concatenate(starts),
+                  records=tuple(r for c in corpora for r in c.records),
+                  card={"merged": [dict(c.card, root=str(c.root)) for c in corpora]})
 
 
 def to_heading_batch(frames: np.ndarray, ref: np.ndarray) -> np.ndarray:

@@ -78,7 +78,7 @@ class ExpertCorpusConfig:
     seed: int = 0
     hold_s: tuple[float, float] = (3.0, 8.0)  # the commanded motion
     stand_s: tuple[float, float] = (1.0, 2.0)  # before, and (+1 s) after
-    target_fraction: float = 0.2  # of the clips: walk to a target
+    target_fraction: float = 0.3  # of the clips: walk to a target
     change_fraction: float = 0.15  # of the plain programs: a second speed halfway
     push_fraction: float = 0.3
     push_force_n: tuple[float, float] = (40.0, 100.0)
@@ -231,7 +231,7 @@ def _clip(rec: ExpertRecorder, i: int, rng: np.random.Generator) -> Motion | Non
                 _seg(stand0, end, "walk_to_target", _texts(TARGET_TEXTS, ("",), rng), target)]
         if end < len(frames):
             segs.append(_seg(end, len(frames), "stand", stand_texts))
-        return Motion(name=f"expert_target_{i:05d}", frames=frames.astype(np.float32),
+        return Motion(name=f"expert_s{c.seed}_target_{i:05d}", frames=frames.astype(np.float32),
                       segments=tuple(segs), source="expert:holosoma-loco")
     action = str(rng.choice(list(PROGRAMS)))
     bases, sample, slow, fast = PROGRAMS[action]
@@ -255,7 +255,7 @@ def _clip(rec: ExpertRecorder, i: int, rng: np.random.Generator) -> Motion | Non
         segs = [segs[0], _seg(a0, p0, action, segs[1].texts),
                 _seg(p0, p1, "recover_balance", _texts(RECOVER_TEXTS, ("",), rng)),
                 *([_seg(p1, a1, action, segs[1].texts)] if p1 < a1 else []), segs[2]]
-    name = f"expert_{action}_{i:05d}{'_push' if pushed else ''}"
+    name = f"expert_s{c.seed}_{action}_{i:05d}{'_push' if pushed else ''}"
     return Motion(name=name, frames=frames.astype(np.float32), segments=tuple(segs),
                   source="expert:holosoma-loco")
 

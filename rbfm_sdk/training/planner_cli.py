@@ -13,13 +13,15 @@ HELP = "train the motion planner (paper §3.1 recipe) on a corpus; resumable"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--corpus", required=True, metavar="DIR", help="corpus directory")
+    p.add_argument("--corpus", required=True, nargs="+", metavar="DIR",
+                   help="corpus directory (several: merged in this order)")
     p.add_argument("--out", required=True, metavar="DIR", help="run directory (checkpoints)")
     p.add_argument("--minutes", type=float, default=None,
                    help="stop after this much wall time (checkpointed; --resume continues)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
-    p.add_argument("--init-from", metavar="PLANNER.pt", default=None,
-                   help="fine-tune: start from this planner checkpoint's weights (same --size)")
+    p.add_argument("--init-from", metavar="PLANNER.pt|BUNDLE", default=None,
+                   help="fine-tune: start from this planner checkpoint's weights, or a "
+                        "bundle's (its frozen TorchScript read back; same --size)")
     p.add_argument("--steps", type=int, default=5000, help="schedule length in steps")
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=4e-4)

@@ -27,7 +27,7 @@ Training state (weights, optimiser, RNGs, step, schedule) is checkpointed every
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -126,8 +126,9 @@ class Progress:
 class PlannerTrainer:
     """Owns the model, optimiser, sampler and RNGs of one training run in ``out_dir``."""
 
-    def __init__(self, corpus_dir: str | Path, out_dir: str | Path, recipe: RecipeConfig,
-                 model_cfg: PlannerConfig, encoder: Encoder, robot: str = "g1_29dof") -> None:
+    def __init__(self, corpus_dir: str | Path | Sequence[str | Path], out_dir: str | Path,
+                 recipe: RecipeConfig, model_cfg: PlannerConfig, encoder: Encoder,
+                 robot: str = "g1_29dof") -> None:
         self.recipe, self.cfg = recipe, model_cfg
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
@@ -319,7 +320,8 @@ class PlannerTrainer:
 
     def init_from(self, checkpoint: str | Path) -> None:
         """Start from a planner checkpoint's weights (and its normalisation): fine-tuning
-        with this run's recipe and schedule from step 0. The model configs must match."""
+        with this run's recipe and schedule from step 0. The model configs must match.
+        ``checkpoint`` may be a bundle directory: its frozen planner's weights are read back."""
         from rbfm_sdk.models.checkpoint import read_checkpoint
 
         cfg, state = read_checkpoint(checkpoint, "planner")
