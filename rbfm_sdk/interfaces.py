@@ -67,3 +67,20 @@ class Tracker(Protocol):
     def reset(self, state: RobotState, root: RootPose) -> None: ...
 
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray: ...
+
+
+class TrackerLaps(Protocol):
+    """Stage marks inside :meth:`Tracker.act` while the control loop profiles its ticks
+    (:mod:`rbfm_sdk.runtime.profile`). Each call closes a stage: the time since the previous
+    mark is that stage's. A tracker that splits its call takes them through
+    ``set_laps(laps | None)`` and calls ``lap_other()`` on entry (closing whatever a
+    composite tracker did before it), then ``lap_observe()``, ``lap_infer()`` and, with a
+    feed-forward, ``lap_feedforward()``."""
+
+    def lap_other(self) -> None: ...
+
+    def lap_observe(self) -> None: ...
+
+    def lap_infer(self) -> None: ...
+
+    def lap_feedforward(self) -> None: ...

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 from collections import OrderedDict
 from typing import Any
 
@@ -56,6 +57,7 @@ class MiniLMTextEncoder:
         self._cache: OrderedDict[str, np.ndarray] = OrderedDict()
         self._lock = threading.Lock()
         self._model: Any = None
+        self.load_s: float | None = None  # seconds the model took to load (None: not yet)
         self.hits = 0
         self.misses = 0
 
@@ -90,7 +92,9 @@ class MiniLMTextEncoder:
 
     def _load(self) -> Any:
         if self._model is None:
+            t0 = time.perf_counter()
             self._model = load_minilm(self.device)
+            self.load_s = time.perf_counter() - t0
         return self._model
 
 

@@ -3,6 +3,7 @@
     rbfm-sdk run --hal mujoco --lockstep --text "walk forward" --duration 20
     rbfm-sdk run --hal mujoco --target circle:radius=1,period=20 --duration 40
     rbfm-sdk run --hal can --lockstep --duration 2          # emulated MIT motors, virtual bus
+    rbfm-sdk run --hal mock --lockstep --duration 3 --profile   # where a tick's time goes
 
 A moving ``--target`` runs localisation (``--localization``, :mod:`rbfm_sdk.runtime.reaching`):
 emulated trackers by default, a real pose stream with ``tcp:HOST:PORT``.
@@ -14,6 +15,7 @@ import argparse
 import os
 import signal
 import sys
+import textwrap
 import threading
 import time
 from pathlib import Path
@@ -98,6 +100,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, help="run directory (default runs/<time>)")
     parser.add_argument("--rt-priority", type=int, default=None, metavar="N",
                         help="real time: run the loop's thread under SCHED_FIFO priority N")
+    parser.add_argument("--profile", action="store_true",
+                        help="time every stage of every tick (read, measure, reference, "
+                             "observe, infer, feedforward, safety, write, ...): p50/p99/max "
+                             "in summary.json 'profile' and on the console, with the "
+                             "start-up stages; per-tick rows in profile.npz")
 
 
 def parse_push(spec: str) -> Any:
@@ -194,19 +201,21 @@ def build_config(args: argparse.Namespace) -> Any:
         pushes=tuple(parse_push(p) for p in args.push),
         port=None if args.no_listen else args.port, out_dir=out, video=args.video,
         rt_priority=args.rt_priority, reference=args.reference, policy=args.policy,
-        cmd_vel=parse_cmd_vel(args.cmd_vel) if args.cmd_vel else (0.0, 0.0, 0.0))
+        cmd_vel=parse_cmd_vel(args.cmd_vel) if args.cmd_vel else (0.0, 0.0, 0.0),
+        profile=args.profile)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.video and not os.environ.get("DISPLAY"):
         os.environ.setdefault("MUJOCO_GL", "egl")  # headless video; before mujoco is imported
+    from rbfm_sdk.runtime.profile import StartupTimer
     from rbfm_sdk.runtime.runner import Runtime, resolve_bundle
 
     config = build_config(args)
     models = None if config.policy else resolve_bundle(args.bundle,
                                                         preload_text=bool(args.text or args.script))
     signal.signal(signal.SIGTERM, _raise_interrupt)
-    with Runtime(config, models) as rt:
+    with Runtime(config, models, startup=StartupTimer.from_process_start()) as rt:
         if rt.server is not None:
             print(f"rbfm-sdk run: commands on 127.0.0.1:{rt.server.port} "
                   f"(rbfm-sdk send --port {rt.server.port} \"...\")", file=sys.stderr)
@@ -217,6 +226,8 @@ def run(args: argparse.Namespace) -> int:
             if status is not None:
                 status.stop()
     _print_summary(summary, config.out_dir)
+    if config.profile:
+        _print_profile(summary)
     return 0 if summary.get("falls", 0) == 0 else 1
 
 
@@ -276,6 +287,40 @@ def _print_summary(s: dict[str, Any], out_dir: str | None) -> None:
         _print_reaching(s["reaching"])
     if out_dir:
         print(f"  run directory: {out_dir}")
+
+
+def _print_profile(s: dict[str, Any]) -> None:
+    """The tick stages (ms; share of the period at p99) and the start-up stages (s)."""
+    p = s["profile"]
+
+    def ms(v: float | None) -> str:
+        return f"{'-':>7}" if v is None else f"{v:7.3f}"
+
+    def row(name: str, st: dict[str, Any]) -> str:
+        pct = "-" if st["p99_period_pct"] is None else f"{st['p99_period_pct']:.1f}%"
+        return (f"    {name:<14}{ms(st['p50'])} {ms(st['p99'])} {ms(st['max'])} {pct:>8}"
+                f" {st['ticks']:6d}")
+
+    print(f"  tick profile ({p['ticks']} ticks, {p['clock']}; ms, p99 as a share of the "
+          f"{p['period_ms']:g} ms period; each stage over the ticks it ran in):")
+    print(f"    {'stage':<14}{'p50':>7} {'p99':>7} {'max':>7} {'p99/T':>8} {'ticks':>6}")
+    for name, st in p["stages_ms"].items():
+        print(row(name, st))
+    print(row("tick total", p["tick_ms"]))
+    for name, note in p.get("notes", {}).items():
+        print(textwrap.fill(f"{name}: {note}", width=96, initial_indent="    ",
+                            subsequent_indent="      "))
+    _print_startup("start-up (s)", s["startup_s"])
+    if s.get("planner_startup_s"):
+        _print_startup("planner worker start-up (s, in parallel; planner_wait is what the "
+                       "loop waited)", s["planner_startup_s"])
+    if s.get("active_after_s") is not None:
+        print(f"  ACTIVE {s['active_after_s']:.2f} s of run time after the first tick "
+              f"(ramp and hold)")
+
+
+def _print_startup(title: str, stages: dict[str, float]) -> None:
+    print(f"  {title}: " + ", ".join(f"{k} {v:.3f}" for k, v in stages.items()))
 
 
 def _print_reaching(r: dict[str, Any]) -> None:

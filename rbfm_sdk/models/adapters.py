@@ -21,6 +21,7 @@ import numpy as np
 
 from rbfm_sdk.errors import PlannerError
 from rbfm_sdk.hal.types import RobotState, RootPose
+from rbfm_sdk.interfaces import TrackerLaps
 from rbfm_sdk.models.observation import FEEDFORWARD_OFFSETS, ObservationBuilder
 from rbfm_sdk.motion import FRAME_DIM
 
@@ -95,6 +96,12 @@ class ModelTracker:
         self.kd_nm_s_per_rad = np.array(kd_nm_s_per_rad, dtype=np.float64)
         self.kp_nm_per_rad.flags.writeable = False
         self.kd_nm_s_per_rad.flags.writeable = False
+        self._laps: TrackerLaps | None = None
+
+    def set_laps(self, laps: TrackerLaps | None) -> None:
+        """Mark observe / infer / feedforward on ``laps`` in every :meth:`act` (the control
+        loop's profiler, ``rbfm-sdk run --profile``); ``None``: stop marking."""
+        self._laps = laps
 
     @property
     def observation(self) -> ObservationBuilder:
@@ -120,18 +127,26 @@ class ModelTracker:
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
         """Joint targets ``(n,)`` rad for reference frames ``goals_w`` ``(N, 36)`` (world)
         at :attr:`goal_offsets`."""
-        obs = self._obs
+        obs, laps = self._obs, self._laps
+        if laps is not None:
+            laps.lap_other()
         if self._dynamics is None:  # the goals are all of goals_w
             obs.observe(state, root, goals_w)
         else:
             np.take(np.asarray(goals_w, dtype=np.float64), self._goal_rows, axis=0,
                     out=self._goals)
             obs.observe(state, root, self._goals)
+        if laps is not None:
+            laps.lap_observe()
         action = self._step(obs.proprio, obs.actions, obs.goals)
         obs.record_action(action)
         q = obs.default_q + obs.action_scale * obs.last_action
+        if laps is not None:
+            laps.lap_infer()
         if self._dynamics is not None:
             q += self.feedforward(goals_w)
+            if laps is not None:
+                laps.lap_feedforward()
         return q
 
 

@@ -44,7 +44,7 @@ import numpy as np
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.hal.types import RobotState, RootPose
-from rbfm_sdk.interfaces import Tracker
+from rbfm_sdk.interfaces import Tracker, TrackerLaps
 from rbfm_sdk.motion import FPS, FRAME_DIM
 from rbfm_sdk.policies.tracker import PolicyTracker
 
@@ -120,6 +120,13 @@ class GaitBlendTracker:
     def with_expert(cls, skills: Tracker, policy: str, robot: RobotConfig,
                     config: BlendConfig | None = None) -> GaitBlendTracker:
         return cls(skills, PolicyTracker.load(policy, robot), config)
+
+    def set_laps(self, laps: TrackerLaps | None) -> None:
+        """The profiler's stage marks (``rbfm-sdk run --profile``) go to the skills tracker,
+        which splits its call; the expert and the blend count as the tracker's other work."""
+        set_laps = getattr(self.skills, "set_laps", None)
+        if callable(set_laps):
+            set_laps(laps)
 
     def reset(self, state: RobotState, root: RootPose) -> None:
         self.skills.reset(state, root)

@@ -12,6 +12,10 @@ The loop never waits for the planner (in lockstep it waits only for a reply whos
 arrival tick has come — simulated time stands still meanwhile). Buffers on this path are
 preallocated; the only per-tick allocations are the small command arrays the HAL keeps.
 No string formatting or logging happens per tick; rare things become telemetry events.
+
+With a :class:`~rbfm_sdk.runtime.profile.TickProfiler` (``rbfm-sdk run --profile``) each
+tick is split into the stages of :data:`~rbfm_sdk.runtime.profile.STAGES`; without one the
+loop laps a profiler that does nothing.
 """
 
 from __future__ import annotations
@@ -32,6 +36,22 @@ from rbfm_sdk.motion import FRAME_DIM, JOINTS, PREFIX_LEN, ROOT_POS, ROOT_QUAT
 from rbfm_sdk.runtime.chunks import ChunkBuffer
 from rbfm_sdk.runtime.clock import Clock
 from rbfm_sdk.runtime.commands import CommandState
+from rbfm_sdk.runtime.profile import (
+    HOOKS,
+    HOUSEKEEPING,
+    MEASURE,
+    NULL_PROFILER,
+    READ,
+    RECEIVE,
+    REFERENCE,
+    REPLAN,
+    SAFETY,
+    TELEMETRY,
+    TRACKER_OTHER,
+    WRITE,
+    Profiler,
+    attach_tracker,
+)
 from rbfm_sdk.runtime.replan import Delivery, PlanSource
 from rbfm_sdk.runtime.safety import Mode, Supervisor
 from rbfm_sdk.runtime.telemetry import RunRecorder
@@ -90,7 +110,10 @@ class ControlLoop:
     target (world, (3,) or ``None``) of each planner request, read when the request is
     posted (a moving target becomes one static target per replan, §3.2); without it, the
     command's target. ``plan_gate(state)``: while it is false no request is posted, so the
-    robot holds its default pose (e.g. until localisation has anchored the world frame)."""
+    robot holds its default pose (e.g. until localisation has anchored the world frame).
+    ``profiler``: splits every tick into stages (:mod:`rbfm_sdk.runtime.profile`); it is
+    also handed to the tracker, whose own stages it marks where the tracker splits its
+    call."""
 
     def __init__(
         self,
@@ -110,6 +133,7 @@ class ControlLoop:
         auto_engage: bool = True,
         linger_ticks: int = 10,
         stop_timeout_s: float = 5.0,
+        profiler: Profiler | None = None,
     ) -> None:
         self.robot, self.backend, self.clock = robot, backend, clock
         self.tracker, self.replanner, self.sup = tracker, replanner, supervisor
@@ -120,6 +144,9 @@ class ControlLoop:
         self.auto_engage = auto_engage
         self.linger_ticks = linger_ticks
         self.stop_timeout_s = stop_timeout_s
+        self.profiler: Profiler = NULL_PROFILER if profiler is None else profiler
+        if self.profiler.enabled:
+            attach_tracker(tracker, self.profiler)
         self.history = StateHistory(PREFIX_LEN)
         supervisor.on_hold = buffer.clear
         self._offsets = tuple(int(o) for o in tracker.goal_offsets)
@@ -169,6 +196,8 @@ class ControlLoop:
 
     def step(self, duration_s: float | None = None) -> None:
         k = self.clock.wait()
+        prof = self.profiler
+        prof.begin(k)
         t_wall = time.monotonic()
         t0 = time.perf_counter()
         self.tick = k
@@ -176,7 +205,9 @@ class ControlLoop:
         sup.begin_tick(k)
         now_run_s = self.clock.now_s()
         self._housekeeping(k, now_run_s, duration_s)
+        prof.lap(HOUSEKEEPING)
         state = self._read()
+        prof.lap(READ)
         fresh = sup.check_state(state, self.backend.clock_s())
         if fresh:
             assert state is not None
@@ -184,15 +215,21 @@ class ControlLoop:
             self.history.push(self._frame)
             if sup.mode is Mode.PASSIVE and self.auto_engage and self._stop_reason is None:
                 sup.engage(state)
+        prof.lap(MEASURE)
         self._receive(k, state)
+        prof.lap(RECEIVE)
         have_ref = self.buffer.take(k, self._ref)
         sup.update_reference(have_ref, state)
+        prof.lap(REFERENCE)
         q_track, tracker_s = None, 0.0
         if fresh and state is not None and (sup.mode is Mode.ACTIVE or sup.tracks_ramp):
             q_track, tracker_s = self._track(state, ramp=sup.mode is not Mode.ACTIVE)
+            prof.lap(TRACKER_OTHER)
         cmd = sup.command(state, fresh, q_track, self.tracker.kp_nm_per_rad,
                           self.tracker.kd_nm_s_per_rad)
+        prof.lap(SAFETY)
         self._write(cmd, state)
+        prof.lap(WRITE)
         if sup.wants_plans and fresh and (self.plan_gate is None or self.plan_gate(state)):
             remaining = self.buffer.remaining_after(k)
             if self.replanner.due(k, remaining, self.commands.seq):
@@ -201,6 +238,7 @@ class ControlLoop:
                           else self.target_source(state))
                 self.replanner.submit(k, self.history.snapshot(), self.commands.text, target,
                                       self.commands.seq)
+        prof.lap(REPLAN)
         self.rec.record(tick=k, t_wall_s=t_wall, mode=int(sup.mode),
                         lateness_s=self.clock.lateness_s,
                         compute_s=time.perf_counter() - t0, tracker_s=tracker_s,
@@ -208,9 +246,12 @@ class ControlLoop:
                         command_q=cmd.q_rad, remaining=self.buffer.remaining_after(k),
                         cmd_seq=self.buffer.used_tag, n_predictions=self.buffer.used_n,
                         clamped=sup.clamped)
+        prof.lap(TELEMETRY)
         if self.on_tick is not None:
             self.on_tick(k)
+        prof.lap(HOOKS)
         self._check_done(k)
+        prof.end(HOUSEKEEPING)
 
     def _housekeeping(self, k: int, now_s: float, duration_s: float | None) -> None:
         while self._pushes and self._pushes[0][0] <= now_s:
@@ -290,6 +331,7 @@ class ControlLoop:
             self._ramp_goals(root)
         else:
             self.buffer.window(self.tick, self._offsets, self._goals)
+        self.profiler.lap(REFERENCE)
         t = time.perf_counter()
         try:
             q = np.asarray(self.tracker.act(state, root, self._goals), dtype=np.float64)

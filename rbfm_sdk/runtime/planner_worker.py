@@ -10,7 +10,8 @@ the same on a thread in the loop's process, for comparison.
 
 The loop side never blocks: ``submit()`` posts, ``poll()`` returns a reply or ``None``.
 Every planner failure (exception, wrong shape, non-finite output) comes back as a reply
-with ``error`` set; a dead process is reported by ``alive``.
+with ``error`` set; a dead process is reported by ``alive``. Once loaded, the worker says how
+long its start-up stages took (``startup_s``, measured on its side).
 """
 
 from __future__ import annotations
@@ -111,6 +112,7 @@ class PlannerWorker(abc.ABC):
     def __init__(self) -> None:
         self.ready = False
         self.load_error: str | None = None
+        self.startup_s: dict[str, float] = {}  # the worker's start-up stages, from "ready"
 
     @abc.abstractmethod
     def start(self) -> None: ...
@@ -158,6 +160,7 @@ class PlannerWorker(abc.ABC):
         tag, payload = msg
         if tag == "ready":
             self.ready = True
+            self.startup_s = dict(payload or {})
             return None
         if tag == "load_error":
             self.load_error = str(payload)
@@ -166,18 +169,35 @@ class PlannerWorker(abc.ABC):
         return PlanReply(**{**reply.__dict__, "received_s": time.monotonic()})
 
 
+def _load(source: PlannerSource, torch_threads: int) -> tuple[_Server, dict[str, float]]:
+    """The server of ``source`` and the seconds of its start-up stages: ``torch_import``
+    (with the thread setting), ``planner_load`` (the source's load: bundle check, engine,
+    warm-up) and, where the text encoder says, ``text_encoder_load`` (taken out of
+    ``planner_load``, which preloads it)."""
+    t0 = time.perf_counter()
+    if torch_threads > 0:
+        import torch
+
+        torch.set_num_threads(torch_threads)
+    t1 = time.perf_counter()
+    planner, encoder = source.load_planner()
+    t2 = time.perf_counter()
+    text_s = getattr(encoder, "load_s", None)
+    stages = {"torch_import": t1 - t0, "planner_load": t2 - t1}
+    if isinstance(text_s, float):
+        stages["planner_load"] -= text_s
+        stages["text_encoder_load"] = text_s
+    return _Server(planner, encoder), stages
+
+
 def _process_main(conn: Connection, source: PlannerSource, torch_threads: int) -> None:
     """Entry point of the planner process."""
     try:
-        if torch_threads > 0:
-            import torch
-
-            torch.set_num_threads(torch_threads)
-        server = _Server(*source.load_planner())
+        server, stages = _load(source, torch_threads)
     except Exception as exc:
         conn.send(("load_error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
         return
-    conn.send(("ready", None))
+    conn.send(("ready", stages))
     while True:
         try:
             req = conn.recv()
@@ -278,16 +298,12 @@ class ThreadPlannerWorker(PlannerWorker):
         self._thread.start()
 
     def _main(self) -> None:
-        try:
-            if self.torch_threads > 0:  # process-wide: the tracker shares these threads
-                import torch
-
-                torch.set_num_threads(self.torch_threads)
-            server = _Server(*self.source.load_planner())
+        try:  # torch threads are process-wide: the tracker shares them
+            server, stages = _load(self.source, self.torch_threads)
         except Exception as exc:
             self._outbox.put(("load_error", f"{type(exc).__name__}: {exc}"))
             return
-        self._outbox.put(("ready", None))
+        self._outbox.put(("ready", stages))
         while (req := self._inbox.get()) is not None:
             self._outbox.put(("reply", server.serve(req)))
 

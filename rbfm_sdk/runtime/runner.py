@@ -6,6 +6,11 @@
 The runtime owns the HAL backend, the planner worker, the command channel and the run
 directory; leaving the ``with`` block closes them all (the HAL sends damping) and writes
 the run directory, also on exceptions, Ctrl-C or SIGTERM (see :meth:`Runtime.run`).
+
+Every run's summary has ``startup_s``: the seconds of each start-up stage of the loop's
+process up to the first tick (``planner_startup_s``: those of the planner worker, in
+parallel); with ``RunConfig(profile=True)`` also ``profile``, the per-stage breakdown of the
+ticks (:mod:`rbfm_sdk.runtime.profile`), and the run directory ``profile.npz``.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from rbfm_sdk.runtime.clock import Clock, StepClock, WallClock
 from rbfm_sdk.runtime.commands import CommandServer, CommandState, parse_script
 from rbfm_sdk.runtime.loop import ControlLoop
 from rbfm_sdk.runtime.planner_worker import PlannerWorker, make_worker
+from rbfm_sdk.runtime.profile import StartupTimer, TickProfiler
 from rbfm_sdk.runtime.reference import ReferencePlayer, VelocityReference, load_reference
 from rbfm_sdk.runtime.replan import PlanSource, ReplanConfig, Replanner
 from rbfm_sdk.runtime.safety import Supervisor, SupervisorConfig
@@ -134,6 +140,7 @@ class RunConfig:
     reference: str | None = None  # track this motion (.npz 'frames') open loop: no planner
     policy: str | None = None  # an RL velocity policy (spec name or YAML) instead of the pair
     cmd_vel: tuple[float, float, float] = (0.0, 0.0, 0.0)  # its command [vx, vy, wz]
+    profile: bool = False  # time every tick's stages (summary "profile", profile.npz)
 
     def __post_init__(self) -> None:
         if not self.duration_s > 0:
@@ -167,10 +174,14 @@ class RunConfig:
 
 class Runtime:
     """Builds the parts of a run from a :class:`RunConfig` (``models`` defaults to the
-    demo bundle; ``backend`` to ``create_backend(config.hal, ...)``)."""
+    demo bundle; ``backend`` to ``create_backend(config.hal, ...)``). ``startup``: the
+    timer of the start-up stages, started now unless given (the CLI passes one that counts
+    from process start)."""
 
     def __init__(self, config: RunConfig, models: ModelSource | None = None, *,
-                 backend: RobotBackend | None = None, robot: RobotConfig | None = None) -> None:
+                 backend: RobotBackend | None = None, robot: RobotConfig | None = None,
+                 startup: StartupTimer | None = None) -> None:
+        self.startup = startup if startup is not None else StartupTimer()
         self.config = config
         self.robot = robot if robot is not None else load_robot_config(config.robot)
         self.models = models if models is not None else resolve_bundle(None)
@@ -180,9 +191,10 @@ class Runtime:
         self.server: CommandServer | None = None
         self.loop: ControlLoop | None = None
         self.reach: ReachSession | None = None
+        capacity = int(config.duration_s / self.robot.control_dt_s) + 500
         self.recorder = RunRecorder(config.out_dir, dt_s=self.robot.control_dt_s,
-                                    capacity=int(config.duration_s / self.robot.control_dt_s)
-                                    + 500)
+                                    capacity=capacity)
+        self.profiler = TickProfiler(capacity) if config.profile else None
         self.summary: dict[str, Any] | None = None
         self._video: Any = None
 
@@ -200,27 +212,36 @@ class Runtime:
         self.close()
 
     def _open(self) -> None:
-        c, r = self.config, self.robot
+        c, r, mark = self.config, self.robot, self.startup.mark
+        mark("runtime_init")  # robot config, recorder (and before it, the caller's set-up)
         reference = load_reference(c.reference) if c.reference else None
         policy = None
         if c.policy is not None:
             from rbfm_sdk.policies import PolicyTracker
 
             policy = PolicyTracker.load(c.policy, r)  # checked (hash, shapes, joints) first
+            mark("policy_load")
         elif reference is None:
             self.worker = make_worker(c.worker, self.models, torch_threads=c.torch_threads)
             self.worker.start()  # the planner loads in parallel with everything below
+            mark("planner_start")
+        else:
+            mark("reference_load")
         tracker: Tracker = policy if policy is not None else self.models.load_tracker()
         if c.loop_torch_threads > 0 and "torch" in sys.modules:
             import torch  # the tracker's intra-op threads: more only steal the loop's core
 
             torch.set_num_threads(c.loop_torch_threads)
+        if policy is None:
+            mark("tracker_load")  # bundle check (manifest, sha256 of every file), engine
         self.backend = self._backend_given or self._make_backend()
+        mark("hal_create")
         commands = CommandState(text=c.text, target_w=c.target_w, cmd_vel=c.cmd_vel,
                                 schedule=parse_script(c.script) if c.script else None)
         if c.port is not None:
             self.server = CommandServer(commands, c.port)
             self.server.start()
+            mark("command_server")
         clock = self._make_clock()
         sup = Supervisor(r, c.supervisor, emit=self.recorder.emit)
         replanner: PlanSource
@@ -239,7 +260,7 @@ class Runtime:
             r, self.backend, clock, tracker, replanner, sup, ChunkBuffer(c.ensemble),
             self.recorder, commands, root_source=None if reach is None else reach.root_source,
             target_source=reach.target_source if reach and reach.provides_target else None,
-            plan_gate=None if reach is None else reach.plan_gate)
+            plan_gate=None if reach is None else reach.plan_gate, profiler=self.profiler)
         for p in c.pushes:
             self.loop.at(p.t_s, self._push_action(p))
         hooks = [] if reach is None else [reach.on_tick]
@@ -251,15 +272,19 @@ class Runtime:
             hooks.insert(0, self._video.on_tick)
         self.loop.on_tick = _chain(hooks)
         self.recorder.meta.update(self._meta())
+        mark("loop_build")  # supervisor, replanner, chunk buffer, reaching, video, the loop
         if self.worker is not None:
             t0 = time.monotonic()
             self.worker.wait_ready(c.replan.startup_timeout_s)
             self.recorder.meta["planner_load_s"] = round(time.monotonic() - t0, 3)
+            mark("planner_wait")  # what was left of the planner's load in its worker
         # connect last: a real-time backend starts living (physics, bus) on connect
         self.backend.connect()
         if reach is not None:
             reach.open()  # the stream starts with the backend's clock
+        mark("hal_connect")
         self._warm_up_tracker(tracker)
+        mark("tracker_warmup")
 
     def _warm_up_tracker(self, tracker: Tracker) -> None:
         """A few tracker calls on the first real state, so that first-call compilation
@@ -333,6 +358,7 @@ class Runtime:
         if self.config.rt_priority is not None and not self.config.lockstep:
             self.recorder.meta["rt_priority"] = _set_fifo(self.config.rt_priority)
         loop.clock.start()
+        self.startup.mark("first_tick")  # from the end of the set-up to the loop's start
         interrupted = False
         try:
             while not loop.done:
@@ -357,6 +383,16 @@ class Runtime:
                      "late_replies": rp.late_replies, "planner_dead": rp.dead,
                      "commands_applied": len(loop.commands.applied),
                      "commands_malformed": 0 if self.server is None else self.server.malformed}
+        extra["startup_s"] = self.startup.summary()
+        extra["planner_startup_s"] = ({k: round(v, 3) for k, v in self.worker.startup_s.items()}
+                                      if self.worker is not None else None)
+        extra["active_after_s"] = self._active_after_s()
+        if self.profiler is not None:
+            extra["profile"] = self.profiler.summary(self.robot.control_dt_s)
+            if self.recorder.out_dir is not None and self.recorder.summary is None:
+                self.recorder.out_dir.mkdir(parents=True, exist_ok=True)
+                np.savez_compressed(self.recorder.out_dir / "profile.npz",
+                                    **self.profiler.arrays())  # type: ignore[arg-type]  # numpy stubs: ** may fill allow_pickle
         if self.reach is not None and self.recorder.summary is None:
             extra["reaching"] = self.reach.summary(self.recorder.arrays(), self.config.duration_s,
                                                    self.robot.control_dt_s)
@@ -365,6 +401,17 @@ class Runtime:
                 np.savez_compressed(self.recorder.out_dir / "reaching.npz",
                                     **self.reach.arrays())  # type: ignore[arg-type]  # numpy stubs: ** may fill allow_pickle
         return self.recorder.finish(extra)
+
+    def _active_after_s(self) -> float | None:
+        """Run time from the first tick to ACTIVE (the ramp to the default pose and the
+        hold before tracking starts), or ``None`` if the run never got there."""
+        a = self.recorder.arrays()
+        if not len(a["tick"]):
+            return None
+        for e in self.recorder.events:
+            if e["kind"] == "state" and e.get("to") == "ACTIVE":
+                return round((e["tick"] - int(a["tick"][0])) * self.robot.control_dt_s, 3)
+        return None
 
     def close(self) -> None:
         """Close everything (idempotent): command channel, planner worker, video, HAL

@@ -13,6 +13,9 @@
   includes up to one tick of polling; ``planner_compute_ms`` is the time inside the
   worker), replans, frames dropped, faults, falls, final mode.
 * ``timing.png`` — lateness, tick compute time, buffer level and planner latency.
+* ``profile.npz`` — with ``--profile`` only: every tick's stage times in ns
+  (:mod:`rbfm_sdk.runtime.profile`, written by the runtime); ``summary.json`` then has their
+  percentiles under ``profile``, and always the start-up stages under ``startup_s``.
 
 The per-tick path only copies into preallocated arrays (grown by doubling when a run
 outlives them); events are kept in memory and everything is written by :meth:`finish`,
