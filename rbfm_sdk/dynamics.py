@@ -83,6 +83,15 @@ class ReferenceDynamics:
         self._v01, self._v12 = np.zeros(m.nv), np.zeros(m.nv)  # per-call buffers (50 Hz)
         self._wrench_scale = np.tile([1.0, 1.0, 1.0, MOMENT_ARM_M, MOMENT_ARM_M, MOMENT_ARM_M], 2)
 
+    def sole_lift_m(self, frame: np.ndarray) -> float:
+        """How far the higher foot's lowest sole point is above the other's in ``frame``
+        ``(36,)`` (m): a stepping reference lifts a foot, a standing one keeps both down."""
+        d = self.data
+        d.qpos[:] = frame
+        self._mj.mj_kinematics(self.model, d)
+        z = d.geom_xpos[self.soles, 2].min(axis=-1)
+        return float(abs(z[0] - z[1]))
+
     def frame(self, frames: np.ndarray) -> FrameDynamics:
         """Inverse dynamics at the middle of three consecutive 50 fps frames ``(3, 36)``."""
         mj, m, d = self._mj, self.model, self.data

@@ -289,6 +289,33 @@ def test_the_blend_hands_a_walk_to_the_expert_and_blends_torques_exactly(robot):
     np.testing.assert_allclose(blend.kp_nm_per_rad, blend.expert.kp_nm_per_rad)
 
 
+def test_a_reference_that_steps_in_place_is_a_walk_even_without_root_speed(robot):
+    from rbfm_sdk.dynamics import ReferenceDynamics
+    from rbfm_sdk.hal import create_backend
+    from rbfm_sdk.policies.blend import BlendConfig, GaitBlendTracker
+
+    cfg = BlendConfig()
+    blend = GaitBlendTracker.with_expert(_StillSkills(robot), "holosoma-loco", robot, cfg)
+    with create_backend("mujoco", robot) as hal:
+        state = hal.read_state()
+    blend.reset(state, state.root)
+    hip, knee = (robot.joint_names.index(j) for j in ("left_hip_pitch_joint", "left_knee_joint"))
+    flat = _moving_goals(blend.goal_offsets, 0.0, 0)
+    flat[:, 7:] = robot.default_q
+    lifted = flat.copy()
+    lifted[:, 7 + hip] -= 0.5
+    lifted[:, 7 + knee] += 1.0
+    feet = ReferenceDynamics(robot)
+    assert feet.sole_lift_m(flat[0]) < 0.005 < cfg.step_on_m < feet.sole_lift_m(lifted[0])
+    for _ in range(60):  # both feet down, the root still: the BFM alone
+        blend.act(state, state.root, flat)
+    assert blend.alpha == 0.0
+    engage = round(cfg.engage_s * 50)
+    for k in range(engage + 10):  # a step in place: held for step_hold_s between steps
+        blend.act(state, state.root, lifted if k % 20 < 5 else flat)
+    assert blend.walking and blend.alpha > 0.0
+
+
 def _demo_variant(tmp_path, edit):
     import json
     import shutil

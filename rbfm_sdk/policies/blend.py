@@ -10,8 +10,12 @@ the reference moves — the planned root twist in the heading frame, read over t
 0.2 s (:class:`~rbfm_sdk.policies.tracker.PolicyTracker`):
 
 * the weight ``α`` of the expert rises towards 1 once the filtered twist has been above
-  ``walk_on_m_s`` / ``turn_on_rad_s`` for ``engage_s`` (a stationary skill's chunk that
-  lurches for a tick is not a walk), and falls towards 0 only once the reference has been
+  ``walk_on_m_s`` / ``turn_on_rad_s`` — or the reference has stepped: a planned sole
+  ``step_on_m`` above the other, at the current frame or ``TWIST_WINDOW`` ahead, within the
+  last ``step_hold_s`` — for ``engage_s`` (a stationary skill's chunk that lurches for a tick
+  is not a walk). Speed alone missed slow sidesteps: the planner's "walk to the left" from a
+  standstill steps at 0.05 m/s, under ``walk_on_m_s``, and the BFM's own sidestep stumbled
+  right. ``α`` falls towards 0 only once the reference has been
   below the ``off`` share of them *and* the pelvis speed below ``settled_m_s`` for
   ``settle_s`` (stopping a walk is locomotion too: handing a still-moving robot to the BFM
   at the end of a 20 s "walk forward" felled it in STOPPING), at ``1 / fade_s`` per second;
@@ -42,6 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.dynamics import ReferenceDynamics
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.hal.types import RobotState, RootPose
 from rbfm_sdk.interfaces import Tracker, TrackerLaps
@@ -67,11 +72,13 @@ class BlendConfig:
     rescue_fade_s: float = 0.1
     settled_m_s: float = 0.15
     speed_filter_s: float = 0.1
+    step_on_m: float = 0.03  # the demo planner's standing chunks keep the soles within 1 cm
+    step_hold_s: float = 0.5  # a step's double support is still a walk
 
     def __post_init__(self) -> None:
         for name in ("walk_on_m_s", "turn_on_rad_s", "fade_s", "engage_s", "settle_s",
                      "rescue_m_s", "rescue_after_s", "rescue_fade_s", "settled_m_s",
-                     "speed_filter_s"):
+                     "speed_filter_s", "step_on_m", "step_hold_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and v > 0):
                 raise ConfigError(f"locomotion_expert.{name} = {v!r}: must be a number > 0")
@@ -83,8 +90,8 @@ class GaitBlendTracker:
     """See the module docstring. ``alpha``: the expert's weight on the latest tick."""
 
     def __init__(self, skills: Tracker, expert: PolicyTracker,
-                 config: BlendConfig | None = None) -> None:
-        self.skills, self.expert = skills, expert
+                 config: BlendConfig | None = None, *, feet: ReferenceDynamics) -> None:
+        self.skills, self.expert, self._feet = skills, expert, feet
         self.config = config if config is not None else BlendConfig()
         for name, kp in (("tracker", skills.kp_nm_per_rad), ("expert", expert.kp_nm_per_rad)):
             if not np.all(np.asarray(kp) > 0):
@@ -108,6 +115,9 @@ class GaitBlendTracker:
         self._moving = 0  # consecutive ticks with the reference moving
         self._rescue_from = round(self.config.rescue_after_s * FPS)
         self._ticks = 0  # since the last reset
+        self._step_hold = round(self.config.step_hold_s * FPS)
+        self._stepped = 0  # ticks left of the last reference step's hold
+        self._step_rows = self._expert_rows  # the frames whose soles are read: now and ahead
         self._speed = 0.0  # low-passed pelvis speed (m/s)
         self._speed_gain = 1.0 / (1.0 + self.config.speed_filter_s * FPS)
         self.alpha = 0.0
@@ -119,7 +129,8 @@ class GaitBlendTracker:
     @classmethod
     def with_expert(cls, skills: Tracker, policy: str, robot: RobotConfig,
                     config: BlendConfig | None = None) -> GaitBlendTracker:
-        return cls(skills, PolicyTracker.load(policy, robot), config)
+        return cls(skills, PolicyTracker.load(policy, robot), config,
+                   feet=ReferenceDynamics(robot))
 
     def set_laps(self, laps: TrackerLaps | None) -> None:
         """The profiler's stage marks (``rbfm-sdk run --profile``) go to the skills tracker,
@@ -132,9 +143,16 @@ class GaitBlendTracker:
         self.skills.reset(state, root)
         self.expert.reset(state, root)
         self.alpha, self.walking, self._still, self._moving = 0.0, False, 0, 0
-        self._ticks, self.rescuing, self._speed = 0, False, 0.0
+        self._ticks, self.rescuing, self._speed, self._stepped = 0, False, 0.0, 0
 
-    def _update_alpha(self, root: RootPose) -> None:
+    def _steps(self, goals_w: np.ndarray) -> bool:
+        """Whether the reference has lifted a foot within the last ``step_hold_s``."""
+        lift = max(self._feet.sole_lift_m(goals_w[i]) for i in self._step_rows)
+        self._stepped = self._step_hold if lift > self.config.step_on_m else \
+            max(0, self._stepped - 1)
+        return self._stepped > 0
+
+    def _update_alpha(self, root: RootPose, stepping: bool) -> None:
         c = self.config
         vx, vy, wz = self.expert.twist
         speed, turn = float(np.hypot(vx, vy)), abs(float(wz))
@@ -142,7 +160,7 @@ class GaitBlendTracker:
         self._speed += self._speed_gain * (raw - self._speed)
         robot_speed = self._speed
         self._ticks += 1
-        if speed > c.walk_on_m_s or turn > c.turn_on_rad_s:
+        if speed > c.walk_on_m_s or turn > c.turn_on_rad_s or stepping:
             self._moving, self._still = self._moving + 1, 0
             self.walking |= self._moving >= self._engage
         else:
@@ -166,7 +184,7 @@ class GaitBlendTracker:
         np.take(goals_w, self._skills_rows, axis=0, out=self._skills_goals)
         q_e = self.expert.act(state, root, self._expert_goals)
         q_t = np.asarray(self.skills.act(state, root, self._skills_goals))
-        self._update_alpha(root)
+        self._update_alpha(root, self._steps(goals_w))
         a, b = self.alpha, 1.0 - self.alpha
         kp_e, kp_t, kp, q = (self.expert.kp_nm_per_rad, self.skills.kp_nm_per_rad,
                              self.kp_nm_per_rad, self._q)

@@ -2,11 +2,12 @@
 
 The loop hands every tracker the reference window ``goals_w`` at ``goal_offsets``;
 :class:`PolicyTracker` turns the window into the policy's velocity command
-(:func:`~rbfm_sdk.policies.velocity.twist_from_frames` between the first and last goal) and
-runs the policy. So one loop, one supervisor and one chunk buffer drive both the planner +
-BFM tracker pair and an RL expert: with :class:`~rbfm_sdk.runtime.reference.VelocityReference`
-the reference *is* the velocity command (``rbfm-sdk run --policy holosoma-loco --cmd-vel``);
-with the planner it is the expert following planned root motion.
+(:func:`~rbfm_sdk.policies.velocity.twist_from_frames` across the window, averaged over one
+gait period, see :class:`PolicyTracker`) and runs the policy. So one loop, one supervisor
+and one chunk buffer drive both the planner + BFM tracker pair and an RL expert: with
+:class:`~rbfm_sdk.runtime.reference.VelocityReference` the reference *is* the velocity
+command (``rbfm-sdk run --policy holosoma-loco --cmd-vel``); with the planner it is the
+expert following planned root motion.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from rbfm_sdk.policies.onnx_policy import OnnxPolicy
 from rbfm_sdk.policies.spec import PolicySpec, load_spec
 from rbfm_sdk.policies.velocity import twist_from_frames
 
-TWIST_WINDOW = 10  # ticks (0.2 s) between the goals the command is read from
+TWIST_WINDOW = 10  # ticks (0.2 s) the command reads ahead of the current reference frame
 TWIST_FILTER_S = 0.1  # first-order low-pass on the command read from the reference
 
 
@@ -32,6 +33,16 @@ class PolicyTracker:
     ``stand_below = (v_m_s, wz_rad_s)``: a filtered twist below both is sent as an exact zero,
     the expert's stand mode (a planner's standing chunks drift by a few cm/s, which would
     otherwise keep the expert stepping in place).
+
+    For a policy with a phase clock, the command is then averaged over one gait period of
+    readings (a boxcar of ``period_s``, instead of the low-pass): a walking pelvis sways
+    sideways once per gait cycle, and a planner trained on the expert's own walks plans that
+    sway. Low-passed over 0.1 s it came back as a lateral command swinging from −0.41 to
+    +0.38 m/s within 0.2 s; the expert followed it, amplified it, and "walk to the left"
+    walked right. Over a whole period the sway cancels, for ~0.4 s more lag. (A chord over
+    the period through the reference frames of earlier ticks does not work: each replan
+    re-anchors the chunks at the measured pose, the chord then reads the robot's own tracking
+    error as a command, and a slight right turn fed itself.)
     """
 
     goal_offsets: tuple[int, ...] = (0, TWIST_WINDOW)
@@ -47,6 +58,9 @@ class PolicyTracker:
         self._fresh = True
         self.stand_below: tuple[float, float] | None = None
         self._zero = np.zeros(3)
+        period_s = policy.spec.phase.period_s if policy.spec.phase is not None else 0.0
+        self._readings = np.zeros((round(period_s * FPS), 3))  # a ring of the last twists
+        self._n_read = 0  # readings since the last reset
 
     @classmethod
     def load(cls, spec: str | PolicySpec, robot: RobotConfig) -> PolicyTracker:
@@ -55,10 +69,16 @@ class PolicyTracker:
     def reset(self, state: RobotState, root: RootPose) -> None:
         self.policy.reset()
         self._fresh = True
+        self._n_read = 0
 
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
         self.last_twist = twist_from_frames(goals_w[0], goals_w[-1], TWIST_WINDOW / FPS)
-        if self._fresh:
+        ring = self._readings
+        if len(ring):
+            ring[self._n_read % len(ring)] = self.last_twist
+            self._n_read += 1
+            np.mean(ring[:min(self._n_read, len(ring))], axis=0, out=self.twist)
+        elif self._fresh:
             self.twist[:] = self.last_twist
             self._fresh = False
         else:
