@@ -225,6 +225,29 @@ def test_policy_tracker_is_a_runtime_tracker(robot):
     assert tracker.goal_offsets[0] == 0
 
 
+def test_the_expert_command_averages_the_pelvis_sway_out_over_a_gait_period(robot):
+    from rbfm_sdk.hal import create_backend
+
+    tracker = PolicyTracker.load("holosoma-loco", robot)
+    with create_backend("mujoco", robot) as hal:
+        state = hal.read_state()
+    tracker.reset(state, state.root)
+
+    def frame(k):  # 0.1 m/s sideways, swaying ±0.4 m/s once per 1 s gait cycle
+        f = np.zeros(36)
+        f[1] = 0.1 * k / 50 + 0.4 / (2 * np.pi) * np.sin(2 * np.pi * k / 50)
+        f[2], f[3] = 0.78, 1.0
+        return f
+
+    lateral = []
+    for k in range(150):
+        tracker.act(state, state.root, np.stack([frame(k), frame(k + 10)]))
+        lateral.append((tracker.last_twist[1], tracker.twist[1]))
+    raw, sent = np.array(lateral[50:]).T
+    assert raw.max() - raw.min() > 0.4  # what a 0.2 s window reads: the sway
+    np.testing.assert_allclose(sent, 0.1, atol=0.01)  # what the expert is sent: the walk
+
+
 # ---------------------------------------------------------------- the gait blend
 
 
