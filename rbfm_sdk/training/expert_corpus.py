@@ -68,6 +68,15 @@ TARGET_TEXTS = ("walk to the target", "go to the target", "approach the target",
                 "walk over to the goal")
 STAND_TEXTS = ("stand still", "stand idle", "stay in place", "remain standing")
 RECOVER_TEXTS = ("recover balance", "catch your balance", "regain balance after a push")
+STOP_TEXTS = ("stop", "stop walking", "halt", "come to a stop")
+
+
+def stop_texts(seed: int, clip: int) -> tuple[str, ...]:
+    """Paraphrases of the stand that ends a clip's motion — a stop, which a script such as
+    ``8:stop`` asks for (without them "stop" is nearest to "step back" in the text space).
+    Drawn from their own stream, so adding them changed none of the clips."""
+    rng = np.random.default_rng((seed, clip))
+    return _texts(STOP_TEXTS, ("",), rng, k=2) + _texts(STAND_TEXTS, ("",), rng, k=2)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -230,7 +239,7 @@ def _clip(rec: ExpertRecorder, i: int, rng: np.random.Generator) -> Motion | Non
         segs = [_seg(0, stand0, "stand", stand_texts),
                 _seg(stand0, end, "walk_to_target", _texts(TARGET_TEXTS, ("",), rng), target)]
         if end < len(frames):
-            segs.append(_seg(end, len(frames), "stand", stand_texts))
+            segs.append(_seg(end, len(frames), "stand", stop_texts(c.seed, i)))
         return Motion(name=f"expert_s{c.seed}_target_{i:05d}", frames=frames.astype(np.float32),
                       segments=tuple(segs), source="expert:holosoma-loco")
     action = str(rng.choice(list(PROGRAMS)))
@@ -249,7 +258,7 @@ def _clip(rec: ExpertRecorder, i: int, rng: np.random.Generator) -> Motion | Non
     words = ("",) if cmd2 is not None else _speed_words(speed, slow, fast)
     a0, a1 = stand0, stand0 + 2 * ramp + hold
     segs = [_seg(0, a0, "stand", stand_texts), _seg(a0, a1, action, _texts(bases, words, rng)),
-            _seg(a1, len(frames), "stand", stand_texts)]
+            _seg(a1, len(frames), "stand", stop_texts(c.seed, i))]
     if push_tick is not None:  # the second after the push: a recovery, labelled as such
         p0, p1 = push_tick, min(push_tick + FPS, a1)
         segs = [segs[0], _seg(a0, p0, action, segs[1].texts),
