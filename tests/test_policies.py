@@ -86,6 +86,8 @@ def test_a_spec_that_does_not_match_its_model_is_refused(robot, raw_spec, tmp_pa
     (lambda r: r["action"].update(feedback="raw"), "feedback = raw"),
     (lambda r: r.pop("phase"), "no phase: section"),
     (lambda r: r["command"].update(vx_m_s=[0.2, 1.0]), "lo <= 0 <= hi"),
+    (lambda r: r["command"].update(follow_gain=[1.0, 0.0, 1.0]), "follow_gain .* > 0"),
+    (lambda r: r["command"].update(follow_gain=[1.0, 2.0]), "follow_gain: expected a list of 3"),
     (lambda r: r["source"].update(path="x.onnx"), "exactly one of 'package'"),
     (lambda r: r.update(extra=1), "unknown key.*extra"),
     (lambda r: r["observation"]["terms"].append({"name": "dof_vel"}), "dof_vel twice"),
@@ -243,9 +245,12 @@ def test_the_expert_command_averages_the_pelvis_sway_out_over_a_gait_period(robo
     for k in range(150):
         tracker.act(state, state.root, np.stack([frame(k), frame(k + 10)]))
         lateral.append((tracker.last_twist[1], tracker.twist[1]))
-    raw, sent = np.array(lateral[50:]).T
+    raw, mean = np.array(lateral[50:]).T
     assert raw.max() - raw.min() > 0.4  # what a 0.2 s window reads: the sway
-    np.testing.assert_allclose(sent, 0.1, atol=0.01)  # what the expert is sent: the walk
+    np.testing.assert_allclose(mean, 0.1, atol=0.01)  # the walk
+    gain = tracker.policy.spec.follow_gain  # what the policy is sent for it
+    np.testing.assert_allclose(tracker._sent, tracker.twist * np.array(gain))
+    assert gain[1] > 1.0
 
 
 # ---------------------------------------------------------------- the gait blend

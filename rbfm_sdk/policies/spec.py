@@ -14,7 +14,9 @@ writing a YAML file, not code (see ``docs/policies.md``)::
     observation: order (listed | alphabetical), history_length, terms [{name, scale, clip}]
     phase:    period_s, offsets_rad (one per foot), stand_threshold, stand_phase_rad
     action:   scale, clip, feedback (clipped | scaled)
-    command:  vx_m_s, vy_m_s, wz_rad_s ranges (commands are clipped into them)
+    command:  vx_m_s, vy_m_s, wz_rad_s ranges (commands are clipped into them); optional
+              follow_gain [vx, vy, wz]: what the policy is sent per unit of reference twist
+              when it follows a reference (the inverse of how much of a command it walks)
 
 Term names are a fixed vocabulary (:data:`TERM_DIMS`); a term the SDK does not know is an
 error naming the valid ones, never a silently zero-filled input.
@@ -102,6 +104,7 @@ class PolicySpec:
     action_clip: float
     action_feedback: str
     command_ranges: tuple[tuple[float, float], tuple[float, float], tuple[float, float]]
+    follow_gain: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     def model_path(self) -> Path:
         """The model file: an installed package's resource or a path beside the spec."""
@@ -223,6 +226,10 @@ def parse_spec(raw: Any, *, source: str) -> PolicySpec:
 
     cmd = ConfigTable(top.get("command"), source, "command")
     ranges = tuple(_range(cmd, k) for k in ("vx_m_s", "vy_m_s", "wz_rad_s"))
+    follow: tuple[float, ...] = (1.0, 1.0, 1.0)
+    if "follow_gain" in cmd.raw:
+        follow = cmd.vector("follow_gain", 3)
+        cmd.require(all(g > 0 for g in follow), "follow_gain", list(follow), "three numbers > 0")
     cmd.done()
     spec = PolicySpec(
         name=top.str("name"), description=top.str("description"), source_file=source,
@@ -233,7 +240,8 @@ def parse_spec(raw: Any, *, source: str) -> PolicySpec:
         kd_metadata=gains["kd"][1], default_q_rad=default_q, order=order,
         history_length=history, terms=terms, phase=phase, action_scale=scale,
         action_clip=clip, action_feedback=feedback,
-        command_ranges=ranges)  # type: ignore[arg-type]  # three (lo, hi) pairs
+        command_ranges=ranges,  # type: ignore[arg-type]  # three (lo, hi) pairs
+        follow_gain=follow)  # type: ignore[arg-type]  # three numbers
     top.done()
     return spec
 

@@ -27,12 +27,14 @@ TWIST_FILTER_S = 0.1  # first-order low-pass on the command read from the refere
 
 class PolicyTracker:
     """:class:`~rbfm_sdk.interfaces.Tracker` over an :class:`OnnxPolicy`. ``last_twist``:
-    the twist read from the latest window; ``twist``: the command sent, low-passed with
+    the twist read from the latest window; ``twist``: the reference's twist, low-passed with
     ``filter_s`` (a planner's chunks wobble tick to tick — ±0.16 m/s measured on the demo
     planner's "walk forward" — and a single tick read as a stop would reset the gait clock).
     ``stand_below = (v_m_s, wz_rad_s)``: a filtered twist below both is sent as an exact zero,
     the expert's stand mode (a planner's standing chunks drift by a few cm/s, which would
-    otherwise keep the expert stepping in place).
+    otherwise keep the expert stepping in place). The policy is sent ``twist`` times the
+    spec's ``command.follow_gain``: the reference says how the robot should move, the gain
+    how much to ask of this policy for that.
 
     For a policy with a phase clock, the command is then averaged over one gait period of
     readings (a boxcar of ``period_s``, instead of the low-pass): a walking pelvis sways
@@ -58,6 +60,8 @@ class PolicyTracker:
         self._fresh = True
         self.stand_below: tuple[float, float] | None = None
         self._zero = np.zeros(3)
+        self._follow = np.array(policy.spec.follow_gain, dtype=np.float64)
+        self._sent = np.zeros(3)  # the command sent: twist × the spec's follow_gain
         period_s = policy.spec.phase.period_s if policy.spec.phase is not None else 0.0
         self._readings = np.zeros((round(period_s * FPS), 3))  # a ring of the last twists
         self._n_read = 0  # readings since the last reset
@@ -87,4 +91,5 @@ class PolicyTracker:
         if sb is not None and np.hypot(self.twist[0], self.twist[1]) < sb[0] \
                 and abs(self.twist[2]) < sb[1]:
             return self.policy.step(state, root, self._zero)
-        return self.policy.step(state, root, self.twist)
+        return self.policy.step(state, root, np.multiply(self.twist, self._follow,
+                                                         out=self._sent))

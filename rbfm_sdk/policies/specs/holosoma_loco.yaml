@@ -81,3 +81,10 @@ command:
   vx_m_s: [-1.0, 1.0]
   vy_m_s: [-1.0, 1.0]
   wz_rad_s: [-1.0, 1.0]
+  # On this emulator the policy walks 69-80 % of a forward, 54-69 % of a sideways and 77-79 %
+  # of a turning command (steady state, `rbfm-sdk run --hal mujoco --lockstep --policy
+  # holosoma-loco --cmd-vel 0.3,0,0` / 0.5,0,0 / 0,0.15,0 / 0,0.3,0 / 0,0,0.5 / 0,0,1.0).
+  # Following a reference, it is sent the reference twist times these, so the robot moves as
+  # the reference does (a planner trained on its walks plans what it achieved; sent unscaled,
+  # each replan saw a slower prefix and sideways walks faded out).
+  follow_gain: [1.3, 1.6, 1.3]
