@@ -154,7 +154,9 @@ class GaitBlendTracker:
 
     def _update_alpha(self, root: RootPose, stepping: bool) -> None:
         c = self.config
-        vx, vy, wz = self.expert.twist
+        vx, vy, wz = self.expert.fast_twist  # the gait-period mean keeps a start-up lurch
+        # of the first chunk for a second: it engaged the expert for a reach (seed 0 of the
+        # in-reach bench), where this low-pass lets it pass
         speed, turn = float(np.hypot(vx, vy)), abs(float(wz))
         raw = float(np.hypot(root.lin_vel_m_s[0], root.lin_vel_m_s[1]))
         self._speed += self._speed_gain * (raw - self._speed)

@@ -27,17 +27,18 @@ TWIST_FILTER_S = 0.1  # first-order low-pass on the command read from the refere
 
 class PolicyTracker:
     """:class:`~rbfm_sdk.interfaces.Tracker` over an :class:`OnnxPolicy`. ``last_twist``:
-    the twist read from the latest window; ``twist``: the reference's twist, low-passed with
-    ``filter_s`` (a planner's chunks wobble tick to tick — ±0.16 m/s measured on the demo
-    planner's "walk forward" — and a single tick read as a stop would reset the gait clock).
+    the twist read from the latest window; ``fast_twist``: that low-passed with ``filter_s``
+    (a planner's chunks wobble tick to tick — ±0.16 m/s measured on the demo planner's "walk
+    forward" — and a single tick read as a stop would reset the gait clock); it is what the
+    gait blend decides on, and without a gait clock also ``twist``, the command's basis.
     ``stand_below = (v_m_s, wz_rad_s)``: a filtered twist below both is sent as an exact zero,
     the expert's stand mode (a planner's standing chunks drift by a few cm/s, which would
     otherwise keep the expert stepping in place). The policy is sent ``twist`` times the
     spec's ``command.follow_gain``: the reference says how the robot should move, the gain
     how much to ask of this policy for that.
 
-    For a policy with a phase clock, the command is then averaged over one gait period of
-    readings (a boxcar of ``period_s``, instead of the low-pass): a walking pelvis sways
+    For a policy with a phase clock, ``twist`` is instead the mean of one gait period of
+    readings (a boxcar of ``period_s``): a walking pelvis sways
     sideways once per gait cycle, and a planner trained on the expert's own walks plans that
     sway. Low-passed over 0.1 s it came back as a lateral command swinging from −0.41 to
     +0.38 m/s within 0.2 s; the expert followed it, amplified it, and "walk to the left"
@@ -56,6 +57,7 @@ class PolicyTracker:
         self.default_q = policy.default_q
         self.last_twist = np.zeros(3)
         self.twist = np.zeros(3)
+        self.fast_twist = np.zeros(3)
         self._gain = 1.0 / (1.0 + filter_s * FPS)
         self._fresh = True
         self.stand_below: tuple[float, float] | None = None
@@ -82,11 +84,13 @@ class PolicyTracker:
             ring[self._n_read % len(ring)] = self.last_twist
             self._n_read += 1
             np.mean(ring[:min(self._n_read, len(ring))], axis=0, out=self.twist)
-        elif self._fresh:
-            self.twist[:] = self.last_twist
+        if self._fresh:
+            self.fast_twist[:] = self.last_twist
             self._fresh = False
         else:
-            self.twist += self._gain * (self.last_twist - self.twist)
+            self.fast_twist += self._gain * (self.last_twist - self.fast_twist)
+        if not len(ring):
+            self.twist[:] = self.fast_twist
         sb = self.stand_below
         if sb is not None and np.hypot(self.twist[0], self.twist[1]) < sb[0] \
                 and abs(self.twist[2]) < sb[1]:
