@@ -117,7 +117,6 @@ class GaitBlendTracker:
         self._ticks = 0  # since the last reset
         self._step_hold = round(self.config.step_hold_s * FPS)
         self._stepped = 0  # ticks left of the last reference step's hold
-        self._step_rows = self._expert_rows  # the frames whose soles are read: now and ahead
         self._speed = 0.0  # low-passed pelvis speed (m/s)
         self._speed_gain = 1.0 / (1.0 + self.config.speed_filter_s * FPS)
         self.alpha = 0.0
@@ -146,10 +145,12 @@ class GaitBlendTracker:
         self._ticks, self.rescuing, self._speed, self._stepped = 0, False, 0.0, 0
 
     def _steps(self, goals_w: np.ndarray) -> bool:
-        """Whether the reference has lifted a foot within the last ``step_hold_s``."""
-        lift = max(self._feet.sole_lift_m(goals_w[i]) for i in self._step_rows)
-        self._stepped = self._step_hold if lift > self.config.step_on_m else \
-            max(0, self._stepped - 1)
+        """Whether the reference has lifted a foot within the last ``step_hold_s`` (its soles
+        read at the expert's goals: now and ``TWIST_WINDOW`` ahead)."""
+        lifted = False
+        for i in self._expert_rows:  # two FK calls, no per-tick allocation
+            lifted = lifted or self._feet.sole_lift_m(goals_w[i]) > self.config.step_on_m
+        self._stepped = self._step_hold if lifted else max(0, self._stepped - 1)
         return self._stepped > 0
 
     def _update_alpha(self, root: RootPose, stepping: bool) -> None:
