@@ -32,13 +32,16 @@ class Fault(enum.IntFlag):
 
 @dataclass(frozen=True, kw_only=True)
 class RootPose:
-    """Pelvis pose in the world frame (z up). ``ground_truth`` marks simulator truth."""
+    """Pelvis pose in the world frame (z up). ``ground_truth`` marks simulator truth;
+    ``held``: the source has lost the pelvis and holds its last pose, so the velocities
+    read zero because they are unknown, not because the robot stands still."""
 
     pos_m: np.ndarray  # (3,)
     quat_wxyz: np.ndarray  # (4,)
     lin_vel_m_s: np.ndarray  # (3,) world frame
     ang_vel_rad_s: np.ndarray  # (3,) world frame
     ground_truth: bool
+    held: bool = False
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -344,6 +344,41 @@ def test_a_reference_that_steps_in_place_is_a_walk_even_without_root_speed(robot
     assert blend.walking and blend.alpha > 0.0
 
 
+def _with_root(state, vx_m_s, held=False):
+    import dataclasses
+
+    root = dataclasses.replace(state.root, lin_vel_m_s=np.array([vx_m_s, 0.0, 0.0]), held=held)
+    return dataclasses.replace(state, root=root), root
+
+
+def test_a_stumble_calls_the_expert_at_once_and_a_lost_pelvis_never_hands_back(robot):
+    from rbfm_sdk.hal import create_backend
+    from rbfm_sdk.policies.blend import BlendConfig, GaitBlendTracker
+
+    cfg = BlendConfig()
+    blend = GaitBlendTracker.with_expert(_StillSkills(robot), "holosoma-loco", robot, cfg)
+    with create_backend("mujoco", robot) as hal:
+        state = hal.read_state()
+    blend.reset(state, state.root)
+    still = _moving_goals(blend.goal_offsets, 0.0, 0)
+    for _ in range(round(cfg.rescue_after_s * 50)):
+        blend.act(*_with_root(state, 0.0), still)
+    # the BFM stumbles forward just as the reference starts to walk: no engage_s wait
+    for k in range(round(cfg.engage_s * 50) - 1):
+        blend.act(*_with_root(state, 0.6), _moving_goals(blend.goal_offsets, 0.2, k))
+        if blend.rescuing:
+            break
+    assert blend.rescuing and blend.walking
+    # the pelvis is lost (the pose held, the velocity reads zero): the expert stays on
+    for _ in range(round(3 * cfg.settle_s * 50)):
+        blend.act(*_with_root(state, 0.0, held=True), still)
+    assert blend.walking and blend.alpha == 1.0
+    # found again and still: handed back after settle_s, over fade_s
+    for _ in range(round((cfg.settle_s + cfg.fade_s + cfg.speed_filter_s) * 50) + 5):
+        blend.act(*_with_root(state, 0.0), still)
+    assert not blend.walking and blend.alpha == 0.0
+
+
 def _demo_variant(tmp_path, edit):
     import json
     import shutil

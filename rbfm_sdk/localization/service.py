@@ -221,7 +221,7 @@ class Localization:
         if est is None:
             return None
         return RootPose(pos_m=est.pos_m, quat_wxyz=est.quat_wxyz, lin_vel_m_s=est.lin_vel_m_s,
-                        ang_vel_rad_s=est.ang_vel_rad_s, ground_truth=False)
+                        ang_vel_rad_s=est.ang_vel_rad_s, ground_truth=False, held=est.held)
 
     def root_source(self, default_height_m: float) -> Callable[[RobotState], RootPose]:
         """An adapter for ``ControlLoop(root_source=...)``: the root pose at the state's
@@ -235,7 +235,7 @@ class Localization:
             return RootPose(pos_m=np.array([0.0, 0.0, default_height_m]),
                             quat_wxyz=np.asarray(state.imu_quat_wxyz, dtype=np.float64),
                             lin_vel_m_s=np.zeros(3), ang_vel_rad_s=np.zeros(3),
-                            ground_truth=False)
+                            ground_truth=False, held=True)
 
         return source
 

@@ -19,17 +19,22 @@ the reference moves — the planned root twist in the heading frame, read over t
   below the ``off`` share of them *and* the pelvis speed below ``settled_m_s`` for
   ``settle_s`` (stopping a walk is locomotion too: handing a still-moving robot to the BFM
   at the end of a 20 s "walk forward" felled it in STOPPING), at ``1 / fade_s`` per second;
-* a robot whose pelvis moves faster than ``rescue_m_s`` while the reference stands still is
+* a robot whose pelvis moves faster than ``rescue_m_s`` while the expert is not in charge is
   stumbling (a push, or the BFM losing its balance): the expert takes over at once with a
   zero command — its stand mode steps to catch the robot — fading in over ``rescue_fade_s``
   instead of ``fade_s`` (a slow hand-over let a drifting robot fall), and hands back once settled
   (not in the first ``rescue_after_s`` after a reset: the demo BFM's engagement from the
   start-up ramp moves the pelvis at up to ~0.3 m/s for a few ticks, and is no stumble).
+  The rescue is checked whatever the reference does: handed back from the expert's crouched
+  stand, the BFM lurched forward just as the planner's next chunk began to move, and waiting
+  ``engage_s`` for that walk felled the robot (1 m circle bench, seed 5, 22 s).
   The pelvis speed is low-passed over ``speed_filter_s``: with the emulated mocap stream the
   localised velocity is off by 0.07 m/s (p50) / 0.19 m/s (p99) from the truth, and raw it
   triggered false rescues (the expert then held the arms down: 2 of 10 in-reach runs
   failed). The speed is the root source's (the emulator's truth, or localisation); a robot
-  with neither reports zero, and then only the reference decides;
+  with neither reports zero, and then only the reference decides. While the source has
+  lost the pelvis (``RootPose.held``) the speed is unknown: it keeps its last value and
+  the expert is not handed back;
 * the two PD laws are blended in torque, not in targets (they have different gains):
   ``kp = α kp_e + (1−α) kp_t``, ``kd`` likewise, ``q* = (α kp_e q_e + (1−α) kp_t q_t) / kp``,
   so the commanded torque is exactly the blend of the two controllers' torques.
@@ -159,8 +164,9 @@ class GaitBlendTracker:
         # of the first chunk for a second: it engaged the expert for a reach (seed 0 of the
         # in-reach bench), where this low-pass lets it pass
         speed, turn = float(np.hypot(vx, vy)), abs(float(wz))
-        raw = float(np.hypot(root.lin_vel_m_s[0], root.lin_vel_m_s[1]))
-        self._speed += self._speed_gain * (raw - self._speed)
+        if not root.held:  # a lost pelvis reads zero speed: unknown, not still
+            raw = float(np.hypot(root.lin_vel_m_s[0], root.lin_vel_m_s[1]))
+            self._speed += self._speed_gain * (raw - self._speed)
         robot_speed = self._speed
         self._ticks += 1
         if speed > c.walk_on_m_s or turn > c.turn_on_rad_s or stepping:
@@ -169,11 +175,14 @@ class GaitBlendTracker:
         else:
             self._moving = 0
             still = (speed < c.off * c.walk_on_m_s and turn < c.off * c.turn_on_rad_s
-                     and robot_speed < c.settled_m_s)
+                     and robot_speed < c.settled_m_s and not root.held)
             self._still = self._still + 1 if still else 0
             self.walking &= self._still < self._settle
-            if robot_speed > c.rescue_m_s and self._ticks >= self._rescue_from:
-                self.walking = self.rescuing = True
+        if (not self.walking and robot_speed > c.rescue_m_s
+                and self._ticks >= self._rescue_from):
+            # checked whatever the reference does: a reference that starts to move while
+            # the BFM already stumbles must not wait ``engage_s`` for the expert
+            self.walking = self.rescuing = True
         self.rescuing &= self.walking
         self._fade()
 
