@@ -253,6 +253,41 @@ def test_the_expert_command_averages_the_pelvis_sway_out_over_a_gait_period(robo
     assert gain[1] > 1.0
 
 
+def test_the_expert_stands_only_once_the_reference_has_stayed_still(robot):
+    from rbfm_sdk.hal import create_backend
+    from rbfm_sdk.policies.tracker import STAND_HOLD_S
+
+    tracker = PolicyTracker.load("holosoma-loco", robot)
+    tracker.stand_below = (0.04, 0.15)
+    with create_backend("mujoco", robot) as hal:
+        state = hal.read_state()
+    tracker.reset(state, state.root)
+    y, sent, below = 0.0, [], []
+
+    def tick(v_m_s):  # the reference walks sideways at v_m_s
+        nonlocal y
+        y += v_m_s / 50
+        goals = np.zeros((2, 36))
+        goals[:, 1] = [y, y + v_m_s * 10 / 50]
+        goals[:, 2], goals[:, 3] = 0.78, 1.0
+        tracker.act(state, state.root, goals)
+        sent.append(tracker._sent[1])
+        below.append(np.hypot(*tracker.twist[:2]) < 0.04)
+
+    for v, seconds in ((0.0, 0.5), (0.1, 1.5), (0.0, 0.6), (0.1, 1.0)):
+        for _ in range(round(seconds * 50)):
+            tick(v)
+    hold = round(STAND_HOLD_S * 50)
+    assert sent[0] == 0.0 and sent[-1] > 0.1  # a reset robot stands; a walk is sent
+    dip = np.flatnonzero(below[100:])  # a 0.6 s pause: the twist dips, shorter than hold
+    assert 0 < len(dip) < hold and all(sent[100 + i] > 0.0 for i in dip)
+    for _ in range(100):  # the reference stops, drifting at 2 cm/s as standing chunks do
+        tick(0.02)
+    first = len(below) - 100 + below[-100:].index(True)
+    assert all(v > 0.0 for v in sent[first:first + hold - 1])
+    assert all(v == 0.0 for v in sent[first + hold:])
+
+
 # ---------------------------------------------------------------- the gait blend
 
 

@@ -23,6 +23,7 @@ from rbfm_sdk.policies.velocity import twist_from_frames
 
 TWIST_WINDOW = 10  # ticks (0.2 s) the command reads ahead of the current reference frame
 TWIST_FILTER_S = 0.1  # first-order low-pass on the command read from the reference
+STAND_HOLD_S = 0.5  # the twist stays below ``stand_below`` this long before the expert stands
 
 
 class PolicyTracker:
@@ -33,7 +34,11 @@ class PolicyTracker:
     gait blend decides on, and without a gait clock also ``twist``, the command's basis.
     ``stand_below = (v_m_s, wz_rad_s)``: a filtered twist below both is sent as an exact zero,
     the expert's stand mode (a planner's standing chunks drift by a few cm/s, which would
-    otherwise keep the expert stepping in place). The policy is sent ``twist`` times the
+    otherwise keep the expert stepping in place) — once it has stayed below them for
+    ``STAND_HOLD_S``: a planner's slow sidestep reads 0.0–0.15 m/s from second to second, and
+    sent as zero whenever it dipped, the expert toggled between its stand and its gait about
+    once a second and "walk to the left", commanded left throughout, drifted 1.3 m right.
+    The policy is sent ``twist`` times the
     spec's ``command.follow_gain``: the reference says how the robot should move, the gain
     how much to ask of this policy for that.
 
@@ -67,6 +72,8 @@ class PolicyTracker:
         period_s = policy.spec.phase.period_s if policy.spec.phase is not None else 0.0
         self._readings = np.zeros((round(period_s * FPS), 3))  # a ring of the last twists
         self._n_read = 0  # readings since the last reset
+        self._stand_hold = round(STAND_HOLD_S * FPS)
+        self._below = self._stand_hold  # consecutive ticks with the twist below stand_below
 
     @classmethod
     def load(cls, spec: str | PolicySpec, robot: RobotConfig) -> PolicyTracker:
@@ -76,6 +83,7 @@ class PolicyTracker:
         self.policy.reset()
         self._fresh = True
         self._n_read = 0
+        self._below = self._stand_hold  # a reset robot stands until the reference moves
 
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
         self.last_twist = twist_from_frames(goals_w[0], goals_w[-1], TWIST_WINDOW / FPS)
@@ -92,8 +100,11 @@ class PolicyTracker:
         if not len(ring):
             self.twist[:] = self.fast_twist
         sb = self.stand_below
-        if sb is not None and np.hypot(self.twist[0], self.twist[1]) < sb[0] \
-                and abs(self.twist[2]) < sb[1]:
+        below = sb is not None and np.hypot(self.twist[0], self.twist[1]) < sb[0] \
+            and abs(self.twist[2]) < sb[1]
+        self._below = self._below + 1 if below else 0
+        if self._below >= self._stand_hold:
+            self._sent[:] = 0.0
             return self.policy.step(state, root, self._zero)
         return self.policy.step(state, root, np.multiply(self.twist, self._follow,
                                                          out=self._sent))
