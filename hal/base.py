@@ -37,6 +37,13 @@ class RobotBackend(abc.ABC):
     Options: ClassVar[type[BackendOptions]] = BackendOptions
     lockstep: bool = False  # True when the caller advances time with advance()
 
+    @classmethod
+    def for_options(cls, options: BackendOptions) -> type[RobotBackend]:
+        """The class that runs ``options`` (:func:`~rbfm_sdk.hal.create_backend` asks):
+        ``cls`` itself unless a backend has variants (the emulator's real time runs in a
+        process of its own, :mod:`rbfm_sdk.hal.mujoco_process`)."""
+        return cls
+
     def __init__(self, robot: RobotConfig, options: BackendOptions | None = None) -> None:
         self.robot = robot
         self.options = options if options is not None else self.Options()

@@ -19,6 +19,13 @@ Modes: **lockstep** (default; ``advance(dt_s)`` moves simulated time, determinis
 seed, ``clock_s()`` is simulated time) or **real time** (``lockstep=False``: a thread paces
 physics to ``time.monotonic()``; :meth:`MujocoBackend.realtime_stats` reports the real-time
 factor and step lateness). Before the first command the motors are in damping mode.
+
+Where real-time physics runs (``MujocoOptions.process``): ``create_backend("mujoco",
+lockstep=False)`` gives :class:`~rbfm_sdk.hal.mujoco_process.MujocoProcessBackend`, this
+emulator in its own process behind shared memory, as a real robot is outside the loop's
+process; ``process=False`` keeps it a thread of the caller's process (sharing its GIL; on the
+2-core machine of issue 14 that cost 14 deadline misses in 10 s). ``MujocoBackend`` itself is
+always in-process; lockstep always runs here (sequential and deterministic: no IPC per step).
 """
 
 from __future__ import annotations
@@ -82,8 +89,13 @@ class MujocoOptions(BackendOptions):
     thermal_model: bool = True
     viewer: bool = False  # the passive viewer (needs a DISPLAY)
     body_table: str = DEFAULT_BODIES
+    process: bool = True  # real time: physics in its own process (False: a thread in this one)
 
     def __post_init__(self) -> None:
+        for name in ("lockstep", "process"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"mujoco.{name} = {getattr(self, name)!r}: must be True or "
+                                  "False")
         if not 0 < self.timestep_s <= 0.005:
             raise ConfigError(f"mujoco.timestep_s = {self.timestep_s}: must be in (0, 0.005] "
                               "(physics at >= 200 Hz)")
@@ -107,6 +119,16 @@ class MujocoBackend(RobotBackend):
     name = "mujoco"
     Options = MujocoOptions
     options: MujocoOptions
+
+    @classmethod
+    def for_options(cls, options: BackendOptions) -> type[RobotBackend]:
+        """Real time with ``process=True`` (the default) runs in the emulator process."""
+        assert isinstance(options, MujocoOptions)
+        if options.lockstep or not options.process:
+            return cls
+        from rbfm_sdk.hal.mujoco_process import MujocoProcessBackend
+
+        return MujocoProcessBackend
 
     def __init__(self, robot: RobotConfig, options: MujocoOptions | None = None) -> None:
         super().__init__(robot, options)
@@ -287,12 +309,21 @@ class MujocoBackend(RobotBackend):
 
     def _read_state(self) -> RobotState:
         self._check_thread()
+        return self._state(self.sample())
+
+    def sample(self) -> np.ndarray:
+        """The raw sample a read sees now (state latency applied): ``[step, qpos, qvel,
+        sensordata, kd]`` as one new float64 array; :func:`build_state` makes it a
+        :class:`RobotState`. The emulator process publishes one after every physics step."""
         with self.lock:
             if self._lat_state > 0 and self._history:
-                raw = self._delayed()
-            else:
-                raw = self._raw()
-        return self._state(raw)
+                return self._delayed()
+            return self._raw()
+
+    @property
+    def motor_temp_c(self) -> np.ndarray:
+        """The thermal model's motor temperatures (a live array: copy it to keep it)."""
+        return self._temp
 
     def _raw(self) -> np.ndarray:
         """[step, qpos, qvel, sensordata] at the current step (sensors fresh)."""
@@ -316,32 +347,9 @@ class MujocoBackend(RobotBackend):
         return self._history[-1][1]
 
     def _state(self, raw: np.ndarray) -> RobotState:
-        n, o, rng = self.robot.n_joints, self.options, self._rng
-        nq, nv = self.model.nq, self.model.nv
-        qpos, qvel, sens = raw[1:1 + nq], raw[1 + nq:1 + nq + nv], raw[1 + nq + nv:-n]
-        kd = raw[-n:]
-        quat = sens[3 * n:3 * n + 4]
-        if o.quat_noise_rad > 0:
-            quat = _perturb(quat, rng.normal(0.0, o.quat_noise_rad, 3))
-        rot = np.zeros(9)
-        mujoco.mju_quat2Mat(rot, qpos[3:7])
-        hot = self._temp > self.robot.safety.motor_temp_enter_c
-        stamp = time.monotonic() if not self.lockstep else raw[0] * o.timestep_s
-        return RobotState(
-            timestamp_s=float(stamp),
-            q_rad=sens[:n] + _noise(rng, o.q_noise_rad, n),
-            dq_rad_s=sens[n:2 * n] + _noise(rng, o.dq_noise_rad_s, n),
-            tau_est_nm=sens[2 * n:3 * n] - kd * sens[n:2 * n],  # actuator + implicit kd part
-            imu_quat_wxyz=quat,
-            gyro_rad_s=sens[3 * n + 4:3 * n + 7] + _noise(rng, o.gyro_noise_rad_s, 3),
-            accel_m_s2=sens[3 * n + 7:3 * n + 10] + _noise(rng, o.accel_noise_m_s2, 3),
-            motor_temp_c=self._temp.copy(),
-            faults=Fault.OVER_TEMPERATURE if hot.any() else Fault.NONE,
-            fault_joints=tuple(int(i) for i in np.flatnonzero(hot)),
-            root=RootPose(pos_m=qpos[:3].copy(), quat_wxyz=qpos[3:7].copy(),
-                          lin_vel_m_s=qvel[:3].copy(),
-                          ang_vel_rad_s=rot.reshape(3, 3) @ qvel[3:6], ground_truth=True),
-        )
+        stamp = time.monotonic() if not self.lockstep else raw[0] * self.options.timestep_s
+        return build_state(self.robot, self.options, self._rng, self.model.nq, self.model.nv,
+                           raw, self._temp.copy(), float(stamp))
 
     # ------------------------------------------------------------------ reset / helpers
 
@@ -482,6 +490,37 @@ class MujocoBackend(RobotBackend):
         except Exception as exc:
             raise HalError(f"mujoco.render_frame: no GL context ({exc}); set MUJOCO_GL=egl "
                            "or osmesa before importing mujoco") from exc
+
+
+def build_state(robot: RobotConfig, o: MujocoOptions, rng: np.random.Generator, nq: int,
+                nv: int, raw: np.ndarray, temp_c: np.ndarray, stamp_s: float) -> RobotState:
+    """The :class:`RobotState` of a raw sample (:meth:`MujocoBackend.sample`) with the
+    options' sensor noise drawn from ``rng``; ``temp_c`` becomes the state's (not copied).
+    Shared by the in-process backend and the loop's side of the emulator process."""
+    n = robot.n_joints
+    qpos, qvel, sens = raw[1:1 + nq], raw[1 + nq:1 + nq + nv], raw[1 + nq + nv:-n]
+    kd = raw[-n:]
+    quat = sens[3 * n:3 * n + 4]
+    if o.quat_noise_rad > 0:
+        quat = _perturb(quat, rng.normal(0.0, o.quat_noise_rad, 3))
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, qpos[3:7])
+    hot = temp_c > robot.safety.motor_temp_enter_c
+    return RobotState(
+        timestamp_s=stamp_s,
+        q_rad=sens[:n] + _noise(rng, o.q_noise_rad, n),
+        dq_rad_s=sens[n:2 * n] + _noise(rng, o.dq_noise_rad_s, n),
+        tau_est_nm=sens[2 * n:3 * n] - kd * sens[n:2 * n],  # actuator + implicit kd part
+        imu_quat_wxyz=quat,
+        gyro_rad_s=sens[3 * n + 4:3 * n + 7] + _noise(rng, o.gyro_noise_rad_s, 3),
+        accel_m_s2=sens[3 * n + 7:3 * n + 10] + _noise(rng, o.accel_noise_m_s2, 3),
+        motor_temp_c=temp_c,
+        faults=Fault.OVER_TEMPERATURE if hot.any() else Fault.NONE,
+        fault_joints=tuple(int(i) for i in np.flatnonzero(hot)),
+        root=RootPose(pos_m=qpos[:3].copy(), quat_wxyz=qpos[3:7].copy(),
+                      lin_vel_m_s=qvel[:3].copy(),
+                      ang_vel_rad_s=rot.reshape(3, 3) @ qvel[3:6], ground_truth=True),
+    )
 
 
 def _noise(rng: np.random.Generator, std: float, n: int) -> np.ndarray | float:

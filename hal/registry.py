@@ -59,7 +59,9 @@ def backend_class(name: str) -> type[RobotBackend]:
 def create_backend(name: str, robot: RobotConfig, **options: Any) -> RobotBackend:
     """Instantiate backend ``name`` with its ``Options`` built from keyword ``options``.
 
-    Unknown option names are an error that lists the valid ones.
+    Unknown option names are an error that lists the valid ones. The class that runs the
+    options may be a variant of the registered one (:meth:`RobotBackend.for_options`: real-time
+    ``mujoco`` runs the emulator in its own process unless ``process=False``).
     """
     cls = backend_class(name)
     valid = {f.name for f in dataclasses.fields(cls.Options)}
@@ -69,4 +71,5 @@ def create_backend(name: str, robot: RobotConfig, **options: Any) -> RobotBacken
             f"backend {name!r}: unknown option(s) {', '.join(unknown)}; "
             f"valid: {', '.join(sorted(valid)) or '(none)'}"
         )
-    return cls(robot, cls.Options(**options))
+    opts = cls.Options(**options)
+    return cls.for_options(opts)(robot, opts)

@@ -1,0 +1,224 @@
+"""The emulator in its own process (real-time ``--hal mujoco``): real MuJoCo physics in a
+real spawned child, real shared memory, the real closed loop with the fixture models."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rbfm_sdk.errors import ConfigError, HalError
+from rbfm_sdk.hal import Fault, JointCommand, create_backend
+from rbfm_sdk.hal.mujoco_backend import MujocoBackend, MujocoOptions
+from rbfm_sdk.hal.mujoco_process import STALE_AFTER_S, MujocoProcessBackend
+from tests.hal_contract import HalContract
+
+SHM = Path("/dev/shm")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class TestMujocoProcessContract(HalContract):
+    def make_backend(self, robot):
+        return create_backend("mujoco", robot, lockstep=False)
+
+
+@pytest.fixture
+def sim(robot):
+    backend = create_backend("mujoco", robot, lockstep=False)
+    with backend:
+        yield backend
+
+
+def _wait_for(predicate, timeout_s: float) -> bool:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie (dead, not yet reaped) counts as gone
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_real_time_mujoco_is_the_emulator_process_unless_asked(robot):
+    assert isinstance(create_backend("mujoco", robot, lockstep=False), MujocoProcessBackend)
+    assert type(create_backend("mujoco", robot, lockstep=False, process=False)) is MujocoBackend
+    assert type(create_backend("mujoco", robot)) is MujocoBackend  # lockstep stays in-process
+
+
+def test_bad_options_name_the_field(robot):
+    with pytest.raises(ConfigError, match=r"mujoco\.process = 'yes': must be True or False"):
+        create_backend("mujoco", robot, lockstep=False, process="yes")
+    with pytest.raises(ConfigError, match=r"mujoco\.lockstep = 1: must be True or False"):
+        create_backend("mujoco", robot, lockstep=1)
+    with pytest.raises(ConfigError, match=r"mujoco\.lockstep = True: the emulator process "
+                                          r"runs in real time"):
+        MujocoProcessBackend(robot, MujocoOptions(lockstep=True))
+
+
+def test_state_arrives_and_advances_in_real_time(sim):
+    assert sim.pid != os.getpid() and _pid_alive(sim.pid)
+    s0 = sim.read_state()
+    time.sleep(0.3)
+    s1 = sim.read_state()
+    age_s = time.monotonic() - s1.timestamp_s
+    again = sim.read_state()  # nothing published in between: the same sample, flagged
+    stats = sim.realtime_stats()
+    assert s0.faults == Fault.NONE and s1.faults == Fault.NONE and s1.finite
+    assert 0.25 < s1.timestamp_s - s0.timestamp_s < 0.45  # stamped by the child, monotonic
+    assert age_s < STALE_AFTER_S
+    assert s1.root is not None and s1.root.ground_truth
+    assert again.timestamp_s == s1.timestamp_s and Fault.STALE in again.faults
+    assert stats.steps > 100 and 0.5 < stats.factor < 1.1  # paced, not run flat out
+
+
+def test_a_command_written_here_moves_a_joint_in_the_child(sim, robot):
+    j = robot.joint_names.index("left_shoulder_pitch_joint")
+    q = robot.default_q.copy()
+    q0 = float(sim.read_state().q_rad[j])
+    q[j] = q0 - 0.6
+    cmd = JointCommand.position(robot, q)
+    for _ in range(30):  # 0.6 s at 50 Hz
+        sim.write_command(cmd)
+        time.sleep(0.02)
+    moved = q0 - float(sim.read_state().q_rad[j])
+    assert moved > 0.4, moved
+    assert sim.commands_sent == 30 and sim.last_command is cmd
+
+
+def test_reset_and_push_reach_the_child(sim, robot):
+    q = robot.default_q.copy()
+    q[robot.joint_names.index("right_elbow_joint")] = 1.2
+    sim.write_command(JointCommand.position(robot, q))
+    sim.reset(q_rad=q, root_pos_m=[0.3, 0.0, 1.2])  # in the air: nothing but the push moves x
+    time.sleep(0.05)
+    s = sim.read_state()
+    np.testing.assert_allclose(s.q_rad, q, atol=0.05)
+    x0 = float(s.root.pos_m[0])
+    assert abs(x0 - 0.3) < 0.01
+    sim.push("pelvis", (400.0, 0.0, 0.0), 0.1)
+    time.sleep(0.25)
+    assert float(sim.read_state().root.pos_m[0]) - x0 > 0.05
+    with pytest.raises(HalError, match=r"no body 'torso'.*torso_link"):
+        sim.push("torso", (1.0, 0.0, 0.0), 0.1)
+    bad = q.copy()
+    bad[20] = 2.0  # errors raised in the child come back with their message
+    with pytest.raises(ConfigError, match=r"reset\.q_rad\[20\] \(left_wrist_pitch_joint\)"):
+        sim.reset(q_rad=bad)
+
+
+def _stopped(pid: int) -> bool:
+    """Every thread of ``pid`` in the stopped state (SIGSTOP reaches them one by one)."""
+    tasks = os.listdir(f"/proc/{pid}/task")
+    states = []
+    for t in tasks:
+        with open(f"/proc/{pid}/task/{t}/stat") as f:
+            states.append(f.read().rsplit(")", 1)[1].split()[0])
+    return all(st == "T" for st in states)
+
+
+def test_a_stalled_child_is_flagged_stale_then_missing_and_reads_never_block(sim):
+    sim.read_state()
+    os.kill(sim.pid, signal.SIGSTOP)
+    try:
+        assert _wait_for(lambda: _stopped(sim.pid), 2.0)
+        sim.read_state()  # the last sample published before the stop
+        t0 = time.perf_counter()
+        first = sim.read_state()
+        first_s = time.perf_counter() - t0
+        time.sleep(STALE_AFTER_S + 0.01)
+        later = sim.read_state()
+    finally:
+        os.kill(sim.pid, signal.SIGCONT)
+    assert first.faults == Fault.STALE  # young: the supervisor repeats its last command
+    assert later.faults == Fault.STALE | Fault.MISSING_REPLY  # old: it damps past its limit
+    assert later.timestamp_s == first.timestamp_s
+    assert first_s < 0.01  # a read never waits for the child
+    assert _wait_for(lambda: sim.read_state().faults == Fault.NONE, 2.0)  # and it recovers
+
+
+def test_a_killed_child_is_a_fault_and_its_shared_memory_goes(robot):
+    backend = create_backend("mujoco", robot, lockstep=False)
+    with backend:
+        name = backend.shm_name
+        assert (SHM / name).exists()
+        backend.read_state()
+        os.kill(backend.pid, signal.SIGKILL)
+        t0 = time.monotonic()
+        assert _wait_for(lambda: Fault.MISSING_REPLY in backend.read_state().faults, 0.5)
+        assert time.monotonic() - t0 < 0.5
+        with pytest.raises(HalError, match="killed by SIGKILL"):
+            backend.write_command(JointCommand.position(robot, robot.default_q))
+    assert not (SHM / name).exists()
+
+
+def test_close_unlinks_the_shared_memory_and_ends_the_child(robot):
+    backend = create_backend("mujoco", robot, lockstep=False)
+    backend.connect()
+    name, pid = backend.shm_name, backend.pid
+    assert (SHM / name).exists()
+    backend.close()
+    assert not (SHM / name).exists()
+    assert _wait_for(lambda: not _pid_alive(pid), 2.0)
+
+
+def test_the_child_exits_and_the_memory_goes_when_the_parent_is_killed(tmp_path):
+    script = tmp_path / "parent.py"
+    script.write_text(textwrap.dedent(f"""
+        import sys, time
+        sys.path.insert(0, {str(ROOT)!r})
+        from rbfm_sdk.config import load_robot_config
+        from rbfm_sdk.hal import create_backend
+        if __name__ == "__main__":
+            b = create_backend("mujoco", load_robot_config(), lockstep=False)
+            b.connect()
+            print(b.pid, b.shm_name, flush=True)
+            time.sleep(60)
+    """))
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE,
+                              stderr=subprocess.DEVNULL, text=True)
+    try:
+        assert parent.stdout is not None
+        pid_s, name = parent.stdout.readline().split()
+        child = int(pid_s)
+        assert _pid_alive(child) and (SHM / name).exists()
+        parent.kill()
+        parent.wait(timeout=5)
+        assert _wait_for(lambda: not _pid_alive(child), 3.0)
+        assert _wait_for(lambda: not (SHM / name).exists(), 5.0)  # the resource tracker's
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait(timeout=5)
+        if parent.stdout is not None:
+            parent.stdout.close()
+
+
+@pytest.mark.parametrize("process", [True, False])
+def test_both_real_time_paths_pace_physics_to_the_wall_clock(robot, process):
+    backend = create_backend("mujoco", robot, lockstep=False, process=process)
+    assert isinstance(backend, MujocoProcessBackend) is process
+    with backend:
+        backend.write_command(JointCommand.position(robot, robot.default_q))
+        t0 = backend.read_state().timestamp_s
+        time.sleep(0.2)
+        t1 = backend.read_state().timestamp_s
+        stats = backend.realtime_stats()
+    assert 0.15 < t1 - t0 < 0.35 and stats.steps > 50
