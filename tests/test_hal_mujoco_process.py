@@ -18,6 +18,8 @@ from rbfm_sdk.errors import ConfigError, HalError
 from rbfm_sdk.hal import Fault, JointCommand, create_backend
 from rbfm_sdk.hal.mujoco_backend import MujocoBackend, MujocoOptions
 from rbfm_sdk.hal.mujoco_process import STALE_AFTER_S, MujocoProcessBackend
+from rbfm_sdk.runtime.runner import RunConfig, Runtime
+from tests.fixtures.models import write_fixture_models
 from tests.hal_contract import HalContract
 
 SHM = Path("/dev/shm")
@@ -71,6 +73,8 @@ def test_bad_options_name_the_field(robot):
     with pytest.raises(ConfigError, match=r"mujoco\.lockstep = True: the emulator process "
                                           r"runs in real time"):
         MujocoProcessBackend(robot, MujocoOptions(lockstep=True))
+    with pytest.raises(ConfigError, match=r"RunConfig\.pin_cpus = 'no': must be True or False"):
+        RunConfig(pin_cpus="no")
 
 
 def test_state_arrives_and_advances_in_real_time(sim):
@@ -209,6 +213,46 @@ def test_the_child_exits_and_the_memory_goes_when_the_parent_is_killed(tmp_path)
             parent.wait(timeout=5)
         if parent.stdout is not None:
             parent.stdout.close()
+
+
+@pytest.fixture(scope="module")
+def models(robot, tmp_path_factory):
+    return write_fixture_models(tmp_path_factory.mktemp("fixture_models"), robot)
+
+
+def test_a_real_time_closed_loop_runs_on_the_emulator_process(robot, models):
+    cfg = RunConfig(hal="mujoco", lockstep=False, worker="thread", duration_s=2.0,
+                    text="wave right hand")
+    with Runtime(cfg, models, robot=robot) as rt:
+        s = rt.run()
+        name = rt.backend.shm_name
+    assert s["emulator"] == "process" and s["final_mode"] == "DAMPING"
+    assert s["falls"] == 0 and s["replans"] >= 1
+    assert s["emulator_realtime"]["steps"] > 500
+    if len(os.sched_getaffinity(0)) >= 2:
+        p = s["placement"]
+        assert p["pinned"] and p["loop"] != p["emulator"]
+        assert not set(p["loop"]) & set(p["emulator"])
+    assert os.sched_getaffinity(0) == set(p["cpus"]) if s["placement"]["pinned"] else True
+    assert not (SHM / name).exists()
+
+
+def test_killing_the_emulator_mid_run_ends_the_loop_in_damping(robot, models):
+    cfg = RunConfig(hal="mujoco", lockstep=False, worker="thread", duration_s=4.0,
+                    text="wave right hand")
+    with Runtime(cfg, models, robot=robot) as rt:
+        pid = rt.backend.pid
+        rt.loop.at(1.0, lambda: os.kill(pid, signal.SIGKILL))
+        t0 = time.monotonic()
+        s = rt.run()
+        wall = time.monotonic() - t0
+        name = rt.backend.shm_name
+    faults = [e for e in rt.recorder.events if e["kind"] == "fault"]
+    assert s["final_mode"] == "DAMPING" and faults
+    assert "killed by SIGKILL" in faults[0]["detail"]
+    assert (faults[0]["tick"] - rt.recorder.arrays()["tick"][0]) * robot.control_dt_s < 1.5
+    assert wall < 3.0  # ended early: no 4 s run, no hang on the dead child
+    assert not (SHM / name).exists()
 
 
 @pytest.mark.parametrize("process", [True, False])

@@ -16,6 +16,10 @@ from rbfm_sdk.errors import ConfigError
 def add_hal_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hal", default="mujoco", metavar="BACKEND",
                         help="HAL backend: mujoco (the emulator, default), mock, can, unitree")
+    parser.add_argument("--emulator", choices=("process", "thread"), default="process",
+                        help="--hal mujoco in real time: physics in its own process (default; "
+                             "as a real robot, outside the loop's process) or on a thread of "
+                             "the loop's process (the old path, sharing its GIL)")
     parser.add_argument("--can-interface", choices=("virtual", "socketcan"), default="virtual",
                         help="--hal can: python-can interface (virtual: emulated motors)")
     parser.add_argument("--channel", action="append", default=None, metavar="NAME",
@@ -29,6 +33,8 @@ def backend_options(args: argparse.Namespace, wanted: dict[str, Any]) -> dict[st
     on a real bus) is an error."""
     from rbfm_sdk.hal import backend_class
 
+    if getattr(args, "emulator", "process") == "thread":
+        wanted = {**wanted, "process": False}
     if args.hal != "can":
         return _known(args.hal, wanted)
     options: dict[str, Any] = {"interface": args.can_interface}

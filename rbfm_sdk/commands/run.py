@@ -283,6 +283,14 @@ def _print_summary(s: dict[str, Any], out_dir: str | None) -> None:
           f"(max {drop['per_replan_max']})")
     print(f"  faults {s['faults']} {s['fault_kinds']}; falls {s['falls']}; planner failures "
           f"{s['planner_failures']}; starvations {s['starvations']}")
+    if s.get("emulator") in ("process", "thread"):
+        where = s.get("placement") or {}
+        pins = (", ".join(f"{k} on CPU {v}" for k, v in where.items()
+                          if k in ("loop", "emulator", "planner"))
+                if where.get("pinned") else f"not pinned ({where.get('reason')})")
+        kind = ("its own process" if s["emulator"] == "process"
+                else "a thread of the loop's process")
+        print(f"  emulator physics in {kind}; {pins}")
     if s.get("reaching"):
         _print_reaching(s["reaching"])
     if out_dir:

@@ -7,6 +7,13 @@ The runtime owns the HAL backend, the planner worker, the command channel and th
 directory; leaving the ``with`` block closes them all (the HAL sends damping) and writes
 the run directory, also on exceptions, Ctrl-C or SIGTERM (see :meth:`Runtime.run`).
 
+Real time on ``--hal mujoco`` runs the emulator in its own process
+(:mod:`rbfm_sdk.hal.mujoco_process`; ``hal_options={"process": False}`` keeps it a thread of
+this one); then, with two or more CPUs, the loop's thread is pinned to one CPU and the emulator
+and planner processes to the others (``RunConfig.pin_cpus``), and the loop's process freezes
+its warm-up objects out of the garbage collector (:func:`gc.freeze`). The summary's
+``emulator`` says where physics ran and ``placement`` what was pinned where.
+
 Every run's summary has ``startup_s``: the seconds of each start-up stage of the loop's
 process up to the first tick (``planner_startup_s``: those of the planner worker, in
 parallel); with ``RunConfig(profile=True)`` also ``profile``, the per-stage breakdown of the
@@ -16,6 +23,7 @@ ticks (:mod:`rbfm_sdk.runtime.profile`), and the run directory ``profile.npz``.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import os
 import sys
 import time
@@ -29,6 +37,7 @@ from rbfm_sdk.config import RobotConfig, load_robot_config
 from rbfm_sdk.errors import BundleError, ConfigError
 from rbfm_sdk.hal import create_backend
 from rbfm_sdk.hal.base import RobotBackend
+from rbfm_sdk.hal.types import RobotState, RootPose
 from rbfm_sdk.interfaces import Planner, TextEncoder, Tracker
 from rbfm_sdk.runtime.chunks import ChunkBuffer, EnsembleConfig
 from rbfm_sdk.runtime.clock import Clock, StepClock, WallClock
@@ -141,8 +150,11 @@ class RunConfig:
     policy: str | None = None  # an RL velocity policy (spec name or YAML) instead of the pair
     cmd_vel: tuple[float, float, float] = (0.0, 0.0, 0.0)  # its command [vx, vy, wz]
     profile: bool = False  # time every tick's stages (summary "profile", profile.npz)
+    pin_cpus: bool = True  # real time, emulator process, >= 2 CPUs: pin the loop apart
 
     def __post_init__(self) -> None:
+        if not isinstance(self.pin_cpus, bool):
+            raise ConfigError(f"RunConfig.pin_cpus = {self.pin_cpus!r}: must be True or False")
         if not self.duration_s > 0:
             raise ConfigError(f"RunConfig.duration_s = {self.duration_s}: must be > 0")
         if self.worker not in ("process", "thread"):
@@ -196,6 +208,7 @@ class Runtime:
                                     capacity=capacity)
         self.profiler = TickProfiler(capacity) if config.profile else None
         self.summary: dict[str, Any] | None = None
+        self.placement: dict[str, Any] = {"pinned": False, "reason": "not started"}
         self._video: Any = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -235,6 +248,9 @@ class Runtime:
         if policy is None:
             mark("tracker_load")  # bundle check (manifest, sha256 of every file), engine
         self.backend = self._backend_given or self._make_backend()
+        prepare = getattr(self.backend, "prepare", None)
+        if callable(prepare):  # the emulator process starts while the planner loads
+            prepare()
         mark("hal_create")
         commands = CommandState(text=c.text, target_w=c.target_w, cmd_vel=c.cmd_vel,
                                 schedule=parse_script(c.script) if c.script else None)
@@ -278,6 +294,10 @@ class Runtime:
             self.worker.wait_ready(c.replan.startup_timeout_s)
             self.recorder.meta["planner_load_s"] = round(time.monotonic() - t0, 3)
             mark("planner_wait")  # what was left of the planner's load in its worker
+        if not c.lockstep:  # before the robot starts living: in damping it sags meanwhile
+            self._warm_up_standing(tracker)  # the first call (~0.25 s of TorchScript here)
+            mark("tracker_prewarm")
+            gc.collect()  # the garbage of the set-up (~0.1 s with torch loaded)
         # connect last: a real-time backend starts living (physics, bus) on connect
         self.backend.connect()
         if reach is not None:
@@ -285,6 +305,29 @@ class Runtime:
         mark("hal_connect")
         self._warm_up_tracker(tracker)
         mark("tracker_warmup")
+
+    def _warm_up_standing(self, tracker: Tracker) -> None:
+        """Real time: first tracker calls on a made-up standing state, before connect. The
+        emulator process lives from connect as a robot does, and the first TorchScript call
+        took 0.24 s here: damped meanwhile, the robot sagged 0.15 rad before the first tick
+        (the in-process physics thread had stood still for want of the GIL). Best effort:
+        the warm-up on the real state below reports a tracker that fails."""
+        r = self.robot
+        n, quat = r.n_joints, np.asarray(r.initial_root_quat_wxyz, dtype=np.float64)
+        root = RootPose(pos_m=np.asarray(r.initial_root_pos_m, dtype=np.float64), quat_wxyz=quat,
+                        lin_vel_m_s=np.zeros(3), ang_vel_rad_s=np.zeros(3), ground_truth=True)
+        state = RobotState(timestamp_s=0.0, q_rad=r.default_q.copy(), dq_rad_s=np.zeros(n),
+                           tau_est_nm=np.zeros(n), imu_quat_wxyz=quat, gyro_rad_s=np.zeros(3),
+                           accel_m_s2=np.array([0.0, 0.0, 9.81]), motor_temp_c=np.full(n, 35.0),
+                           root=root)
+        frame = np.concatenate([root.pos_m, quat, r.default_q])
+        goals = np.tile(frame, (len(tracker.goal_offsets), 1))
+        try:
+            tracker.reset(state, root)
+            for _ in range(3):
+                tracker.act(state, root, goals)
+        except Exception:
+            pass
 
     def _warm_up_tracker(self, tracker: Tracker) -> None:
         """A few tracker calls on the first real state, so that first-call compilation
@@ -355,8 +398,12 @@ class Runtime:
         (STOPPING → DAMPING), a second one ends at once. Returns the run summary."""
         loop = self.loop
         assert loop is not None, "use Runtime as a context manager"
-        if self.config.rt_priority is not None and not self.config.lockstep:
+        realtime = not self.config.lockstep
+        if self.config.rt_priority is not None and realtime:
             self.recorder.meta["rt_priority"] = _set_fifo(self.config.rt_priority)
+        restore = self._place_cpus() if realtime else None
+        if realtime:  # set-up and warm-up objects out of the collector's way (collected in
+            gc.freeze()  # _open): full collections on a tick traverse only the run's own
         loop.clock.start()
         self.startup.mark("first_tick")  # from the end of the set-up to the loop's start
         interrupted = False
@@ -370,8 +417,38 @@ class Runtime:
                     interrupted = True
                     loop.stop("interrupted")
         finally:
+            if realtime:
+                gc.unfreeze()
+            if restore is not None:
+                _set_affinity(0, restore)
             self.summary = self._finish()
         return self.summary
+
+    def _place_cpus(self) -> set[int] | None:
+        """Pin the loop's thread to one CPU and the emulator process (and the planner
+        process with it) to the others, so that physics (500 steps/s) never takes the loop's
+        core; only where the emulator is a process and this process may use >= 2 CPUs.
+        Returns the loop thread's previous CPU set (restored after the run), if pinned."""
+        emulator = getattr(self.backend, "pid", None) if self.backend is not None else None
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        why = ("RunConfig.pin_cpus = False" if not self.config.pin_cpus
+               else "no emulator process to place apart" if not isinstance(emulator, int)
+               else f"{len(cpus)} CPU available" if len(cpus) < 2 else None)
+        if why is not None or not isinstance(emulator, int):
+            self.placement = {"pinned": False, "reason": why}
+            return None
+        # the last CPU for the loop (CPU 0 takes most interrupts), the rest for the others
+        loop_cpus, other = {cpus[-1]}, set(cpus[:-1])
+        before = os.sched_getaffinity(0)
+        placed: dict[str, Any] = {"pinned": True, "cpus": cpus}
+        placed["loop"] = _set_affinity(0, loop_cpus)
+        placed["emulator"] = _set_affinity(emulator, other, all_threads=True)
+        planner = getattr(self.worker, "_proc", None)  # planner_worker exposes no pid (yet)
+        pid = getattr(planner, "pid", None)
+        if isinstance(pid, int):
+            placed["planner"] = _set_affinity(pid, other, all_threads=True)
+        self.placement = placed
+        return before
 
     def _finish(self) -> dict[str, Any]:
         loop = self.loop
@@ -383,6 +460,14 @@ class Runtime:
                      "late_replies": rp.late_replies, "planner_dead": rp.dead,
                      "commands_applied": len(loop.commands.applied),
                      "commands_malformed": 0 if self.server is None else self.server.malformed}
+        extra["emulator"] = _emulator_kind(self.backend)
+        extra["placement"] = self.placement
+        stats = getattr(self.backend, "realtime_stats", None)
+        if extra["emulator"] in ("process", "thread") and callable(stats):
+            try:
+                extra["emulator_realtime"] = dataclasses.asdict(stats())
+            except Exception as exc:  # a dead emulator process: say so, keep the summary
+                extra["emulator_realtime"] = {"error": str(exc)}
         extra["startup_s"] = self.startup.summary()
         extra["planner_startup_s"] = ({k: round(v, 3) for k, v in self.worker.startup_s.items()}
                                       if self.worker is not None else None)
@@ -440,6 +525,36 @@ def _chain(hooks: list[Any]) -> Any:
         for hook in hooks:
             hook(k)
     return on_tick
+
+
+def _emulator_kind(backend: RobotBackend | None) -> str | None:
+    """Where the emulator's physics ran: ``process``, ``thread`` (real time, in the loop's
+    process), ``lockstep``, or ``None`` for a backend that is no emulator."""
+    inproc = sys.modules.get("rbfm_sdk.hal.mujoco_backend")  # not imported: no emulator
+    if inproc is not None and isinstance(backend, inproc.MujocoBackend):
+        return "lockstep" if backend.lockstep else "thread"
+    proc = sys.modules.get("rbfm_sdk.hal.mujoco_process")
+    if proc is not None and isinstance(backend, proc.MujocoProcessBackend):
+        return "process"
+    return None
+
+
+def _set_affinity(pid: int, cpus: set[int], *, all_threads: bool = False) -> list[int] | str:
+    """``sched_setaffinity`` of ``pid`` (0: the calling thread), with ``all_threads`` of
+    every thread of that process (Linux sets one thread's; ``/proc/PID/task`` lists them).
+    Returns the CPUs set, or why not."""
+    tids = [pid]
+    if all_threads:
+        try:
+            tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        except OSError:
+            pass
+    try:
+        for tid in tids:
+            os.sched_setaffinity(tid, cpus)
+    except (OSError, AttributeError) as exc:
+        return f"refused: {exc}"
+    return sorted(cpus)
 
 
 def _set_fifo(priority: int) -> str:
