@@ -1,0 +1,147 @@
+"""Real-time loop on the demo bundle: the emulator's physics as a thread of the loop's process
+(the old path) against the emulator in its own process (the new one), in the same invocation
+(issue 14, "The real-time loop holds 50 Hz on a slow two-core computer").
+
+    python benchmarks/bench_realtime.py                    # 60 s a path (~3 min)
+    python benchmarks/bench_realtime.py --duration 600 --json out.json   # the issue's target
+
+Both runs: the shipped demo bundle (rbfm_sdk/bundles/demo: planner in its own process,
+BFM tracker + locomotion expert in the loop's process), real time, replanning whenever fewer
+than n_buf planned frames remain, a new text command every ``--every`` s (a ``--script``),
+``--profile`` on (the same cost in both). ``thread`` is ``--emulator thread``
+(``MujocoOptions.process=False``); ``process`` the default, with the CPU placement the
+runtime applies (``RunConfig.pin_cpus``: the loop's thread on one CPU, emulator and planner on
+the others); ``process/nopin`` the same, placed by the scheduler. A short warm-up run first
+(``--warmup``), so that neither path pays the cold imports.
+
+Columns (ms unless said): misses = deadline misses (a tick's work overran the next deadline);
+tick50/tick99 = tick compute; late99/lateMax = tick start lateness; read99 = the HAL read stage
+(profile); trk99 = tracker step inside the loop; plan99 = planner chunk compute (in its
+worker, the replies of this run; warm-up reply left out); starv = starvation events (HOLD for
+want of a plan); falls; start_s = set-up to the first tick (s, Runtime construction on);
+phys = the emulator's real-time factor / physics step lateness p99 (ms).
+
+Timings depend on what else runs on the machine: compare the rows of one invocation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from rbfm_sdk.runtime.runner import RunConfig, Runtime, resolve_bundle  # noqa: E402
+
+TEXTS = ("wave right hand", "raise both arms", "wave left hand", "bow", "punch forward",
+         "squat down")
+
+
+def script(duration_s: float, every_s: float) -> str:
+    """A new text every ``every_s`` seconds from 0, cycling through :data:`TEXTS`."""
+    n = max(1, int(duration_s // every_s) + (duration_s % every_s > 0))
+    return ";".join(f"{i * every_s:g}:{TEXTS[i % len(TEXTS)]}" for i in range(n))
+
+
+def run(name: str, *, process: bool, duration_s: float, every_s: float, pin: bool,
+        out: Path | None) -> dict[str, Any]:
+    cfg = RunConfig(hal="mujoco", lockstep=False, duration_s=duration_s,
+                    script=script(duration_s, every_s), hal_options={"process": process},
+                    pin_cpus=pin, profile=True,
+                    out_dir=None if out is None else str(out / name))
+    t0 = time.monotonic()
+    with Runtime(cfg, resolve_bundle(None)) as rt:
+        s = rt.run()
+    s["wall_s"] = round(time.monotonic() - t0, 2)
+    s["load_avg"] = os.getloadavg()
+    return s
+
+
+def row(name: str, s: dict[str, Any]) -> dict[str, Any]:
+    def g(d: dict[str, Any] | None, k: str) -> float | None:
+        return None if d is None else d.get(k)
+
+    prof = s.get("profile") or {}
+    phys = s.get("emulator_realtime") or {}
+    return {
+        "path": name, "misses": s["deadline_misses"],
+        "tick50": g(s["tick_compute_ms"], "p50"), "tick99": g(s["tick_compute_ms"], "p99"),
+        "late99": g(s["lateness_ms"], "p99"), "lateMax": g(s["lateness_ms"], "max"),
+        "read99": g((prof.get("stages_ms") or {}).get("read"), "p99"),
+        "trk99": g(s["tracker_ms"], "p99"), "plan99": g(s["planner_compute_ms"], "p99"),
+        "starv": s["starvations"], "falls": s["falls"],
+        "start_s": (s.get("startup_s") or {}).get("total"),
+        "phys_factor": phys.get("factor"),
+        "phys_late99": None if phys.get("late_p99_s") is None else 1e3 * phys["late_p99_s"],
+        "final": s.get("final_mode"), "faults": ",".join(s["fault_kinds"]) or "-",
+        "ticks": s["ticks"],
+    }
+
+
+COLUMNS = ("path", "misses", "tick50", "tick99", "late99", "lateMax", "read99", "trk99",
+           "plan99", "starv", "falls", "start_s", "phys_factor", "phys_late99", "final",
+           "faults")
+
+
+def fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.3f}" if abs(v) < 10 else f"{v:.1f}"
+    return str(v)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=60.0, help="seconds a path (default 60)")
+    ap.add_argument("--every", type=float, default=20.0, help="seconds between commands")
+    ap.add_argument("--warmup", type=float, default=3.0, help="warm-up run seconds (0: none)")
+    ap.add_argument("--pin", choices=("on", "off", "both"), default="both",
+                    help="CPU placement of the process path: the runtime's (on), the "
+                         "scheduler's (off), or a row of each (default)")
+    ap.add_argument("--only", choices=("thread", "process"), default=None)
+    ap.add_argument("--out", default=None, help="run directories under this folder")
+    ap.add_argument("--json", default=None, metavar="OUT", help="write rows and summaries")
+    args = ap.parse_args()
+    out = Path(args.out) if args.out else None
+    print(f"bench_realtime: demo bundle, real time, {args.duration:g} s a path, a new command "
+          f"every {args.every:g} s; {os.cpu_count()} CPUs, load average {os.getloadavg()}")
+    if args.warmup > 0:
+        run("warmup", process=False, duration_s=args.warmup, every_s=args.every, pin=False,
+            out=None)
+    paths = [("thread", False, False)]
+    if args.pin in ("on", "both"):
+        paths.append(("process", True, True))
+    if args.pin in ("off", "both"):
+        paths.append(("process/nopin", True, False))
+    if args.only:
+        paths = [p for p in paths if p[0].split("/")[0] == args.only]
+    rows, summaries = [], {}
+    for name, process, pin in paths:
+        s = run(name.replace("/", "_"), process=process, duration_s=args.duration,
+                every_s=args.every, pin=pin, out=out)
+        summaries[name] = s
+        rows.append(row(name, s))
+        s["path"] = name
+        print(f"  {name}: {s['ticks']} ticks in {s['wall_s']} s wall; emulator {s['emulator']}; "
+              f"placement {s['placement']}; load average after {s['load_avg']}", flush=True)
+    widths = {c: max(len(c), *(len(fmt(r[c])) for r in rows)) for c in COLUMNS}
+    print("  ".join(c.rjust(widths[c]) for c in COLUMNS))
+    for r in rows:
+        print("  ".join(fmt(r[c]).rjust(widths[c]) for c in COLUMNS))
+    if args.json:
+        Path(args.json).write_text(json.dumps({"args": vars(args), "rows": rows,
+                                               "summaries": summaries}, indent=2,
+                                              default=str) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
