@@ -173,6 +173,18 @@ def test_a_killed_child_is_a_fault_and_its_shared_memory_goes(robot):
     assert not (SHM / name).exists()
 
 
+def test_a_child_that_fails_to_start_says_why_and_leaves_nothing(robot):
+    from rbfm_sdk.hal.mujoco_backend import ElasticBand
+
+    backend = create_backend("mujoco", robot, lockstep=False,
+                             elastic_band=ElasticBand(body="nope"))
+    with pytest.raises(HalError, match=r"no body 'nope'; valid: .*torso_link"):
+        backend.connect()  # raised in the child, re-raised here
+    assert backend.shm_name is None and not backend.connected
+    assert backend._proc is not None and not backend._proc.is_alive()
+    backend.close()
+
+
 def test_close_unlinks_the_shared_memory_and_ends_the_child(robot):
     backend = create_backend("mujoco", robot, lockstep=False)
     backend.connect()
@@ -229,11 +241,10 @@ def test_a_real_time_closed_loop_runs_on_the_emulator_process(robot, models):
     assert s["emulator"] == "process" and s["final_mode"] == "DAMPING"
     assert s["falls"] == 0 and s["replans"] >= 1
     assert s["emulator_realtime"]["steps"] > 500
+    p = s["placement"]
     if len(os.sched_getaffinity(0)) >= 2:
-        p = s["placement"]
-        assert p["pinned"] and p["loop"] != p["emulator"]
-        assert not set(p["loop"]) & set(p["emulator"])
-    assert os.sched_getaffinity(0) == set(p["cpus"]) if s["placement"]["pinned"] else True
+        assert p["pinned"] and not set(p["loop"]) & set(p["emulator"])
+        assert os.sched_getaffinity(0) == set(p["cpus"])  # the loop's thread is given back
     assert not (SHM / name).exists()
 
 
