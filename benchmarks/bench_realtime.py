@@ -14,7 +14,8 @@ runtime applies (``RunConfig.pin_cpus``: the loop's thread on one CPU, emulator 
 the others); ``process/nopin`` the same, placed by the scheduler. A short warm-up run first
 (``--warmup``), so that neither path pays the cold imports.
 
-Columns (ms unless said): misses = deadline misses (a tick's work overran the next deadline);
+Columns (ms unless said): run_s = ticks run (s; a fall or fault ends a run early, so compare
+rates); misses = deadline misses (a tick's work overran the next deadline), miss/10s per 10 s;
 tick50/tick99 = tick compute; late99/lateMax = tick start lateness; read99 = the HAL read stage
 (profile); trk99 = tracker step inside the loop; plan99 = planner chunk compute (in its
 worker, the replies of this run; warm-up reply left out); starv = starvation events (HOLD for
@@ -69,8 +70,10 @@ def row(name: str, s: dict[str, Any]) -> dict[str, Any]:
 
     prof = s.get("profile") or {}
     phys = s.get("emulator_realtime") or {}
+    run_s = s["ticks"] * 0.02  # to the end of the run (early on a fall or fault)
     return {
-        "path": name, "misses": s["deadline_misses"],
+        "path": name, "run_s": round(run_s, 1), "misses": s["deadline_misses"],
+        "miss/10s": round(10.0 * s["deadline_misses"] / run_s, 1) if run_s else None,
         "tick50": g(s["tick_compute_ms"], "p50"), "tick99": g(s["tick_compute_ms"], "p99"),
         "late99": g(s["lateness_ms"], "p99"), "lateMax": g(s["lateness_ms"], "max"),
         "read99": g((prof.get("stages_ms") or {}).get("read"), "p99"),
@@ -84,9 +87,9 @@ def row(name: str, s: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-COLUMNS = ("path", "misses", "tick50", "tick99", "late99", "lateMax", "read99", "trk99",
-           "plan99", "starv", "falls", "start_s", "phys_factor", "phys_late99", "final",
-           "faults")
+COLUMNS = ("path", "run_s", "misses", "miss/10s", "tick50", "tick99", "late99", "lateMax",
+           "read99", "trk99", "plan99", "starv", "falls", "start_s", "phys_factor",
+           "phys_late99", "final", "faults")
 
 
 def fmt(v: Any) -> str:
