@@ -253,12 +253,13 @@ def test_the_expert_command_averages_the_pelvis_sway_out_over_a_gait_period(robo
     assert gain[1] > 1.0
 
 
-def test_the_expert_stands_only_once_the_reference_has_stayed_still(robot):
+def test_a_stepping_reference_stands_the_expert_only_once_it_has_stayed_still(robot):
     from rbfm_sdk.hal import create_backend
     from rbfm_sdk.policies.tracker import STAND_HOLD_S
 
     tracker = PolicyTracker.load("holosoma-loco", robot)
     tracker.stand_below = (0.04, 0.15)
+    tracker.reference_steps = True  # a sidestep lifts a foot all along
     with create_backend("mujoco", robot) as hal:
         state = hal.read_state()
     tracker.reset(state, state.root)
@@ -286,6 +287,13 @@ def test_the_expert_stands_only_once_the_reference_has_stayed_still(robot):
     first = len(below) - 100 + below[-100:].index(True)
     assert all(v > 0.0 for v in sent[first:first + hold - 1])
     assert all(v == 0.0 for v in sent[first + hold:])
+    for _ in range(100):  # walking again, then a reference that stops stepping: stands at once
+        tick(0.1)
+    tracker.reference_steps = False
+    for _ in range(100):
+        tick(0.02)
+    first = len(below) - 100 + below[-100:].index(True)
+    assert sent[first - 1] > 0.0 and all(v == 0.0 for v in sent[first:])
 
 
 # ---------------------------------------------------------------- the gait blend

@@ -194,9 +194,11 @@ class GaitBlendTracker:
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
         np.take(goals_w, self._expert_rows, axis=0, out=self._expert_goals)
         np.take(goals_w, self._skills_rows, axis=0, out=self._skills_goals)
+        stepping = self._steps(goals_w)
+        self.expert.reference_steps = stepping
         q_e = self.expert.act(state, root, self._expert_goals)
         q_t = np.asarray(self.skills.act(state, root, self._skills_goals))
-        self._update_alpha(root, self._steps(goals_w))
+        self._update_alpha(root, stepping)
         a, b = self.alpha, 1.0 - self.alpha
         kp_e, kp_t, kp, q = (self.expert.kp_nm_per_rad, self.skills.kp_nm_per_rad,
                              self.kp_nm_per_rad, self._q)

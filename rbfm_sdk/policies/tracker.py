@@ -34,10 +34,15 @@ class PolicyTracker:
     gait blend decides on, and without a gait clock also ``twist``, the command's basis.
     ``stand_below = (v_m_s, wz_rad_s)``: a filtered twist below both is sent as an exact zero,
     the expert's stand mode (a planner's standing chunks drift by a few cm/s, which would
-    otherwise keep the expert stepping in place) — once it has stayed below them for
-    ``STAND_HOLD_S``: a planner's slow sidestep reads 0.0–0.15 m/s from second to second, and
-    sent as zero whenever it dipped, the expert toggled between its stand and its gait about
-    once a second and "walk to the left", commanded left throughout, drifted 1.3 m right.
+    otherwise keep the expert stepping in place). While the reference steps
+    (``reference_steps``, set by the gait blend from the planned soles) only once the twist
+    has stayed below them for ``STAND_HOLD_S``: a planner's slow sidestep reads 0.0–0.15 m/s
+    from second to second, and sent as zero whenever it dipped, the expert toggled between
+    its stand and its gait about once a second and "walk to the left", commanded left
+    throughout, drifted 1.3 m right. A reference that has stopped stepping stands at once:
+    held for 0.5 s too, the 0.04–0.06 m/s that a "stop" chunk drifts kept the expert stepping,
+    the planner saw the robot move and planned on, and the robot never stopped (the sidestep
+    lifts a foot in 99 % of its ticks, the stop in 3 %).
     The policy is sent ``twist`` times the
     spec's ``command.follow_gain``: the reference says how the robot should move, the gain
     how much to ask of this policy for that.
@@ -74,6 +79,7 @@ class PolicyTracker:
         self._n_read = 0  # readings since the last reset
         self._stand_hold = round(STAND_HOLD_S * FPS)
         self._below = self._stand_hold  # consecutive ticks with the twist below stand_below
+        self.reference_steps = False  # set by the gait blend: the reference lifts a foot
 
     @classmethod
     def load(cls, spec: str | PolicySpec, robot: RobotConfig) -> PolicyTracker:
@@ -103,7 +109,7 @@ class PolicyTracker:
         below = sb is not None and np.hypot(self.twist[0], self.twist[1]) < sb[0] \
             and abs(self.twist[2]) < sb[1]
         self._below = self._below + 1 if below else 0
-        if self._below >= self._stand_hold:
+        if below and (not self.reference_steps or self._below >= self._stand_hold):
             self._sent[:] = 0.0
             return self.policy.step(state, root, self._zero)
         return self.policy.step(state, root, np.multiply(self.twist, self._follow,
