@@ -22,13 +22,13 @@ The loop's side, :class:`MujocoProcessBackend`:
 
 * ``read_state()`` copies the state region once out of preallocated views and builds the
   :class:`RobotState` as the in-process backend does (:func:`build_state`: the same sensor
-  noise, drawn here); it never blocks. A state that has not moved since the previous read
-  is flagged :attr:`Fault.STALE` (the supervisor repeats its last command), one older than
-  :data:`STALE_AFTER_S` or from a dead child also :attr:`Fault.MISSING_REPLY` (as the CAN
-  backend flags a motor that did not answer): the supervisor damps once it is older than
-  ``safety.stale_state_s``. After the child died, ``write_command()`` raises
-  :class:`HalError` naming its exit code, which the loop turns into a fault and damping on
-  that tick.
+  noise, drawn here); it never blocks. With nothing new published since the previous read it
+  returns that state again; older than a control tick it is flagged :attr:`Fault.STALE`
+  (the supervisor repeats its last command), older than :data:`STALE_AFTER_S` or from a dead
+  child also :attr:`Fault.MISSING_REPLY` (as the CAN backend flags a motor that did not
+  answer): the supervisor damps once it is older than ``safety.stale_state_s``. After the
+  child died, ``write_command()`` raises :class:`HalError` naming its exit code, which the
+  loop turns into a fault and damping on that tick.
 * ``write_command()`` validates, then copies the five arrays into the command region
   (no allocation).
 * The child exits when the parent dies (the pipe reaches end-of-file, or its parent pid
@@ -400,14 +400,21 @@ class MujocoProcessBackend(RobotBackend):
         return state
 
     def _stale(self) -> RobotState:
-        """The last state again, flagged: nothing new was published since the last read."""
+        """The last state again: nothing new was published since the previous read. Within
+        a control tick of its stamp it is still the robot's state (reads after a missed
+        deadline come < 2 ms apart, and a STALE flag there cost tracker calls: 4 of 4
+        process runs of bench_realtime fell or faulted after a command change, the thread
+        path 1 of 3); older, it is flagged."""
         last = self._last
         if last is None:
             raise HalError("mujoco process: no state published yet")
-        faults = last.faults | Fault.STALE
         if self._dead is None and not self._proc.is_alive():
             self._dead = self._death()
-        if self._dead is not None or time.monotonic() - last.timestamp_s > STALE_AFTER_S:
+        age_s = time.monotonic() - last.timestamp_s
+        if self._dead is None and age_s <= self.robot.control_dt_s:
+            return last
+        faults = last.faults | Fault.STALE
+        if self._dead is not None or age_s > STALE_AFTER_S:
             faults |= Fault.MISSING_REPLY
         return dataclasses.replace(last, faults=faults)
 

@@ -83,13 +83,13 @@ def test_state_arrives_and_advances_in_real_time(sim):
     time.sleep(0.3)
     s1 = sim.read_state()
     age_s = time.monotonic() - s1.timestamp_s
-    again = sim.read_state()  # nothing published in between: the same sample, flagged
+    again = sim.read_state()  # nothing published in between: the same, still young sample
     stats = sim.realtime_stats()
     assert s0.faults == Fault.NONE and s1.faults == Fault.NONE and s1.finite
     assert 0.25 < s1.timestamp_s - s0.timestamp_s < 0.45  # stamped by the child, monotonic
     assert age_s < STALE_AFTER_S
     assert s1.root is not None and s1.root.ground_truth
-    assert again.timestamp_s == s1.timestamp_s and Fault.STALE in again.faults
+    assert again.timestamp_s == s1.timestamp_s and again.faults == Fault.NONE
     assert stats.steps > 100 and 0.5 < stats.factor < 1.1  # paced, not run flat out
 
 
@@ -138,6 +138,15 @@ def _stopped(pid: int) -> bool:
     return all(st == "T" for st in states)
 
 
+def test_offscreen_frames_and_the_elastic_band_go_through_the_pipe(sim):
+    from rbfm_sdk.hal.mujoco_backend import ElasticBand
+
+    frame = sim.render_frame(width=160, height=120, markers=[np.array([0.3, 0.0, 0.95])])
+    assert frame.shape == (120, 160, 3) and frame.dtype == np.uint8 and frame.std() > 5
+    sim.set_elastic_band(ElasticBand())
+    sim.set_elastic_band(None)
+
+
 def test_a_stalled_child_is_flagged_stale_then_missing_and_reads_never_block(sim):
     sim.read_state()
     os.kill(sim.pid, signal.SIGSTOP)
@@ -151,7 +160,7 @@ def test_a_stalled_child_is_flagged_stale_then_missing_and_reads_never_block(sim
         later = sim.read_state()
     finally:
         os.kill(sim.pid, signal.SIGCONT)
-    assert first.faults == Fault.STALE  # young: the supervisor repeats its last command
+    assert first.faults in (Fault.NONE, Fault.STALE)  # STALE once older than a tick
     assert later.faults == Fault.STALE | Fault.MISSING_REPLY  # old: it damps past its limit
     assert later.timestamp_s == first.timestamp_s
     assert first_s < 0.01  # a read never waits for the child
