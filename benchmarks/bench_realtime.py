@@ -40,8 +40,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from rbfm_sdk.runtime.runner import RunConfig, Runtime, resolve_bundle  # noqa: E402
 
-TEXTS = ("wave right hand", "raise both arms", "wave left hand", "bow", "punch forward",
-         "squat down")
+# gestures the demo bundle holds in lockstep (README); "raise both arms" and "squat down" make
+# its BFM stumble backwards, and in real time under load every path (thread and process)
+# faulted on them within 1 s of the command, ending the runs at 20 s
+TEXTS = ("wave right hand", "wave left hand", "bow", "punch forward")
 
 
 def script(duration_s: float, every_s: float) -> str:
