@@ -53,13 +53,13 @@ def script(duration_s: float, every_s: float) -> str:
 
 
 def run(name: str, *, process: bool, duration_s: float, every_s: float, pin: bool,
-        out: Path | None) -> dict[str, Any]:
+        out: Path | None, engine: str = "auto") -> dict[str, Any]:
     cfg = RunConfig(hal="mujoco", lockstep=False, duration_s=duration_s,
                     script=script(duration_s, every_s), hal_options={"process": process},
                     pin_cpus=pin, profile=True,
                     out_dir=None if out is None else str(out / name))
     t0 = time.monotonic()
-    with Runtime(cfg, resolve_bundle(None)) as rt:
+    with Runtime(cfg, resolve_bundle(None, engine=engine)) as rt:
         s = rt.run()
     s["wall_s"] = round(time.monotonic() - t0, 2)
     s["load_avg"] = os.getloadavg()
@@ -111,6 +111,9 @@ def main() -> int:
                     help="CPU placement of the process path: the runtime's (on), the "
                          "scheduler's (off), or a row of each (default)")
     ap.add_argument("--only", choices=("thread", "process"), default=None)
+    ap.add_argument("--engine", default="auto",
+                    help="inference engine(s), comma-separated: each path runs on each "
+                         "(e.g. torchscript,onnx)")
     ap.add_argument("--out", default=None, help="run directories under this folder")
     ap.add_argument("--json", default=None, metavar="OUT", help="write rows and summaries")
     args = ap.parse_args()
@@ -127,14 +130,21 @@ def main() -> int:
         paths.append(("process/nopin", True, False))
     if args.only:
         paths = [p for p in paths if p[0].split("/")[0] == args.only]
+    engines = args.engine.split(",")
+    if len(engines) > 1:
+        paths = [(f"{name}[{e}]", process, pin, e) for name, process, pin in paths
+                 for e in engines]
+    else:
+        paths = [(name, process, pin, engines[0]) for name, process, pin in paths]
     rows, summaries = [], {}
-    for name, process, pin in paths:
+    for name, process, pin, engine in paths:
         s = run(name.replace("/", "_"), process=process, duration_s=args.duration,
-                every_s=args.every, pin=pin, out=out)
+                every_s=args.every, pin=pin, out=out, engine=engine)
         summaries[name] = s
         rows.append(row(name, s))
         s["path"] = name
-        print(f"  {name}: {s['ticks']} ticks in {s['wall_s']} s wall; emulator {s['emulator']}; "
+        print(f"  {name}: {s['ticks']} ticks in {s['wall_s']} s wall; engine {s['engine']}; "
+              f"emulator {s['emulator']}; "
               f"placement {s['placement']}; load average after {s['load_avg']}", flush=True)
     widths = {c: max(len(c), *(len(fmt(r[c])) for r in rows)) for c in COLUMNS}
     print("  ".join(c.rjust(widths[c]) for c in COLUMNS))

@@ -33,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
     parser.add_argument("--bundle", default=None,
                         help="model bundle directory (default: the shipped demo bundle)")
+    parser.add_argument("--engine", default="auto", choices=("auto", "torchscript", "onnx"),
+                        help="inference engine (auto: ONNX Runtime where the bundle has "
+                             "parity-checked ONNX models, else TorchScript)")
     parser.add_argument("--text", default=None, help='text command, e.g. "walk forward"')
     parser.add_argument("--script", default=None,
                         help='timed text commands "SECONDS:text;…", '
@@ -212,8 +215,8 @@ def run(args: argparse.Namespace) -> int:
     from rbfm_sdk.runtime.runner import Runtime, resolve_bundle
 
     config = build_config(args)
-    models = None if config.policy else resolve_bundle(args.bundle,
-                                                        preload_text=bool(args.text or args.script))
+    models = None if config.policy else resolve_bundle(
+        args.bundle, preload_text=bool(args.text or args.script), engine=args.engine)
     signal.signal(signal.SIGTERM, _raise_interrupt)
     with Runtime(config, models, startup=StartupTimer.from_process_start()) as rt:
         if rt.server is not None:

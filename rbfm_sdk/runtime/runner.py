@@ -65,15 +65,45 @@ class ModelSource(Protocol):
     def load_tracker(self) -> Tracker: ...
 
 
+ENGINES = ("auto", "torchscript", "onnx")
+
+
+def pick_engine(path: str | Path, engine: str = "auto") -> str:
+    """The engine a bundle's models run on. ``auto``: ONNX Runtime where the bundle has
+    parity-checked ONNX models (``export`` checks them against TorchScript) and onnxruntime is
+    installed, else TorchScript (every bundle has it). Measured on this project's 2-core
+    machine, ``rbfm-sdk inspect BUNDLE --engine torchscript|onnx`` on the demo models, one
+    thread: tracker step p50 3.06 → 2.02 ms, p99 5.25 → 2.37 ms; planner chunk p50 51.5 →
+    41.8 ms."""
+    if engine not in ENGINES:
+        raise ConfigError(f"engine = {engine!r}: valid: {', '.join(ENGINES)}")
+    if engine != "auto":
+        return engine
+    import importlib.util
+    import json
+
+    try:
+        engines = json.loads((Path(path) / "manifest.json").read_text()).get("engines") or {}
+    except (OSError, ValueError):
+        return "torchscript"  # the bundle check on load names what is wrong
+    if "onnx" in engines and importlib.util.find_spec("onnxruntime") is not None:
+        return "onnx"
+    return "torchscript"
+
+
 @dataclass(frozen=True, kw_only=True)
 class BundleModels:
     """The planner, tracker and text encoder of a bundle directory. ``preload_text``:
-    load the text encoder with the planner (else on the first text command)."""
+    load the text encoder with the planner (else on the first text command). ``engine``:
+    ``auto`` (default) is resolved here, once, by :func:`pick_engine`."""
 
     path: str
     robot: str = "g1_29dof"
-    engine: str = "torchscript"
+    engine: str = "auto"
     preload_text: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "engine", pick_engine(self.path, self.engine))
 
     def load_planner(self) -> tuple[Planner, TextEncoder | None]:
         """In the planner's process: the planner only (no tracker, no feed-forward model)."""
@@ -98,7 +128,8 @@ class BundleModels:
                             warmup=False)[0]
 
 
-def resolve_bundle(path: str | None, *, preload_text: bool = True) -> BundleModels:
+def resolve_bundle(path: str | None, *, preload_text: bool = True,
+                   engine: str = "auto") -> BundleModels:
     """The bundle at ``path`` or the shipped demo bundle, with a clear error if absent."""
     p = Path(path) if path else DEMO_BUNDLE
     if not (p / "manifest.json").is_file():
@@ -106,7 +137,7 @@ def resolve_bundle(path: str | None, *, preload_text: bool = True) -> BundleMode
             f"no model bundle at {p} (manifest.json missing). Make one with "
             f"`rbfm-sdk export --planner CKPT --tracker CKPT --out {p}` "
             f"or pass --bundle DIR")
-    return BundleModels(path=str(p), preload_text=preload_text)
+    return BundleModels(path=str(p), preload_text=preload_text, engine=engine)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -462,6 +493,8 @@ class Runtime:
                      "commands_malformed": 0 if self.server is None else self.server.malformed}
         extra["emulator"] = _emulator_kind(self.backend)
         extra["placement"] = self.placement
+        extra["engine"] = getattr(self.models, "engine", None) if self.config.policy is None \
+            else None
         stats = getattr(self.backend, "realtime_stats", None)
         if extra["emulator"] in ("process", "thread") and callable(stats):
             try:
