@@ -286,11 +286,7 @@ class MujocoBackend(RobotBackend):
         """Apply ``force_n`` (3,) N, world frame, at ``body_name``'s centre of mass for
         ``duration_s`` from now (e.g. 100 N for 0.1 s on ``torso_link``)."""
         self._require_connected("push")
-        force = np.asarray(force_n, dtype=np.float64)
-        if force.shape != (3,) or not np.all(np.isfinite(force)):
-            raise HalError(f"mujoco.push: force_n must be 3 finite numbers (N), got {force_n!r}")
-        if not duration_s > 0:
-            raise HalError(f"mujoco.push: duration_s = {duration_s}: must be > 0")
+        force = checked_push(force_n, duration_s)
         steps = max(1, int(round(duration_s / self.options.timestep_s)))
         with self.lock:
             self._pushes.append(_Push(self._body_id(body_name), force, self._steps + steps))
@@ -521,6 +517,17 @@ def build_state(robot: RobotConfig, o: MujocoOptions, rng: np.random.Generator, 
                       lin_vel_m_s=qvel[:3].copy(),
                       ang_vel_rad_s=rot.reshape(3, 3) @ qvel[3:6], ground_truth=True),
     )
+
+
+def checked_push(force_n: Sequence[float], duration_s: float) -> np.ndarray:
+    """A push's force (3,) N as floats, or a :class:`HalError` naming the bad argument (the
+    in-process backend and the emulator process check pushes alike)."""
+    force = np.asarray(force_n, dtype=np.float64)
+    if force.shape != (3,) or not np.all(np.isfinite(force)):
+        raise HalError(f"mujoco.push: force_n must be 3 finite numbers (N), got {force_n!r}")
+    if not duration_s > 0:
+        raise HalError(f"mujoco.push: duration_s = {duration_s}: must be > 0")
+    return force
 
 
 def _noise(rng: np.random.Generator, std: float, n: int) -> np.ndarray | float:

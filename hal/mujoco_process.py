@@ -65,7 +65,13 @@ import numpy as np
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import ConfigError, HalError
 from rbfm_sdk.hal.base import RobotBackend
-from rbfm_sdk.hal.mujoco_backend import ElasticBand, MujocoBackend, MujocoOptions, build_state
+from rbfm_sdk.hal.mujoco_backend import (
+    ElasticBand,
+    MujocoBackend,
+    MujocoOptions,
+    build_state,
+    checked_push,
+)
 from rbfm_sdk.hal.mujoco_realtime import RealtimePacer, RealtimeStats
 from rbfm_sdk.hal.types import Fault, JointCommand, RobotState
 
@@ -446,11 +452,7 @@ class MujocoProcessBackend(RobotBackend):
         """As :meth:`MujocoBackend.push`; checked here, sent without waiting (it comes from
         a tick)."""
         self._require_connected("push")
-        force = np.asarray(force_n, dtype=np.float64)
-        if force.shape != (3,) or not np.all(np.isfinite(force)):
-            raise HalError(f"mujoco.push: force_n must be 3 finite numbers (N), got {force_n!r}")
-        if not duration_s > 0:
-            raise HalError(f"mujoco.push: duration_s = {duration_s}: must be > 0")
+        force = checked_push(force_n, duration_s)
         if body_name not in self.bodies:
             raise HalError(f"mujoco: no body {body_name!r}; valid: {', '.join(self.bodies)}")
         self._send("push", (body_name, force.tolist(), float(duration_s)))

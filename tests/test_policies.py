@@ -360,8 +360,9 @@ def test_the_blend_hands_a_walk_to_the_expert_and_blends_torques_exactly(robot):
     np.testing.assert_allclose(blend.kp_nm_per_rad, blend.expert.kp_nm_per_rad)
 
 
-def test_a_reference_that_steps_in_place_is_a_walk_even_without_root_speed(robot):
-    from rbfm_sdk.dynamics import ReferenceDynamics
+def _standing_blend(robot):
+    """A gait blend over :class:`_StillSkills` and the loco expert, reset on the emulator's
+    standing state: ``(blend, its config, the state)``."""
     from rbfm_sdk.hal import create_backend
     from rbfm_sdk.policies.blend import BlendConfig, GaitBlendTracker
 
@@ -370,6 +371,13 @@ def test_a_reference_that_steps_in_place_is_a_walk_even_without_root_speed(robot
     with create_backend("mujoco", robot) as hal:
         state = hal.read_state()
     blend.reset(state, state.root)
+    return blend, cfg, state
+
+
+def test_a_reference_that_steps_in_place_is_a_walk_even_without_root_speed(robot):
+    from rbfm_sdk.dynamics import ReferenceDynamics
+
+    blend, cfg, state = _standing_blend(robot)
     hip, knee = (robot.joint_names.index(j) for j in ("left_hip_pitch_joint", "left_knee_joint"))
     flat = _moving_goals(blend.goal_offsets, 0.0, 0)
     flat[:, 7:] = robot.default_q
@@ -395,14 +403,7 @@ def _with_root(state, vx_m_s, held=False):
 
 
 def test_a_stumble_calls_the_expert_at_once_and_a_lost_pelvis_never_hands_back(robot):
-    from rbfm_sdk.hal import create_backend
-    from rbfm_sdk.policies.blend import BlendConfig, GaitBlendTracker
-
-    cfg = BlendConfig()
-    blend = GaitBlendTracker.with_expert(_StillSkills(robot), "holosoma-loco", robot, cfg)
-    with create_backend("mujoco", robot) as hal:
-        state = hal.read_state()
-    blend.reset(state, state.root)
+    blend, cfg, state = _standing_blend(robot)
     still = _moving_goals(blend.goal_offsets, 0.0, 0)
     for _ in range(round(cfg.rescue_after_s * 50)):
         blend.act(*_with_root(state, 0.0), still)
