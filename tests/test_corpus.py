@@ -81,6 +81,29 @@ def test_corpora_merge_back_to_back_and_refuse_a_repeated_motion(corpus_dir, tmp
         load_corpus([corpus_dir, corpus_dir])
 
 
+def test_corpus_mix_gives_each_directory_its_share_of_the_draws(corpus_dir, tmp_path):
+    rng = np.random.default_rng(2)
+    other = tmp_path / "other"
+    write_corpus([single_label("turn_0", _walk(120, 0.0, 2.0, rng), "turn", ("turn left",),
+                               source="test")], other, name="other")
+    both = load_corpus([corpus_dir, other])
+    np.testing.assert_array_equal(both.part, [0] * 7 + [1])
+    plain = WindowSampler(both, split=None)
+    mixed = WindowSampler(both, split=None, corpus_mix=(1.0, 1.0))
+    turn = int(np.flatnonzero(plain.motion_ids == 7)[0])
+    by_size = plain._counts[turn] / plain.n_windows  # 61 of the 748 windows
+    for s, share in ((plain, by_size), (mixed, 0.5)):
+        m, _ = s._draw(20000, np.random.default_rng(3))
+        assert (m == 7).mean() == pytest.approx(share, rel=0.15)
+    only_turns, _ = WindowSampler(both, split=None, corpus_mix=(0, 3))._draw(
+        500, np.random.default_rng(4))
+    assert (only_turns == 7).all()
+    with pytest.raises(CorpusError, match="2 corpus directories"):
+        WindowSampler(both, split=None, corpus_mix=(1.0,))
+    with pytest.raises(CorpusError, match="shares must be >= 0"):
+        WindowSampler(both, split=None, corpus_mix=(1.0, -1.0))
+
+
 def test_split_is_deterministic_and_roughly_proportional():
     names = [f"m{i}" for i in range(2000)]
     splits = [hash_split(n) for n in names]

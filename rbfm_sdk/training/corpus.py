@@ -254,6 +254,11 @@ class Corpus:
     starts: np.ndarray  # (M,) int64 start of each motion in ``frames``
     records: tuple[dict[str, Any], ...]
     card: dict[str, Any] = field(default_factory=dict)
+    part: np.ndarray | None = None  # (M,) int64: which merged directory each motion came from
+
+    @property
+    def n_parts(self) -> int:
+        return 1 if self.part is None else int(self.part.max(initial=0)) + 1
 
     def motion_frames(self, i: int) -> np.ndarray:
         s = int(self.starts[i])
@@ -335,6 +340,8 @@ def merge_corpora(corpora: Sequence[Corpus]) -> Corpus:
                   frames=np.concatenate([c.frames for c in corpora]),
                   starts=np.concatenate(starts),
                   records=tuple(r for c in corpora for r in c.records),
+                  part=np.concatenate([np.full(len(c.records), k, dtype=np.int64)
+                                       for k, c in enumerate(corpora)]),
                   card={"merged": [dict(c.card, root=str(c.root)) for c in corpora]})
 
 

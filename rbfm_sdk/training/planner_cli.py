@@ -33,6 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="fraction of the steps with teacher-forced prefixes only (0 to fine-tune)")
     p.add_argument("--start-stop-weight", type=float, default=4.0,
                    help="how much more often windows where a gait starts or stops are drawn")
+    p.add_argument("--corpus-mix", type=float, nargs="+", default=(), metavar="SHARE",
+                   help="share of the training draws per --corpus directory (normalised; "
+                        "default: in proportion to their windows)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--text-encoder", choices=("minilm", "hash"), default="minilm",
                    help="minilm (the SDK's encoder) or hash (no semantics; smoke tests)")
@@ -51,7 +54,8 @@ def recipe_from_args(args: argparse.Namespace):  # noqa: ANN201
 
     r = RecipeConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                      ckpt_every=args.ckpt_every, seed=args.seed, teacher_frac=args.teacher_frac,
-                     start_stop_weight=args.start_stop_weight)
+                     start_stop_weight=args.start_stop_weight,
+                     corpus_mix=tuple(args.corpus_mix))
     if args.teacher_forcing_only:
         r = replace(r, rollout_chunks=1)
     if args.no_temporal_losses:

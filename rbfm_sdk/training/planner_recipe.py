@@ -52,7 +52,8 @@ Encoder = Callable[[list[str]], np.ndarray]
 # Recipe fields added after runs were first saved, with the value that reproduces those runs:
 # resuming one continues its own recipe (a run saved before the contact loss existed resumes
 # only with ``w_contact = 0``, ``--no-contact-loss``), never a silently changed one.
-ADDED_RECIPE_FIELDS = {"representation": "compact", "start_stop_weight": 1.0, "w_contact": 0.0}
+ADDED_RECIPE_FIELDS = {"representation": "compact", "start_stop_weight": 1.0, "w_contact": 0.0,
+                       "corpus_mix": ()}
 CONTACT_M = 0.01  # ground-truth sole bottom below this height...
 STILL_M_PER_FRAME = 0.002  # ...and moving less than this per frame: the foot stands
 
@@ -74,6 +75,7 @@ class RecipeConfig:
     target_dropout: float = 0.1
     transition_prob: float = 0.2
     start_stop_weight: float = 4.0  # gait-start/stop windows drawn this much more often
+    corpus_mix: tuple[float, ...] = ()  # share of the draws per corpus directory (): by size
     w_vel: float = 1.0
     w_acc: float = 1.0
     w_contact: float = 1.0
@@ -137,7 +139,8 @@ class PlannerTrainer:
                                      chunk_len=model_cfg.chunk_len,
                                      n_chunks=recipe.rollout_chunks,
                                      transition_prob=recipe.transition_prob,
-                                     start_stop_weight=recipe.start_stop_weight)
+                                     start_stop_weight=recipe.start_stop_weight,
+                                     corpus_mix=tuple(recipe.corpus_mix))
         val_split = "val" if len(corpus.indices("val")) else "train"  # tiny corpora
         self.val_sampler = WindowSampler(corpus, val_split, prefix_len=model_cfg.prefix_len,
                                          chunk_len=model_cfg.chunk_len, n_chunks=1)

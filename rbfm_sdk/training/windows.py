@@ -16,6 +16,11 @@ the blended feet slide. Starting and stopping to walk is learnt from the corpus'
 transitions, which ``start_stop_weight`` draws more often (gait starts are ~3 % of the demo
 corpus's windows; a planner trained on them uniformly slid its feet when asked to walk from
 a standstill).
+
+Merged corpora are drawn in proportion to their windows unless ``corpus_mix`` gives each
+directory its share of the draws: fine-tuning on a large expert locomotion corpus beside the
+synthetic skills drowned the skills (the skills and reaches were 25 % of the merged windows;
+the fine-tuned planner walked, and forgot how to bow).
 """
 
 from __future__ import annotations
@@ -60,7 +65,8 @@ class WindowSampler:
     def __init__(self, corpus: Corpus, split: str | None = "train", *,
                  prefix_len: int = PREFIX_LEN, chunk_len: int = CHUNK_LEN, n_chunks: int = 1,
                  transition_prob: float = 0.0, blend_frames: int = 20,
-                 start_stop_weight: float = 1.0) -> None:
+                 start_stop_weight: float = 1.0,
+                 corpus_mix: tuple[float, ...] = ()) -> None:
         if not 0.0 <= transition_prob <= 1.0:
             raise CorpusError(f"transition_prob = {transition_prob}, expected in [0, 1]")
         if start_stop_weight <= 0.0:
@@ -82,6 +88,8 @@ class WindowSampler:
         self._starts = self.corpus.starts[self.motion_ids]
         self.start_stop, self._standing = self._classify_windows()
         weights = np.where(self.start_stop, start_stop_weight, 1.0)
+        if corpus_mix:
+            weights = self._mixed(weights, corpus_mix)
         self._wcum = np.cumsum(weights)
         self._segments = {int(i): corpus.segments(int(i)) for i in self.motion_ids}
         self._seg_ends = {i: np.array([s.end for s in segs]) for i, segs in self._segments.items()}
@@ -90,6 +98,28 @@ class WindowSampler:
     @property
     def n_windows(self) -> int:
         return int(self._cum[-1])
+
+    def _mixed(self, weights: np.ndarray, mix: tuple[float, ...]) -> np.ndarray:
+        """``weights`` rescaled so that each merged directory's windows hold its share
+        ``mix[k] / sum(mix)`` of the draws."""
+        c = self.corpus
+        if len(mix) != c.n_parts:
+            raise CorpusError(f"corpus_mix has {len(mix)} shares for {c.n_parts} corpus "
+                              "directories; give one per directory")
+        if any(not np.isfinite(m) or m < 0 for m in mix) or sum(mix) <= 0:
+            raise CorpusError(f"corpus_mix = {list(mix)}: shares must be >= 0, not all 0")
+        part = np.zeros(self.motion_ids.size, np.int64) if c.part is None else c.part[
+            self.motion_ids]
+        window_part = np.repeat(part, self._counts)
+        out = np.zeros_like(weights)
+        for k, share in enumerate(mix):
+            sel = window_part == k
+            if share > 0 and not sel.any():
+                raise CorpusError(f"corpus_mix: directory {k} has no windows in this split "
+                                  f"but a share of {share}")
+            if sel.any():
+                out[sel] = weights[sel] * (share / sum(mix)) / weights[sel].sum()
+        return out
 
     def _travel(self, first: np.ndarray, last: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Root xy distance and |heading change| between corpus frames ``first`` and ``last``."""
