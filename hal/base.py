@@ -10,15 +10,23 @@ Contract (checked by ``tests/test_hal_contract.py`` against every backend):
 * ``close()`` of a backend that drives motors sends damping before it lets go.
 * Simulated backends implement ``advance(dt_s)`` (lockstep: the caller moves time);
   real ones raise. ``clock_s()`` is the clock the state timestamps are in.
+* ``damp(reason)`` may be called from any thread (the runtime's watchdog, a crash handler):
+  ``read_state()``, ``write_command()`` and ``damp()`` run their hooks under one I/O lock, so a
+  damping command never interleaves with a frame of the control loop's. ``damp()`` latches: from
+  then on every ``write_command()`` sends damping instead of what it was given, until
+  ``close()`` — a loop that wakes up from a hang cannot stiffen the motors again.
 """
 
 from __future__ import annotations
 
 import abc
+import threading
 import time
 from dataclasses import dataclass
 from types import TracebackType
 from typing import ClassVar
+
+import numpy as np
 
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import HalError
@@ -51,6 +59,9 @@ class RobotBackend(abc.ABC):
             raise TypeError(f"{type(self).__name__} takes {self.Options.__name__}")
         self._connected = False
         self._closed = False
+        self._io_lock = threading.RLock()  # read / write / damp hooks, from any thread
+        self._last_q: np.ndarray | None = None  # the last command's q (inside the limits)
+        self.damped_reason: str | None = None  # set by damp(): damping is latched
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -104,12 +115,36 @@ class RobotBackend(abc.ABC):
 
     def read_state(self) -> RobotState:
         self._require_connected("read_state")
-        return self._read_state()
+        with self._io_lock:
+            return self._read_state()
 
     def write_command(self, command: JointCommand) -> None:
         self._require_connected("write_command")
         command.validate(self.robot)
-        self._write_command(command)
+        with self._io_lock:
+            if self.damped_reason is not None and np.any(command.kp_nm_per_rad):
+                command = JointCommand.damping(self.robot, command.q_rad)  # latched
+            self._write_command(command)
+            self._last_q = command.q_rad
+
+    def damp(self, reason: str, *, timeout_s: float = 0.5) -> bool:
+        """Send damping now and latch it (see the module docstring); safe from any thread.
+        Waits up to ``timeout_s`` for an exchange of another thread to finish (a backend's
+        I/O is bounded by its own timeouts). Returns whether damping was sent: ``False`` when
+        not connected or the lock could not be taken (then the latch still holds)."""
+        if self.damped_reason is None:
+            self.damped_reason = reason
+        if not self._connected or not self._io_lock.acquire(timeout=timeout_s):
+            return False
+        try:
+            if not self._connected:
+                return False
+            self._write_command(JointCommand.damping(self.robot, self._last_q))
+            return True
+        except Exception:  # a dead link: the latch holds, the caller reports it
+            return False
+        finally:
+            self._io_lock.release()
 
     def clock_s(self) -> float:
         """Now, in the clock domain of :attr:`RobotState.timestamp_s`."""

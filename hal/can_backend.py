@@ -196,9 +196,10 @@ class CanBackend(RobotBackend):
         if not self.lockstep:
             super().advance(dt_s)
         self._require_connected("advance")
-        self._seq = (self._seq + 1) & 0xFFFF
-        self._time_s += dt_s
-        self._exchange(sync=sync_payload(self._seq, dt_s))
+        with self._io_lock:  # an exchange: never beside a damp() of another thread
+            self._seq = (self._seq + 1) & 0xFFFF
+            self._time_s += dt_s
+            self._exchange(sync=sync_payload(self._seq, dt_s))
 
     # ------------------------------------------------------------------ I/O
 

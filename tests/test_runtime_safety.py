@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -207,3 +209,72 @@ def test_tracker_balances_hold_and_stopping_only_after_it_was_engaged(robot):
     # damping follows), never sends NaN nor the tracker's gains
     cmd = h.sup.command(h.mock.read_state(), True, np.full(robot.n_joints, np.nan), *gains)
     assert np.all(np.isfinite(cmd.q_rad)) and not np.allclose(cmd.kp_nm_per_rad, gains[0])
+
+
+# --------------------------------------------------------------------------- watchdog
+
+
+def test_watchdog_damps_the_mock_when_beats_stop_and_the_damping_latches(robot):
+    from rbfm_sdk.runtime.safety import Watchdog
+
+    events = []
+    mock = MockBackend(robot)
+    with mock:
+        mock.write_command(JointCommand.position(robot, robot.default_q))
+        wd = Watchdog(mock, 0.06, emit=lambda kind, tick, **f: events.append((kind, tick, f)))
+        wd.start()
+        for k in range(10):  # a healthy loop beats every 20 ms: nothing happens
+            t0 = time.monotonic()
+            wd.beat(k)
+            time.sleep(0.02)
+        assert wd.tripped is None and np.all(mock.commands[-1].kp_nm_per_rad > 0)
+        while not wd.damp_sent and time.monotonic() - t0 < 2.0:  # the loop "hangs"
+            time.sleep(0.002)
+        waited = time.monotonic() - t0
+        wd.stop()
+        assert wd.damp_sent and 0.06 <= waited < 0.25
+        assert np.all(mock.commands[-1].kp_nm_per_rad == 0)  # damping reached the motors
+        assert events and events[0][0] == "watchdog" and events[0][1] == 9
+        # the loop wakes up and sends a stiff target: the latch turns it into damping
+        mock.write_command(JointCommand.position(robot, robot.default_q))
+        assert np.all(mock.commands[-1].kp_nm_per_rad == 0)
+        assert mock.damped_reason is not None and "watchdog" in mock.damped_reason
+
+
+def test_supervisor_faults_when_the_watchdog_tripped(robot):
+    h = Harness(robot)
+    to_active(h)
+    h.sup.watchdog_tripped("no control tick finished for 80 ms")
+    assert h.sup.mode is Mode.DAMPING and h.faults() == ["watchdog"]
+    h.sup.watchdog_tripped("again")  # once: already damping
+    assert h.faults() == ["watchdog"]
+
+
+def test_backend_damp_from_another_thread_never_interleaves_with_a_write(robot):
+    """The I/O lock: a damp() from another thread waits for the write in progress."""
+    inside = threading.Event()
+    release = threading.Event()
+
+    class SlowWrites(MockBackend):
+        def _write_command(self, command):
+            if np.any(command.kp_nm_per_rad) and not inside.is_set():
+                inside.set()
+                release.wait(2.0)
+            super()._write_command(command)
+
+    mock = SlowWrites(robot)
+    with mock:
+        writer = threading.Thread(target=mock.write_command,
+                                  args=(JointCommand.position(robot, robot.default_q),))
+        writer.start()
+        inside.wait(2.0)
+        result = {}
+        damper = threading.Thread(target=lambda: result.setdefault("sent", mock.damp("test")))
+        damper.start()
+        time.sleep(0.05)
+        assert "sent" not in result  # blocked behind the write in progress
+        release.set()
+        writer.join()
+        damper.join()
+        assert result["sent"]
+        assert [bool(np.any(c.kp_nm_per_rad)) for c in mock.commands] == [True, False]

@@ -53,7 +53,7 @@ from rbfm_sdk.runtime.profile import (
     attach_tracker,
 )
 from rbfm_sdk.runtime.replan import Delivery, PlanSource
-from rbfm_sdk.runtime.safety import Mode, Supervisor
+from rbfm_sdk.runtime.safety import Mode, Supervisor, Watchdog
 from rbfm_sdk.runtime.telemetry import RunRecorder
 
 RootSource = Callable[[RobotState], RootPose]
@@ -113,7 +113,8 @@ class ControlLoop:
     robot holds its default pose (e.g. until localisation has anchored the world frame).
     ``profiler``: splits every tick into stages (:mod:`rbfm_sdk.runtime.profile`); it is
     also handed to the tracker, whose own stages it marks where the tracker splits its
-    call."""
+    call. ``watchdog``: beaten at the end of every tick; :meth:`run` starts and stops it
+    (:class:`~rbfm_sdk.runtime.safety.Watchdog`: it damps when ticks stop)."""
 
     def __init__(
         self,
@@ -134,6 +135,7 @@ class ControlLoop:
         linger_ticks: int = 10,
         stop_timeout_s: float = 5.0,
         profiler: Profiler | None = None,
+        watchdog: Watchdog | None = None,
     ) -> None:
         self.robot, self.backend, self.clock = robot, backend, clock
         self.tracker, self.replanner, self.sup = tracker, replanner, supervisor
@@ -145,6 +147,7 @@ class ControlLoop:
         self.linger_ticks = linger_ticks
         self.stop_timeout_s = stop_timeout_s
         self.profiler: Profiler = NULL_PROFILER if profiler is None else profiler
+        self.watchdog = watchdog  # beaten at the end of every tick (started by the caller)
         if self.profiler.enabled:
             attach_tracker(tracker, self.profiler)
         self.history = StateHistory(PREFIX_LEN)
@@ -187,10 +190,27 @@ class ControlLoop:
 
     def run(self, duration_s: float | None = None) -> None:
         """Tick until the run is over: after ``duration_s`` (or a stop), the supervisor
-        ramps down and damps; the loop ends ``linger_ticks`` into DAMPING."""
+        ramps down and damps; the loop ends ``linger_ticks`` into DAMPING. An exception that
+        escapes a tick damps the backend first (:meth:`damp_now`), then propagates."""
+        if self.watchdog is not None:
+            self.watchdog.start()
         self.clock.start()
-        while not self.done:
-            self.step(duration_s)
+        try:
+            while not self.done:
+                self.step(duration_s)
+        except BaseException as exc:
+            self.damp_now(f"{type(exc).__name__} escaped tick {self.tick}: {exc}")
+            raise
+        finally:
+            if self.watchdog is not None:
+                self.watchdog.stop()
+
+    def damp_now(self, reason: str) -> bool:
+        """Damp the backend at once (latched; any thread) and report it; before any clean-up
+        when the loop crashes. Returns whether damping was sent."""
+        sent = self.backend.damp(reason)
+        self.rec.emit("damped", self.tick, reason=reason, sent=sent)
+        return sent
 
     # ------------------------------------------------------------------ one tick
 
@@ -203,6 +223,9 @@ class ControlLoop:
         self.tick = k
         sup = self.sup
         sup.begin_tick(k)
+        wd = self.watchdog
+        if wd is not None and wd.tripped is not None:
+            sup.watchdog_tripped(wd.tripped)
         now_run_s = self.clock.now_s()
         self._housekeeping(k, now_run_s, duration_s)
         prof.lap(HOUSEKEEPING)
@@ -251,6 +274,8 @@ class ControlLoop:
             self.on_tick(k)
         prof.lap(HOOKS)
         self._check_done(k)
+        if wd is not None:
+            wd.beat(k)
         prof.end(HOUSEKEEPING)
 
     def _housekeeping(self, k: int, now_s: float, duration_s: float | None) -> None:

@@ -47,7 +47,7 @@ from rbfm_sdk.runtime.planner_worker import PlannerWorker, make_worker
 from rbfm_sdk.runtime.profile import StartupTimer, TickProfiler
 from rbfm_sdk.runtime.reference import ReferencePlayer, VelocityReference, load_reference
 from rbfm_sdk.runtime.replan import PlanSource, ReplanConfig, Replanner
-from rbfm_sdk.runtime.safety import Supervisor, SupervisorConfig
+from rbfm_sdk.runtime.safety import Supervisor, SupervisorConfig, Watchdog
 from rbfm_sdk.runtime.telemetry import RunRecorder
 
 if TYPE_CHECKING:
@@ -233,6 +233,7 @@ class Runtime:
         self.worker: PlannerWorker | None = None
         self.server: CommandServer | None = None
         self.loop: ControlLoop | None = None
+        self.watchdog: Watchdog | None = None
         self.reach: ReachSession | None = None
         capacity = int(config.duration_s / self.robot.control_dt_s) + 500
         self.recorder = RunRecorder(config.out_dir, dt_s=self.robot.control_dt_s,
@@ -308,6 +309,11 @@ class Runtime:
             self.recorder, commands, root_source=None if reach is None else reach.root_source,
             target_source=reach.target_source if reach and reach.provides_target else None,
             plan_gate=None if reach is None else reach.plan_gate, profiler=self.profiler)
+        sc = c.supervisor
+        if sc.watchdog_ticks > 0 and (not c.lockstep or sc.watchdog_in_lockstep):
+            self.watchdog = Watchdog(self.backend, sc.watchdog_ticks * r.control_dt_s,
+                                     emit=self.recorder.emit)
+            self.loop.watchdog = self.watchdog
         for p in c.pushes:
             self.loop.at(p.t_s, self._push_action(p))
         hooks = [] if reach is None else [reach.on_tick]
@@ -426,7 +432,9 @@ class Runtime:
 
     def run(self) -> dict[str, Any]:
         """Run until the loop ends; a first KeyboardInterrupt asks for a controlled stop
-        (STOPPING → DAMPING), a second one ends at once. Returns the run summary."""
+        (STOPPING → DAMPING), a second one ends at once. An exception that escapes a tick
+        damps the backend first (latched), and only then is anything cleaned up or written.
+        Returns the run summary."""
         loop = self.loop
         assert loop is not None, "use Runtime as a context manager"
         realtime = not self.config.lockstep
@@ -435,6 +443,8 @@ class Runtime:
         restore = self._place_cpus() if realtime else None
         if realtime:  # set-up and warm-up objects out of the collector's way (collected in
             gc.freeze()  # _open): full collections on a tick traverse only the run's own
+        if self.watchdog is not None:
+            self.watchdog.start()
         loop.clock.start()
         self.startup.mark("first_tick")  # from the end of the set-up to the loop's start
         interrupted = False
@@ -447,7 +457,12 @@ class Runtime:
                         raise
                     interrupted = True
                     loop.stop("interrupted")
+        except BaseException as exc:  # damp first: telemetry, plots and joins come after
+            loop.damp_now(f"{type(exc).__name__} escaped tick {loop.tick}: {exc}")
+            raise
         finally:
+            if self.watchdog is not None:
+                self.watchdog.stop()
             if realtime:
                 gc.unfreeze()
             if restore is not None:
@@ -493,6 +508,10 @@ class Runtime:
                      "commands_malformed": 0 if self.server is None else self.server.malformed}
         extra["emulator"] = _emulator_kind(self.backend)
         extra["placement"] = self.placement
+        wd = self.watchdog
+        extra["watchdog"] = None if wd is None else {
+            "bound_s": wd.bound_s, "tripped": wd.tripped, "damp_sent": wd.damp_sent,
+            "tripped_after_s": wd.tripped_after_s}
         extra["engine"] = getattr(self.models, "engine", None) if self.config.policy is None \
             else None
         stats = getattr(self.backend, "realtime_stats", None)
@@ -532,8 +551,14 @@ class Runtime:
         return None
 
     def close(self) -> None:
-        """Close everything (idempotent): command channel, planner worker, video, HAL
-        (which sends damping), then write the run directory."""
+        """Close everything (idempotent): damping first (latched, if the backend is
+        connected), then the command channel, planner worker (joins up to 4 s), video,
+        localisation, the HAL, then write the run directory."""
+        if self.watchdog is not None:
+            self.watchdog.stop()
+        if self.backend is not None and self.backend.connected and (
+                self.loop is None or not self.loop.done):
+            self.backend.damp("runtime closed before the loop ended")
         for part in (self.server, self.worker, self._video, self.reach):
             if part is not None:
                 try:

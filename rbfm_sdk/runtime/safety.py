@@ -22,11 +22,18 @@ tick) sends ACTIVE to HOLD; if it lasts ``starvation_damping_s`` the supervisor 
 
 Every command is clamped to the joint limits (position, velocity, feed-forward torque).
 Every transition is reported through ``emit("state", ...)`` with its reason.
+
+The :class:`Watchdog` lives outside the loop's thread: the loop beats it once per tick; when
+no beat came for ``SupervisorConfig.watchdog_ticks`` control periods (the tracker, a hook or
+the loop hangs), it damps through the backend (:meth:`RobotBackend.damp`, latched), and the
+loop, if it ever comes back, faults with ``watchdog``.
 """
 
 from __future__ import annotations
 
 import enum
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -35,6 +42,7 @@ import numpy as np
 
 from rbfm_sdk import math3d
 from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.hal.base import RobotBackend
 from rbfm_sdk.hal.types import Fault, JointCommand, RobotState
 
 FATAL_FLAGS = Fault.NON_FINITE | Fault.MOTOR_ERROR | Fault.BUS_OFF | Fault.OVER_TEMPERATURE
@@ -59,6 +67,7 @@ class FaultKind(enum.StrEnum):
     NON_FINITE_ACTION = "non_finite_action"
     HAL_WRITE = "hal_write"
     PLANNER_STARVATION = "planner_starvation"
+    WATCHDOG = "watchdog"
 
 
 class JointRampLike(Protocol):
@@ -72,14 +81,22 @@ class JointRampLike(Protocol):
 @dataclass(frozen=True, kw_only=True)
 class SupervisorConfig:
     """``starvation_damping_s``: how long HOLD may wait for a plan after starvation or a
-    planner failure before damping."""
+    planner failure before damping. ``watchdog_ticks``: control periods without a finished
+    tick before the :class:`Watchdog` damps (0: no watchdog); it runs in real time, and in
+    lockstep only with ``watchdog_in_lockstep`` (simulated time stands still while a lockstep
+    loop hangs, and a lockstep tick may legitimately wait for the planner)."""
 
     starvation_damping_s: float = 1.0
+    watchdog_ticks: float = 3.0
+    watchdog_in_lockstep: bool = False
 
     def __post_init__(self) -> None:
         if not self.starvation_damping_s > 0:
             raise ValueError(
                 f"SupervisorConfig.starvation_damping_s = {self.starvation_damping_s}: > 0")
+        if not (self.watchdog_ticks == 0 or self.watchdog_ticks >= 1):
+            raise ValueError(f"SupervisorConfig.watchdog_ticks = {self.watchdog_ticks}: "
+                             "0 (off) or >= 1")
 
 
 def _default_ramp(robot: RobotConfig) -> JointRampLike:
@@ -175,6 +192,11 @@ class Supervisor:
         self._to(Mode.HOLD, reason)
         if self.on_hold is not None:
             self.on_hold()  # a later ACTIVE starts from a fresh plan, never an old one
+
+    def watchdog_tripped(self, detail: str) -> None:
+        """The watchdog damped while the loop hung: a fault (the backend is latched already)."""
+        if self.mode is not Mode.DAMPING:
+            self._fault(FaultKind.WATCHDOG, detail)
 
     def tracker_failed(self, detail: str) -> None:
         """The tracker raised or returned a wrong shape: a fault, like non-finite output."""
@@ -339,6 +361,65 @@ class Supervisor:
             self._to(Mode.HOLD, "ramp to the default pose done")
         elif self.mode is Mode.STOPPING:
             self._to(Mode.DAMPING, f"stopped: {self.stop_reason}")
+
+
+class Watchdog:
+    """Damps ``backend`` when the control loop stops finishing ticks. The loop calls
+    :meth:`beat` at the end of every tick; a thread of its own checks every ``poll_s``
+    (default ``bound_s / 6``) and, once ``bound_s`` passed since the last beat, calls
+    ``backend.damp()`` (retried until it is sent) and emits ``watchdog``. Armed by the first
+    beat; :meth:`stop` ends the thread."""
+
+    def __init__(self, backend: RobotBackend, bound_s: float, *, emit: Emit | None = None,
+                 poll_s: float | None = None,
+                 monotonic: Callable[[], float] = time.monotonic) -> None:
+        if not bound_s > 0:
+            raise ValueError(f"Watchdog.bound_s = {bound_s}: must be > 0")
+        self.backend, self.bound_s = backend, bound_s
+        self._poll_s = poll_s if poll_s is not None else bound_s / 6
+        self._emit = emit if emit is not None else (lambda *a, **k: None)
+        self._monotonic = monotonic
+        self._beat_s: float | None = None
+        self._tick = -1
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.tripped: str | None = None  # why it damped
+        self.tripped_after_s: float | None = None  # time from the last beat to the damping
+        self.damp_sent = False
+
+    def start(self) -> Watchdog:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="rbfm-watchdog", daemon=True)
+            self._thread.start()
+        return self
+
+    def beat(self, tick: int) -> None:
+        self._tick = tick
+        self._beat_s = self._monotonic()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=1.0)
+        self._thread = None
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._poll_s):
+            if self.damp_sent:
+                return
+            beat = self._beat_s
+            if beat is None:
+                continue
+            late = self._monotonic() - beat
+            if self.tripped is None and late > self.bound_s:
+                self.tripped = (f"no control tick finished for {late * 1e3:.0f} ms after tick "
+                                f"{self._tick} (bound {self.bound_s * 1e3:.0f} ms)")
+                self.tripped_after_s = late
+            if self.tripped is not None:
+                self.damp_sent = self.backend.damp(f"watchdog: {self.tripped}")
+                if self.damp_sent:
+                    self._emit("watchdog", self._tick, detail=self.tripped,
+                               after_s=round(self._monotonic() - beat, 4))
 
 
 def _ramp_output(out: Any) -> tuple[np.ndarray, bool]:

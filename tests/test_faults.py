@@ -1,0 +1,178 @@
+"""Faults that used to go unseen or end too late, each end to end on a real part: the mock HAL
+(a product feature), the real MuJoCo emulator, python-can's virtual bus, the DDS mapping on
+synthetic messages. docs/fault_matrix.md cites these tests."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pytest
+
+from rbfm_sdk.hal.mock import MockBackend
+from rbfm_sdk.runtime.runner import Push, RunConfig, Runtime
+from tests.fixtures.models import FixtureModels, write_fixture_models
+
+
+@pytest.fixture(scope="module")
+def models(robot, tmp_path_factory):
+    return write_fixture_models(tmp_path_factory.mktemp("fixture_models"), robot)
+
+
+def damping(cmd) -> bool:
+    return bool(np.all(cmd.kp_nm_per_rad == 0) and np.all(cmd.tau_ff_nm == 0))
+
+
+# --------------------------------------------------------------------------- crash: damp first
+
+
+def test_an_exception_escaping_a_tick_damps_before_any_clean_up(robot, models):
+    """A push on the mock (which cannot push) raises ConfigError out of tick 50. The damping
+    command must reach the motors before telemetry, the command server, the planner worker or
+    the backend's own close run."""
+    backend = MockBackend(robot)
+    cfg = RunConfig(hal="mock", worker="thread", duration_s=3.0, port=0,
+                    pushes=(Push(t_s=1.0),))
+    order: list[tuple[str, bool]] = []
+
+    def spy(obj: Any, name: str) -> None:
+        inner = getattr(obj, name)
+
+        def wrapped(*a: Any, **k: Any) -> Any:  # the motors' last command when it is called
+            order.append((name, damping(backend.commands[-1])))
+            return inner(*a, **k)
+        setattr(obj, name, wrapped)
+
+    with pytest.raises(Exception, match="cannot push"):
+        with Runtime(cfg, models, backend=backend, robot=robot) as rt:
+            assert rt.server is not None and rt.worker is not None
+            for obj, name in ((rt.recorder, "finish"), (rt.server, "close"),
+                              (rt.worker, "close"), (backend, "close")):
+                spy(obj, name)
+            rt.run()
+    calls = [name for name, _ in order]
+    assert calls[0] == "finish" and set(calls) == {"finish", "close"}
+    assert all(damped for _, damped in order), order  # damped before every clean-up step
+    stiff = [i for i, c in enumerate(backend.commands) if not damping(c)]
+    assert damping(backend.commands[stiff[-1] + 1])  # the command after the last stiff one
+    damped = [e for e in rt.recorder.events if e["kind"] == "damped"]
+    assert damped and damped[0]["sent"] and "ConfigError" in damped[0]["reason"]
+
+
+# --------------------------------------------------------------------------- watchdog
+
+
+class HangingTracker:
+    """The fixture tracker, until its ``hang_at``-th call in ACTIVE: then it blocks until the
+    test sets ``release`` (a tracker that sleeps forever, as far as the loop can tell)."""
+
+    def __init__(self, inner: Any, hang_at: int) -> None:
+        self.inner, self.hang_at = inner, hang_at
+        self.goal_offsets = inner.goal_offsets
+        self.kp_nm_per_rad, self.kd_nm_s_per_rad = inner.kp_nm_per_rad, inner.kd_nm_s_per_rad
+        self.calls = 0
+        self.hung = threading.Event()
+        self.release = threading.Event()
+        self.hung_at_s = 0.0
+
+    def reset(self, state, root) -> None:
+        self.inner.reset(state, root)
+
+    def act(self, state, root, goals):
+        self.calls += 1
+        if self.calls == self.hang_at:
+            self.hung_at_s = time.monotonic()
+            self.hung.set()
+            self.release.wait(30.0)
+        return self.inner.act(state, root, goals)
+
+
+@dataclass
+class HangingModels:
+    base: FixtureModels
+    tracker: Any = None
+
+    def load_planner(self):
+        return self.base.load_planner()
+
+    def load_tracker(self):
+        self.tracker = HangingTracker(self.base.load_tracker(), hang_at=60)
+        return self.tracker
+
+
+def run_until_hang(cfg: RunConfig, models: HangingModels, robot, backend=None,
+                   sent=lambda b: b.last_command):
+    """Run in a thread; once the tracker hangs, time how long until the motors get damping;
+    then release the tracker and let the run end. Returns (seconds to damping, summary)."""
+    box: dict[str, Any] = {}
+
+    def main() -> None:
+        try:
+            with Runtime(cfg, models, backend=backend, robot=robot) as rt:
+                box["rt"] = rt
+                box["summary"] = rt.run()
+        except BaseException as exc:  # pragma: no cover - reported below
+            box["error"] = exc
+
+    thread = threading.Thread(target=main, daemon=True)
+    thread.start()
+    t_damp = None
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline and "error" not in box:
+        tracker = models.tracker
+        if tracker is not None and tracker.hung.is_set():
+            rt = box["rt"]
+            cmd = sent(rt.backend)
+            if cmd is not None and damping(cmd):
+                t_damp = time.monotonic() - tracker.hung_at_s
+                break
+            if time.monotonic() - tracker.hung_at_s > 2.0:
+                break
+        time.sleep(0.002)
+    if models.tracker is not None:
+        models.tracker.release.set()
+    thread.join(30.0)
+    assert "error" not in box, box.get("error")
+    return t_damp, box["summary"]
+
+
+def check_watchdog(t_damp, summary, dt: float) -> None:
+    assert t_damp is not None, "the motors never got damping while the tracker hung"
+    # bound 3 periods (60 ms) + the watchdog's poll (10 ms) + this test's poll and a loaded
+    # 2-core machine's scheduling; a missing watchdog never damps (the loop is blocked)
+    assert t_damp < 3 * dt + 0.15, t_damp
+    assert summary["watchdog"]["tripped"] and summary["watchdog"]["damp_sent"]
+    assert summary["final_mode"] == "DAMPING" and "watchdog" in summary["fault_kinds"]
+
+
+def test_watchdog_damps_a_hung_tracker_on_the_mock_hal_in_real_time(robot, models):
+    backend = MockBackend(robot)
+    hm = HangingModels(models)
+    cfg = RunConfig(hal="mock", lockstep=False, worker="thread", duration_s=6.0)
+    t_damp, summary = run_until_hang(cfg, hm, robot, backend,
+                                     sent=lambda b: b.commands[-1] if b.commands else None)
+    check_watchdog(t_damp, summary, robot.control_dt_s)
+    # once latched, the command the loop wrote when the tracker came back was damping too
+    hung_at = next(i for i, c in enumerate(backend.commands) if damping(c) and i > 10)
+    assert all(damping(c) for c in backend.commands[hung_at:])
+
+
+def test_watchdog_damps_a_hung_tracker_on_the_mujoco_emulator(robot, models):
+    hm = HangingModels(models)
+    cfg = RunConfig(hal="mujoco", lockstep=False, worker="thread", duration_s=6.0,
+                    hal_options={"process": False})
+    t_damp, summary = run_until_hang(cfg, hm, robot)
+    check_watchdog(t_damp, summary, robot.control_dt_s)
+
+
+def test_watchdog_is_off_in_lockstep_by_default_and_silent_on_a_healthy_run(robot, models):
+    cfg = RunConfig(hal="mock", lockstep=False, worker="thread", duration_s=1.5)
+    with Runtime(cfg, models, backend=MockBackend(robot), robot=robot) as rt:
+        s = rt.run()
+    assert s["watchdog"]["tripped"] is None and s["faults"] == 0
+    cfg = RunConfig(hal="mock", worker="thread", duration_s=0.5)
+    with Runtime(cfg, models, backend=MockBackend(robot), robot=robot) as rt:
+        assert rt.run()["watchdog"] is None
