@@ -1,10 +1,12 @@
 """Commands: the --script schedule, message validation, and the live JSON-lines channel on
-a real loopback socket changing the command of a running loop."""
+a real loopback socket changing the command of a running loop; the channel's limits (line
+length, connection cap, idle timeout, shared token) on real sockets."""
 
 from __future__ import annotations
 
 import json
 import socket
+import time
 
 import numpy as np
 import pytest
@@ -12,9 +14,12 @@ import pytest
 from rbfm_sdk.errors import ConfigError, RbfmError
 from rbfm_sdk.hal.mock import MockBackend
 from rbfm_sdk.runtime.commands import (
+    MAX_LINE_BYTES,
+    TOKEN_ENV,
     Command,
     CommandServer,
     CommandState,
+    decode_line,
     parse_script,
     send_command,
     validate_message,
@@ -39,10 +44,41 @@ def test_parse_script_sorts_and_names_bad_entries():
     ({"target": [1, 2, float("nan")]}, "finite"), ({"target": [1, True, 2]}, "x, y, z"),
     ({"stop": "yes"}, "true or false"), ({"cmd_vel": [0.5, 0]}, "vx, vy, wz"),
     ({"cmd_vel": [0.5, 0, float("inf")]}, "finite"), ({"cmd_vel": "0.5,0,0"}, "vx, vy, wz"),
+    ({"target": [1, 2, 1000]}, r"'target'\[2\] = 1000.0: out of range.*\[-100, 100\]"),
+    ({"cmd_vel": [9, 0, 0]}, r"'cmd_vel'\[0\].*\[-5, 5\]"), ({"text": "a\x00b"}, "printable"),
+    ({"text": "x" * 501}, "at most 500"), ({"token": "t"}, "JSON object"),
 ])
 def test_invalid_messages_say_what_is_wrong(msg, error):
     with pytest.raises(ValueError, match=error):
         validate_message(msg)
+
+
+@pytest.mark.parametrize(("line", "error"), [
+    (b'{"target": [1, 2, ' + b"9" * 4000 + b"]}", r"'target'\[2\] = <4000-digit integer>.*"
+     r"\[-100, 100\]"),
+    (b'{"target": [1, 2, ' + b"9" * 5000 + b"]}", "line: 5020 bytes, at most 4096"),
+    (b'{"cmd_vel": [0, -' + b"1" * 30 + b', 0]}', r"'cmd_vel'\[1\] = <30-digit integer>"),
+    (b'{"target": [NaN, 0, 0]}', r"'target'\[0\] = nan: not finite"),
+    (b'{"cmd_vel": [0, 0, -Infinity]}', r"'cmd_vel'\[2\] = -inf: not finite"),
+    (b'{"target": [1e400, 0, 0]}', r"'target'\[0\] = inf: not finite"),
+    (b"[" * 2000 + b"]" * 2000, "nested deeper than 4"),
+    (b'{"target": [[[[[1]]]], 0, 0]}', "nested deeper than 4"),
+    (b'{"target": [[1], 0, 0]}', r"'target'\[0\] = a JSON array of 1"),
+    (b'{"text": "' + b"[" * 50 + b'"}', None),  # brackets inside a string are not nesting
+    (b'{"text": "\xff\xfe"}', r"not UTF-8 \(byte 10\)"),
+    (b'{"text": "\\ud800"}', "lone surrogates"),
+    (b'{"text": "a", "text": "b"}', "'text': given twice"),
+    (b"42", "JSON object.*got 42"), (b'"stop"', "JSON object"), (b"null", "got null"),
+    (b'{"text": "hi"', "not JSON"), (b'{"stop": true, "exec": "rm -rf /"}', "unknown key.*'exec'"),
+])
+def test_hostile_lines_are_refused_naming_the_field(line, error):
+    """Each of these raised RecursionError / OverflowError / UnicodeDecodeError (killing the
+    connection's handler without an answer) or was silently accepted."""
+    if error is None:
+        assert validate_message(decode_line(line)).text == "[" * 50
+        return
+    with pytest.raises(ValueError, match=error):
+        validate_message(decode_line(line))
 
 
 def test_schedule_and_live_commands_update_the_state():
@@ -73,6 +109,128 @@ def test_socket_channel_answers_every_line_and_counts_malformed():
         assert server.malformed == 2 and server.accepted == 2
     state.poll(0.0, 0)
     assert state.text == "wave right hand" and state.seq == 2
+
+
+class _Conn:
+    """A client connection and its reader, both closed on exit."""
+
+    def __init__(self, port: int) -> None:
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=3)
+        self.f = self.sock.makefile("rb")
+
+    def __enter__(self) -> tuple[socket.socket, object]:
+        return self.sock, self.f
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.f.close()
+        self.sock.close()
+
+
+def _ask(sock: socket.socket, f, line: bytes) -> dict:
+    sock.sendall(line + b"\n")
+    return json.loads(f.readline())
+
+
+def test_an_over_long_line_is_answered_with_the_limit_and_closed():
+    state = CommandState()
+    with CommandServer(state, port=0, token_env=None) as server:
+        for payload in (b"x" * (MAX_LINE_BYTES + 1),  # no newline at all: not buffered forever
+                        b'{"text": "' + b"a" * 20_000 + b'"}\n',
+                        b"7" * 3_000_000):  # the client is still sending when the server closes
+            with _Conn(server.port) as (sock, f):
+                try:
+                    sock.sendall(payload)
+                except OSError:
+                    pass  # the server stopped reading: its answer is still there
+                answer = json.loads(f.readline())
+                assert answer["ok"] is False and f"{MAX_LINE_BYTES} bytes" in answer["error"]
+                assert f.readline() == b""  # closed
+        assert server.stats().too_long == 3 and server.malformed == 3
+        assert send_command({"text": "still here"}, port=server.port, token_env=None)["ok"]
+
+
+def test_connections_over_the_cap_are_refused_and_a_slot_frees_on_close():
+    with CommandServer(CommandState(), port=0, token_env=None, max_connections=2) as server:
+        held = [_Conn(server.port) for _ in range(2)]
+        for c in held:  # admitted: each is served
+            assert _ask(c.sock, c.f, b'{"text": "hi"}')["ok"]
+        with _Conn(server.port) as (sock, f):
+            answer = json.loads(f.readline())
+            assert answer["ok"] is False and "too many connections (at most 2)" in answer["error"]
+            assert f.readline() == b""
+        assert server.stats().refused == 1
+        held[0].close()
+        deadline = time.monotonic() + 3
+        while True:  # the handler sees the close at once; the slot is free a moment later
+            answer = send_command({"text": "again"}, port=server.port, token_env=None)
+            if answer["ok"] or time.monotonic() > deadline:
+                break
+            time.sleep(0.02)
+        assert answer["ok"], answer
+        assert _ask(held[1].sock, held[1].f, b'{"stop": false}')["ok"]
+        held[1].close()
+
+
+def test_an_idle_or_trickling_connection_is_closed():
+    with CommandServer(CommandState(), port=0, token_env=None, idle_timeout_s=0.3) as server:
+        with _Conn(server.port) as (sock, f):
+            t0 = time.monotonic()
+            answer = json.loads(f.readline())
+            assert answer["ok"] is False and "idle: no complete line in 0.3 s" in answer["error"]
+            assert f.readline() == b"" and 0.25 < time.monotonic() - t0 < 2.0
+        # one byte every 0.1 s keeps no connection open: the line has a deadline
+        with _Conn(server.port) as (sock, f):
+            t0 = time.monotonic()
+            try:
+                for _ in range(30):
+                    sock.sendall(b" ")
+                    time.sleep(0.1)
+            except OSError:
+                pass
+            assert time.monotonic() - t0 < 2.0
+            assert "idle" in json.loads(f.readline())["error"]
+        with _Conn(server.port) as (sock, f):  # a client that keeps sending lines stays
+            for _ in range(5):
+                time.sleep(0.15)
+                assert _ask(sock, f, b'{"text": "hi"}')["ok"]
+        assert server.stats().idle_closed == 2
+
+
+def test_a_shared_token_is_required_when_configured(monkeypatch, capsys):
+    from rbfm_sdk.cli import main
+
+    state = CommandState()
+    monkeypatch.delenv(TOKEN_ENV, raising=False)
+    with CommandServer(state, port=0, token="s3cret-Token") as server:
+        port = server.port
+        for given in (None, "wrong", "s3cret-Tokex"):
+            answer = send_command({"stop": True}, port=port, token=given)
+            assert answer["ok"] is False and "'token': missing or wrong" in answer["error"]
+        # a wrong token ends the connection: no guessing on one connection
+        with _Conn(port) as (sock, f):
+            assert not _ask(sock, f, b'{"stop": true, "token": 5}')["ok"]
+            assert f.readline() == b""
+        assert send_command({"text": "ok"}, port=port, token="s3cret-Token") == {"ok": True,
+                                                                              "seq": 1}
+        assert main(["send", "--port", str(port), "--token", "s3cret-Token", "wave"]) == 0
+        assert main(["send", "--port", str(port), "--stop"]) == 1
+        assert "missing or wrong" in capsys.readouterr().err
+        monkeypatch.setenv(TOKEN_ENV, "s3cret-Token")  # the client side reads the variable
+        assert main(["send", "--port", str(port), "walk"]) == 0
+        assert server.stats().unauthorized == 5 and server.accepted == 3
+    state.poll(0.0, 0)
+    assert not state.stop_requested and state.text == "walk"
+    # the run side reads the same variable: a server made as the runner makes it
+    with CommandServer(CommandState(), port=0) as server:
+        assert server.token == "s3cret-Token"
+        assert not send_command({"text": "x"}, port=server.port, token="nope")["ok"]
+        assert send_command({"text": "x"}, port=server.port)["ok"]
+    monkeypatch.setenv(TOKEN_ENV, "has space")
+    with pytest.raises(ConfigError, match=f"{TOKEN_ENV}: must match"):
+        CommandServer(CommandState(), port=0)
 
 
 def test_send_without_a_run_names_the_port():

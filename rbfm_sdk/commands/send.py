@@ -10,7 +10,7 @@ HELP = "send a text/target/cmd_vel/stop command to a running `rbfm-sdk run`"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from rbfm_sdk.runtime.commands import DEFAULT_PORT
+    from rbfm_sdk.runtime.commands import DEFAULT_PORT, TOKEN_ENV
 
     parser.add_argument("text", nargs="?", default=None, help='e.g. "wave right hand"')
     parser.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"),
@@ -23,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, default=DEFAULT_PORT,
                         help=f"the run's command port (default {DEFAULT_PORT})")
     parser.add_argument("--timeout", type=float, default=2.0, help="seconds")
+    parser.add_argument("--token", default=None,
+                        help=f"the run's shared command token (default: the {TOKEN_ENV} "
+                             f"environment variable, which keeps it out of the process list)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     if not message:
         raise ConfigError("nothing to send: give a text, --target X Y Z, --cmd-vel VX,VY,WZ, "
                           "--clear-text, --clear-target or --stop")
-    answer = send_command(message, port=args.port, timeout_s=args.timeout)
+    answer = send_command(message, port=args.port, timeout_s=args.timeout, token=args.token)
     if not answer.get("ok"):
         print(f"rbfm-sdk send: refused: {answer.get('error')}", file=sys.stderr)
         return 1
