@@ -116,14 +116,14 @@ class JointCommand:
 
     def validate(self, robot: RobotConfig) -> None:
         """Raise :class:`CommandError` naming the field, joint and valid range of the first
-        bad value (wrong length, NaN/inf, position/velocity/torque outside limits, negative
-        gains). A command that fails is never sent."""
+        bad value (wrong length, NaN/inf, position/velocity/torque outside limits, gains
+        outside ``[0, robot.kp_max / kd_max]``). A command that fails is never sent."""
         n = robot.n_joints
         limits: dict[str, tuple[np.ndarray, np.ndarray]] = {
             "q_rad": (robot.q_min, robot.q_max),
             "dq_rad_s": (-robot.dq_max, robot.dq_max),
-            "kp_nm_per_rad": (np.zeros(n), np.full(n, np.inf)),
-            "kd_nm_s_per_rad": (np.zeros(n), np.full(n, np.inf)),
+            "kp_nm_per_rad": (np.zeros(n), robot.kp_max),
+            "kd_nm_s_per_rad": (np.zeros(n), robot.kd_max),
             "tau_ff_nm": (-robot.tau_max, robot.tau_max),
         }
         for field, (lo, hi) in limits.items():

@@ -27,6 +27,13 @@ from rbfm_sdk.errors import ConfigError
 
 DEFAULT_ROBOT = "g1_29dof"
 SCHEMA_VERSION = 1
+# Gain bounds from each joint's torque limit: a kp above tau_max / GAIN_SATURATION_Q_RAD
+# saturates the motor at a 0.02 rad error (bang-bang, not a PD), a kd above
+# tau_max / GAIN_SATURATION_DQ_RAD_S at 0.5 rad/s. The G1 table: kp <= 250 (4010 wrists) ..
+# 6950 N·m/rad (7520-22 knees), kd <= 10 .. 278 N·m·s/rad; its stiff standby set and the
+# damping mode's kd 8 are inside.
+GAIN_SATURATION_Q_RAD = 0.02
+GAIN_SATURATION_DQ_RAD_S = 0.5
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -136,6 +143,43 @@ class RobotConfig:
     def kd(self) -> np.ndarray:
         return self.array("kd_nm_s_per_rad")
 
+    @cached_property
+    def kp_max(self) -> np.ndarray:
+        """Upper bound of a joint's stiffness: ``tau_max / GAIN_SATURATION_Q_RAD``."""
+        out = self.tau_max / GAIN_SATURATION_Q_RAD
+        out.flags.writeable = False
+        return out
+
+    @cached_property
+    def kd_max(self) -> np.ndarray:
+        """Upper bound of a joint's damping gain: ``tau_max / GAIN_SATURATION_DQ_RAD_S``."""
+        out = self.tau_max / GAIN_SATURATION_DQ_RAD_S
+        out.flags.writeable = False
+        return out
+
+    def check_gains(self, kp: Any, kd: Any, what: str, *, positive_kp: bool = True) -> None:
+        """Raise :class:`ConfigError` naming ``what``, the joint, the value and the valid range
+        of the first gain out of bounds: kp in ``(0, kp_max]`` (``[0, kp_max]`` without
+        ``positive_kp``; a tracker's kp of 0 leaves the joint limp and its feed-forward
+        ``tau / kp`` divides by zero), kd in ``[0, kd_max]``; wrong lengths and NaN too."""
+        n = self.n_joints
+        for name, value, hi in (("kp_nm_per_rad", kp, self.kp_max),
+                                ("kd_nm_s_per_rad", kd, self.kd_max)):
+            v = np.asarray(value, dtype=np.float64)
+            if v.shape != (n,):
+                raise ConfigError(f"{what}: {name} has shape {v.shape}, expected ({n},)")
+            strict = positive_kp and name == "kp_nm_per_rad"
+            bad = ~np.isfinite(v) | (v > hi) | ((v <= 0) if strict else (v < 0))
+            if np.any(bad):
+                i = int(np.flatnonzero(bad)[0])
+                lo = "(0" if strict else "[0"
+                why = (" (kp 0: the joint is limp and the feed-forward tau / kp divides by "
+                       "zero)" if strict and v[i] == 0 else "")
+                raise ConfigError(
+                    f"{what}: {name}[{i}] ({self.joint_names[i]}) = {v[i]:.6g}: outside the "
+                    f"valid range {lo}, {hi[i]:.6g}] of {self.source} (tau_max "
+                    f"{self.tau_max[i]:g} N·m){why}")
+
 
 # --------------------------------------------------------------------------- loading
 
@@ -203,6 +247,10 @@ def parse_robot_config(raw: Any, *, source: str) -> RobotConfig:
     dm.done()
     sf.done()
     top.done()
+    config.check_gains(config.kp, config.kd, f"{source}: joints", positive_kp=False)
+    kd_damp = np.full(config.n_joints, config.damping_mode.kd_nm_s_per_rad)
+    config.check_gains(np.zeros(config.n_joints), kd_damp, f"{source}: damping_mode",
+                       positive_kp=False)
     if config.safety.motor_temp_exit_c > config.safety.motor_temp_enter_c:
         raise ConfigError(
             f"{source}: safety.motor_temp_exit_c = {config.safety.motor_temp_exit_c} > "

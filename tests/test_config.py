@@ -79,6 +79,12 @@ def test_malformed_yaml_names_the_file(tmp_path):
         (lambda r: r.pop("safety"), r"bad.yaml: safety is missing"),
         (lambda r: r["joints"][7].pop("tau_max_nm"),
          r"joints\[7\] \(right_hip_roll_joint\).tau_max_nm is missing"),
+        (lambda r: r["joints"][3].update(kp_nm_per_rad=1e9),
+         r"bad.yaml: joints: kp_nm_per_rad\[3\] \(left_knee_joint\) = 1e\+09: outside the "
+         r"valid range \[0, 6950\]"),
+        (lambda r: r["joints"][21].update(kd_nm_s_per_rad=50),
+         r"kd_nm_s_per_rad\[21\] \(left_wrist_yaw_joint\) = 50: outside the valid range "
+         r"\[0, 10\]"),
     ],
 )
 def test_bad_config_names_file_key_and_joint(tmp_path, raw, mutate, match):
@@ -101,3 +107,17 @@ def test_import_rbfm_sdk_and_the_cli_load_no_heavy_module():
             "print([m for m in ('torch', 'mujoco', 'can') if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_gain_bounds_follow_each_joint_torque_limit(robot):
+    knee, wrist = robot.joint_index("left_knee_joint"), robot.joint_index("left_wrist_pitch_joint")
+    assert robot.kp_max[knee] == pytest.approx(139 / 0.02)
+    assert robot.kp_max[wrist] == pytest.approx(5 / 0.02) and robot.kd_max[wrist] == 10
+    assert np.all(robot.kp <= robot.kp_max) and np.all(robot.kd <= robot.kd_max)
+    kp = robot.kp.copy()
+    kp[wrist] = 0.0  # a tracker's kp 0: limp, and the feed-forward tau / kp divides by zero
+    with pytest.raises(ConfigError, match=r"tracker X: kp_nm_per_rad\[20\] "
+                       r"\(left_wrist_pitch_joint\) = 0: outside the valid range \(0, 250\].*"
+                       r"divides by zero"):
+        robot.check_gains(kp, robot.kd, "tracker X")
+    robot.check_gains(kp, robot.kd, "damping-capable", positive_kp=False)  # kp 0 allowed

@@ -176,3 +176,40 @@ def test_watchdog_is_off_in_lockstep_by_default_and_silent_on_a_healthy_run(robo
     cfg = RunConfig(hal="mock", worker="thread", duration_s=0.5)
     with Runtime(cfg, models, backend=MockBackend(robot), robot=robot) as rt:
         assert rt.run()["watchdog"] is None
+
+
+# --------------------------------------------------------------------------- gain bounds
+
+
+@pytest.mark.parametrize(("joint", "kp", "match"), [
+    (3, 1e9, r"tracker gains .*kp_nm_per_rad\[3\] \(left_knee_joint\) = 1e\+09: outside the "
+             r"valid range \(0, 6950\]"),
+    (20, 0.0, r"kp_nm_per_rad\[20\] \(left_wrist_pitch_joint\) = 0: .*divides by zero"),
+])
+def test_a_tracker_with_unbounded_or_zero_gains_is_refused_before_connect(robot, models,
+                                                                           joint, kp, match):
+    from dataclasses import replace
+
+    from rbfm_sdk.errors import ConfigError
+
+    gains = list(models.kp)
+    gains[joint] = kp
+    backend = MockBackend(robot)
+    cfg = RunConfig(hal="mock", worker="thread", duration_s=1.0)
+    with pytest.raises(ConfigError, match=match):
+        with Runtime(cfg, replace(models, kp=tuple(gains)), backend=backend, robot=robot):
+            pass
+    assert not backend.commands  # never connected: the motors got nothing
+
+
+def test_a_command_above_the_gain_bound_is_never_sent(robot):
+    from rbfm_sdk.errors import CommandError
+    from rbfm_sdk.hal import JointCommand
+
+    kp = robot.kp.copy()
+    kp[0] = robot.kp_max[0] * 1.01
+    with MockBackend(robot) as mock:
+        with pytest.raises(CommandError, match=r"kp_nm_per_rad\[0\] \(left_hip_pitch_joint\)"
+                                               r" = 4444: outside the valid range \[0, 4400\]"):
+            mock.write_command(JointCommand.position(robot, robot.default_q, kp=kp))
+        assert mock.commands == []

@@ -273,6 +273,9 @@ class Runtime:
         else:
             mark("reference_load")
         tracker: Tracker = policy if policy is not None else self.models.load_tracker()
+        source = c.policy or getattr(self.models, "path", None) or type(tracker).__name__
+        r.check_gains(tracker.kp_nm_per_rad, tracker.kd_nm_s_per_rad,
+                      f"tracker gains ({source})")  # before connect: nothing reached a motor
         if c.loop_torch_threads > 0 and "torch" in sys.modules:
             import torch  # the tracker's intra-op threads: more only steal the loop's core
 
