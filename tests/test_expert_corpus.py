@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from rbfm_sdk import math3d
+from rbfm_sdk.training import expert_corpus
 from rbfm_sdk.training.corpus import load_corpus
 from rbfm_sdk.training.expert_corpus import (
     ExpertCorpusConfig,
@@ -44,7 +45,8 @@ def test_recorded_clips_are_the_physics_and_start_and_end_at_rest(robot, tmp_pat
         assert speed[:10].max() < 0.1 and speed[-10:].max() < 0.15  # from and to rest
         assert 0.6 < f[:, 2].min() and f[:, 2].max() < 0.9  # standing height: no fall
         segs = corpus.segments(i)
-        assert segs[0].action == "stand" and segs[-1].action == "stand"
+        assert segs[0].action == "stand"
+        assert segs[-1].action in ("stand", "reach_left", "reach_right")  # a reach holds still
 
 
 @pytest.mark.slow
@@ -59,3 +61,38 @@ def test_walking_forward_under_the_expert_moves_forward(robot):
     d = frames[-1, :2] - frames[0, :2]
     assert d[0] > 1.2 and abs(d[1]) < 0.5, d  # measured 1.85 m ahead, 0.33 m right
     assert abs(float(math3d.wrap_angle(math3d.yaw(frames[-1, 3:7])))) < 0.3
+
+
+def test_a_reach_holds_the_pose_where_the_pursuit_stopped():
+    hold = np.array([1.0, 0.0, 0.0])
+    assert not expert_corpus.hold_command(np.array([1.02, 0.01]), 0.05, hold).any()  # deadband
+    back = expert_corpus.hold_command(np.array([1.2, 0.0]), 0.0, hold)
+    assert back[0] < -0.2 and back[1] == 0.0  # stepped 0.2 m past it: walk back
+    side = expert_corpus.hold_command(np.array([1.0, 0.0]), np.pi / 2, np.array([1.0, 0.2, 0.0]))
+    assert side[0] > 0.2 and abs(side[1]) < 1e-9  # facing +y: the hold point is ahead
+    assert side[2] < -0.5 + 1e-9  # and turn back to the heading it stopped at
+
+
+@pytest.mark.slow
+def test_walk_and_reach_puts_the_palm_on_the_target(robot):
+    """The PhysHSI-style clip: pursue, stop at arm's length, reach with the left hand, hold.
+    The palm is read back from the recorded (measured) frames by forward kinematics."""
+    from rbfm_sdk.training.ik import G1Kinematics
+
+    rec = ExpertRecorder(robot, ExpertCorpusConfig(friction_range=(1.0, 1.0),
+                                                   mass_scale_range=(1.0, 1.0)))
+    target = np.array([1.2, 0.5, 0.9])
+    reach = expert_corpus.ReachPlan(side=0, settle=15, reach=60, hold=75)
+    out = rec.record(None, np.random.default_rng(0), target_w=target, max_ticks=1000,
+                     pursue_from=50, reach=reach)
+    assert out is not None
+    frames, _ = out
+    kin = G1Kinematics(robot)
+    palm = []
+    for f in frames[-reach.ticks:]:
+        kin.set_frame(f.astype(np.float64))
+        palm.append(np.linalg.norm(kin.hand_pos(0) - target))
+    assert palm[0] > 0.15 and palm[-1] < 0.03, (palm[0], palm[-1])  # from afar onto it
+    arrived = np.hypot(*(target[:2] - frames[-1, :2]))
+    assert 0.25 < arrived < 0.4  # at arm's length, where the pursuit stopped
+    assert frames[:, 2].min() > 0.65  # standing throughout

@@ -246,13 +246,20 @@ def bow(d: np.ndarray, n: int, rng: np.random.Generator) -> SegmentPlan:
                  dz=-0.03 * env)
 
 
+def reach_texts(side: int, approach: bool, rng: np.random.Generator) -> tuple[str, ...]:
+    """Paraphrases of a reach with hand ``side`` (0 left), walking to the target first or
+    not; shared by the synthetic and the expert-recorded reaches."""
+    hand = "left" if side == 0 else "right"
+    return _texts((f"reach the target with the {hand} hand", f"touch the target with the "
+                   f"{hand} hand", f"reach out {hand} to the goal", "go and reach the target"
+                   if approach else "reach toward the target"), ("", "carefully"), rng)
+
+
 def reach(side: int, approach: bool) -> PlanFn:
     hand = "left" if side == 0 else "right"
 
     def fn(d: np.ndarray, n: int, rng: np.random.Generator) -> SegmentPlan:
-        texts = _texts((f"reach the target with the {hand} hand", f"touch the target with the "
-                        f"{hand} hand", f"reach out {hand} to the goal", "go and reach the target"
-                        if approach else "reach toward the target"), ("", "carefully"), rng)
+        texts = reach_texts(side, approach, rng)
         az = rng.uniform(-0.6, 0.6) + (0.35 if side == 0 else -0.35)
         r = rng.uniform(0.3, 0.42)
         el = rng.uniform(-0.6, 0.5)

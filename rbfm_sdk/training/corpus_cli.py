@@ -27,7 +27,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="record a dynamically verified locomotion corpus under this RL policy "
                         "(e.g. holosoma-loco) in the emulator instead of generating kinematic "
                         "motion (--hours of kept clips)")
+    p.add_argument("--target-fraction", type=float, default=None, metavar="F",
+                   help="with --expert: the share of clips that walk to a target (most of "
+                        "them then reach it with a hand); default 0.3")
     p.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
+
+
+def _expert_overrides(args: argparse.Namespace) -> dict:
+    if args.target_fraction is None:
+        return {}
+    if not 0.0 <= args.target_fraction <= 1.0:
+        raise SystemExit(f"rbfm-sdk train corpus: --target-fraction {args.target_fraction} "
+                         "is outside [0, 1]")
+    return {"target_fraction": args.target_fraction}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
         from rbfm_sdk.training.expert_corpus import ExpertCorpusConfig, build_expert_corpus
 
         card = build_expert_corpus(robot, args.out, hours=args.hours,
-                                   cfg=ExpertCorpusConfig(policy=args.expert, seed=args.seed),
+                                   cfg=ExpertCorpusConfig(policy=args.expert, seed=args.seed,
+                                                          **_expert_overrides(args)),
                                    progress=_progress)
         if sys.stdout.isatty():
             print()

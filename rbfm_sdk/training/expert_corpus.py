@@ -12,16 +12,21 @@ the measured 36-dim state at 50 Hz; a clip in which the pelvis drops below
 Programs (one clip each): walk forward / backward / sideways at a drawn speed, turn in place,
 walk in an arc, a speed change, and *walk to a target* (a pursuit controller feeding the
 expert's command until the pelvis is within ``stop_radius_m`` of a target placed around the
-robot; the target is recorded with the segment, the planner's target condition). Segments:
-``stand`` before and after, the action in between; a pushed clip labels the second after the
-push ``recover_balance``.
+robot; the target is recorded with the segment, the planner's target condition), and *walk
+to a target and reach it* (the PhysHSI stream of the paper: the pursuit stops at arm's length,
+``reach_stop_radius_m``, and one hand reaches the target and holds it — the expert keeps the
+legs and the balance, the arm's targets come from hand IK on the measured frame, corrected
+tick by tick so the palm ends on the target whatever the arm's PD sags; a clip whose palm
+ends more than ``reach_tolerance_m`` away is discarded). Segments: ``stand`` before and
+after, the action in between; a pushed clip labels the second after the push
+``recover_balance``.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +35,7 @@ from rbfm_sdk import math3d
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.hal.types import JointCommand
 from rbfm_sdk.motion import FPS, FRAME_DIM
-from rbfm_sdk.training.actions import _speed_words, _texts
+from rbfm_sdk.training.actions import _speed_words, _texts, reach_texts
 from rbfm_sdk.training.corpus import Motion, Segment, write_corpus
 from rbfm_sdk.training.tracker_bc import cached_emulator
 
@@ -95,7 +100,35 @@ class ExpertCorpusConfig:
     mass_scale_range: tuple[float, float] = (0.9, 1.1)
     latency_s: tuple[float, float] = (0.0, 0.01)
     stop_radius_m: float = 0.45
+    reach_fraction: float = 0.7  # of the target clips: stop at arm's length and reach
+    reach_stop_radius_m: float = 0.34
+    reach_tolerance_m: float = 0.06
     fall_height_m: float = 0.5
+
+
+ARM_ONLY = {0: np.array([15, 16, 17, 18]), 1: np.array([22, 23, 24, 25])}  # shoulder, elbow
+ARM_GAIN = 0.05  # per tick: the share of the measured palm error's IK step integrated
+ARM_BIAS_MAX_RAD = 0.4
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReachPlan:
+    """After the pursuit stops: settle, move the palm to the target along a quintic over
+    ``reach`` ticks, hold it there for ``hold`` ticks; the clip then ends."""
+
+    side: int  # 0 left, 1 right
+    settle: int
+    reach: int
+    hold: int
+
+    @property
+    def ticks(self) -> int:
+        return self.settle + self.reach + self.hold
+
+    def weight(self, j: int) -> float:
+        """How far along to the target ``j`` ticks after the stop (0..1)."""
+        u = min(1.0, max(0.0, (j - self.settle) / self.reach))
+        return u ** 3 * (10.0 - 15.0 * u + 6.0 * u * u)
 
 
 def _smoothstep(u: np.ndarray) -> np.ndarray:
@@ -135,6 +168,21 @@ def pursuit_command(pos_xy: np.ndarray, yaw: float, target_xy: np.ndarray,
     return np.array([vx, 0.0, wz])
 
 
+def hold_command(pos_xy: np.ndarray, yaw: float, hold: np.ndarray) -> np.ndarray:
+    """Heading-frame ``[vx, vy, wz]`` back to the pose ``hold`` = (x, y, yaw) where the
+    pursuit stopped: a reaching arm shifts the balance, and the expert, left at a zero
+    command, stepped away from the target (0.3 m back within 2 s of the reach)."""
+    d = hold[:2] - pos_xy
+    c, s = np.cos(yaw), np.sin(yaw)
+    v = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+    if np.hypot(*v) < 0.05:
+        v[:] = 0.0
+    wz = float(math3d.wrap_angle(hold[2] - yaw))
+    if abs(wz) < 0.15:
+        wz = 0.0
+    return np.array([*np.clip(1.5 * v, -0.3, 0.3), np.clip(1.5 * wz, -0.5, 0.5)])
+
+
 class ExpertRecorder:
     """Runs clips under the expert on the training emulators (one per command-latency step,
     shared with DAgger: :func:`~rbfm_sdk.training.tracker_bc.cached_emulator`) and records
@@ -146,21 +194,43 @@ class ExpertRecorder:
         self.robot, self.cfg = robot, cfg
         self.policy = OnnxPolicy(load_spec(cfg.policy), robot)
 
-    def _act(self, backend, cmd: np.ndarray, state=None) -> None:
+    def _act(self, backend, cmd: np.ndarray, state=None,
+             arm: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """One expert step; ``arm`` = (joint indices, their targets) overrides those joints.
+        Returns the expert's own targets."""
         r = self.robot
         state = backend.read_state() if state is None else state
-        q = self.policy.step(state, state.root, cmd)
+        seen = state
+        if arm is not None:  # the expert sees its own arm, not the reaching one
+            cols = arm[0]
+            q_obs, dq_obs = state.q_rad.copy(), state.dq_rad_s.copy()
+            q_obs[cols], dq_obs[cols] = self._arm_seen, 0.0
+            seen = replace(state, q_rad=q_obs, dq_rad_s=dq_obs)
+        q = self.policy.step(seen, state.root, cmd)
+        out = q.copy()
+        if arm is not None:
+            self._arm_seen = q[arm[0]]
+            out[arm[0]] = arm[1]
         backend.write_command(JointCommand.position(
-            r, np.clip(q, r.q_min, r.q_max), self.policy.kp_nm_per_rad,
+            r, np.clip(out, r.q_min, r.q_max), self.policy.kp_nm_per_rad,
             self.policy.kd_nm_s_per_rad))
+        return q
+
+    def _kinematics(self):  # noqa: ANN202
+        if not hasattr(self, "_kin"):
+            from rbfm_sdk.training.ik import G1Kinematics
+
+            self._kin = G1Kinematics(self.robot)
+        return self._kin
 
     def record(self, commands: np.ndarray | None, rng: np.random.Generator, *,
                target_w: np.ndarray | None = None, max_ticks: int = 0, pursue_from: int = 0,
-               push_tick: int | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+               push_tick: int | None = None, reach: ReachPlan | None = None
+               ) -> tuple[np.ndarray, np.ndarray] | None:
         """Frames ``(T, 36)`` and the commands actually sent ``(T, 3)``, or ``None`` if the
         robot fell. ``commands``: the velocity program; or ``target_w`` with ``max_ticks``
         for the pursuit controller from tick ``pursue_from`` (the clip ends 1.5 s after it
-        stopped; ``None`` if it never got there)."""
+        stopped, or after ``reach``; ``None`` if it never got there, or the palm did not)."""
         c = self.cfg
         backend, friction, mass = cached_emulator(self.robot, float(rng.uniform(*c.latency_s)))
         m = backend.model
@@ -176,6 +246,11 @@ class ExpertRecorder:
         frames = np.zeros((n, FRAME_DIM))
         sent = np.zeros((n, 3))
         stopped_at = -1
+        stop_radius = c.stop_radius_m if reach is None else c.reach_stop_radius_m
+        arm: tuple[np.ndarray, np.ndarray] | None = None
+        palm0 = np.zeros(3)
+        hold = np.zeros(3)
+        q_expert = self.policy.default_q
         for k in range(n):
             state = backend.read_state()
             root = state.root
@@ -188,18 +263,32 @@ class ExpertRecorder:
             else:
                 assert target_w is not None
                 cmd = pursuit_command(root.pos_m[:2], float(math3d.yaw(root.quat_wxyz)),
-                                      target_w[:2], c.stop_radius_m)
+                                      target_w[:2], stop_radius)
                 if k < pursue_from:
                     cmd = np.zeros(3)
                 elif stopped_at < 0 and not cmd.any():
                     stopped_at = k
                 if stopped_at >= 0:
-                    cmd = np.zeros(3)
-                    if k - stopped_at >= int(1.5 * FPS):
+                    if reach is None:
+                        cmd = np.zeros(3)
+                    else:
+                        if k == stopped_at:
+                            hold = np.array([*root.pos_m[:2], math3d.yaw(root.quat_wxyz)])
+                        cmd = hold_command(root.pos_m[:2], float(math3d.yaw(root.quat_wxyz)),
+                                           hold)
+                    j = k - stopped_at
+                    if j >= (int(1.5 * FPS) if reach is None else reach.ticks):
                         frames, sent = frames[:k + 1], sent[:k + 1]
                         break
+                    if reach is not None and j >= reach.settle:
+                        if arm is None:  # the reach begins from the expert's own arm targets
+                            palm0 = self._palm(frames[k], reach.side)
+                            cols = ARM_ONLY[reach.side]
+                            arm = (cols, q_expert[cols].copy())
+                            self._arm_seen = frames[k, 7:][cols]
+                        arm = self._arm_step(frames[k], reach, j, target_w, arm, palm0)
             sent[k] = cmd
-            self._act(backend, cmd, state)
+            q_expert = self._act(backend, cmd, state, arm)
             if push_tick is not None and k == push_tick:
                 ang = rng.uniform(-np.pi, np.pi)
                 f = rng.uniform(*c.push_force_n)
@@ -208,7 +297,42 @@ class ExpertRecorder:
             backend.advance(DT_S)
         if commands is None and stopped_at < 0:
             return None  # never reached the target in time
+        if reach is not None:
+            assert target_w is not None
+            if np.linalg.norm(self._palm(frames[-1], reach.side) - target_w) > \
+                    c.reach_tolerance_m:
+                return None  # the palm did not get there
         return frames, sent
+
+    def _palm(self, frame: np.ndarray, side: int) -> np.ndarray:
+        kin = self._kinematics()
+        kin.set_frame(frame)
+        return kin.hand_pos(side).copy()
+
+    def _arm_step(self, frame: np.ndarray, reach: ReachPlan, j: int, target_w: np.ndarray,
+                  arm: tuple[np.ndarray, np.ndarray], palm0: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """The reaching arm's next targets: a kinematic hand-IK path (solved from the last
+        kinematic arm, not the measured one: smooth, no feedback through the arm's slow PD)
+        toward the palm's point on its way to the target, plus a slowly integrated
+        correction from the *measured* palm error (the PD sags under gravity). Integrating
+        the measured error alone at 0.3 per tick oscillated the arm by up to 1.4 rad."""
+        cols = arm[0]
+        kin = self._kinematics()
+        if j == reach.settle:
+            self._arm_kin = frame[7:][cols].copy()
+            self._arm_bias = arm[1] - self._arm_kin  # continuous with the expert's targets
+        w = reach.weight(j)
+        goal = (1.0 - w) * palm0 + w * target_w
+        f_kin = frame.copy()
+        f_kin[7:][cols] = self._arm_kin
+        self._arm_kin = kin.solve_hand(f_kin, reach.side, goal, f_kin[7:], joints=cols).q[cols]
+        measured = kin.solve_hand(frame, reach.side, goal, frame[7:], joints=cols).q[cols]
+        self._arm_bias = np.clip(self._arm_bias + ARM_GAIN * (measured - frame[7:][cols]),
+                                 -ARM_BIAS_MAX_RAD, ARM_BIAS_MAX_RAD)
+        r = self.robot
+        return cols, np.clip(self._arm_kin + self._arm_bias, np.asarray(r.q_min)[cols],
+                             np.asarray(r.q_max)[cols])
 
 
 def _seg(start: int, end: int, action: str, texts: tuple[str, ...],
@@ -229,11 +353,25 @@ def _clip(rec: ExpertRecorder, i: int, rng: np.random.Generator) -> Motion | Non
     if rng.uniform() < c.target_fraction:
         dist, ang = rng.uniform(1.0, 3.0), rng.uniform(-np.pi, np.pi)
         target = np.array([dist * np.cos(ang), dist * np.sin(ang), rng.uniform(0.8, 1.1)])
+        rr = np.random.default_rng((c.seed, i, 1))  # own stream: the other clips unchanged
+        reach = None
+        if rr.uniform() < c.reach_fraction:
+            reach = ReachPlan(side=int(rr.integers(2)), settle=int(rr.uniform(0.2, 0.5) * FPS),
+                              reach=int(rr.uniform(1.0, 1.6) * FPS),
+                              hold=int(rr.uniform(1.0, 2.0) * FPS))
         out = rec.record(None, rng, target_w=target, max_ticks=int(20 * FPS),
-                         pursue_from=stand0)
+                         pursue_from=stand0, reach=reach)
         if out is None:
             return None
         frames, sent = out
+        if reach is not None:  # one segment, as the synthetic walk-and-reach: approach + reach
+            action = "reach_left" if reach.side == 0 else "reach_right"
+            segs = [_seg(0, stand0, "stand", stand_texts),
+                    _seg(stand0, len(frames), action, reach_texts(reach.side, True, rr),
+                         target)]
+            return Motion(name=f"expert_s{c.seed}_reach_{i:05d}",
+                          frames=frames.astype(np.float32), segments=tuple(segs),
+                          source="expert:holosoma-loco")
         moving = np.flatnonzero(np.abs(sent).sum(1) > 0)
         end = int(moving[-1]) + 1 if moving.size else stand0 + 1
         segs = [_seg(0, stand0, "stand", stand_texts),

@@ -117,9 +117,11 @@ class G1Kinematics:
         return IkResult(q=q, err_m=float(err_p), err_rad=float(err_r))
 
     def solve_hand(self, frame: np.ndarray, side: int, target_w: np.ndarray,
-                   posture: np.ndarray, iters: int = 8, reg: float = 0.02) -> IkResult:
-        """Joints of ``frame`` moving hand ``side`` (0 left, 1 right) toward ``target_w``."""
-        cols_q = ARM_JOINTS[side]
+                   posture: np.ndarray, iters: int = 8, reg: float = 0.02,
+                   joints: np.ndarray | None = None) -> IkResult:
+        """Joints of ``frame`` moving hand ``side`` (0 left, 1 right) toward ``target_w``:
+        the waist and that arm (:data:`ARM_JOINTS`), or only ``joints``."""
+        cols_q = ARM_JOINTS[side] if joints is None else joints
         f = np.array(frame, dtype=np.float64)
         err = 0.0
         for _ in range(iters):
