@@ -4,11 +4,12 @@ The first runnable path of the SDK (``rbfm-sdk stand``). It works against any ba
 lockstep (the emulator's default) each control tick advances simulated time by
 ``robot.control_dt_s``; otherwise ticks follow absolute wall-clock deadlines.
 
-Per tick: read the state, check for a fall (pelvis at or below ``safety.fall_height_m`` where
-the backend knows the pelvis height, or IMU tilt above ``safety.tilt_max_rad``), then send
-the next ramp sample (or the default pose once the ramp is done) with the config's standby
-gains. Whatever happens — a fall, an exception, Ctrl-C — the last command is damping and the
-tick log and ``summary.json`` are written.
+Per tick: read the state, put it through the safety supervisor's checks (a fall — pelvis at
+or below ``safety.fall_height_m`` where the backend knows the pelvis height, or IMU tilt above
+``safety.tilt_max_rad`` —, NaN, fatal fault flags, joint velocity, staleness: the same checks
+as ``rbfm-sdk run``), then send the next ramp sample (or the default pose once the ramp is
+done) with the config's standby gains. Whatever happens — a fault, an exception, Ctrl-C — the
+last command is damping and the tick log and ``summary.json`` are written.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from rbfm_sdk import math3d
+from rbfm_sdk.errors import HalError
 from rbfm_sdk.hal.base import RobotBackend
 from rbfm_sdk.hal.types import JointCommand, RobotState
 from rbfm_sdk.ramp import (
@@ -104,7 +106,16 @@ class _Log:
 def run_stand(backend: RobotBackend, config: StandConfig | None = None,
               out_dir: str | Path | None = None) -> StandSummary:
     """Stand on ``backend`` (connected, or connected here) and return the summary; with
-    ``out_dir``, also write ``summary.json`` and ``stand_ticks.npz`` there (on every exit)."""
+    ``out_dir``, also write ``summary.json`` and ``stand_ticks.npz`` there (on every exit).
+
+    Every state goes through the runtime's safety supervisor checks
+    (:meth:`~rbfm_sdk.runtime.safety.Supervisor.check_state`): a fall, a non-finite state,
+    fatal fault flags (motor error, bus-off, over-temperature), joint velocity over the limit
+    or no fresh state for ``safety.stale_state_s`` end the stand in damping at once
+    (``stop_reason`` ``fault: KIND: ...``); a missing or stale state younger than that
+    repeats the previous command, as in the runtime."""
+    from rbfm_sdk.runtime.safety import FaultKind, Mode, Supervisor
+
     config = config if config is not None else StandConfig()
     robot = backend.robot
     dt = robot.control_dt_s
@@ -112,33 +123,48 @@ def run_stand(backend: RobotBackend, config: StandConfig | None = None,
     log = _Log(n_ticks, robot.n_joints)
     ramp = JointRamp(robot, dt, config.max_vel_rad_s, config.max_acc_rad_s2,
                      config.max_jerk_rad_s3)
+    faults: list[dict[str, object]] = []
+    sup = Supervisor(robot, emit=lambda kind, tick, **f: faults.append({"tick": tick, **f})
+                     if kind == "fault" else None, ramp_factory=lambda _r: ramp)
     gains = (robot.kp, robot.kd)
     zeros = np.zeros(robot.n_joints)
     falls, fell_at, late, reason = 0, None, 0, "duration reached"
-    ramp_s, damped = 0.0, False
+    ramp_s, damped, started = 0.0, False, False
     video = _Video(backend, config.video_fps, dt) if config.video_fps and out_dir else None
     wall0 = time.monotonic()
     state: RobotState | None = None
+    last_cmd: JointCommand | None = None
     try:
         backend.connect()
-        state = backend.read_state()
-        ramp_s = ramp.start(state.q_rad, state.dq_rad_s, robot.default_q)
         t_next = time.monotonic()
         for k in range(n_ticks):
             if k > 0:
                 late += _wait(backend, dt, t_next + k * dt)
-                state = backend.read_state()
-            tilt = float(math3d.tilt(state.imu_quat_wxyz))
+            sup.begin_tick(k)
+            read = _read(backend)
+            state = read if read is not None else state
+            fresh = sup.check_state(read, backend.clock_s())
+            if sup.mode is Mode.DAMPING:
+                f = faults[-1]
+                reason = f"fault: {f['fault']}: {f['detail']}"
+                if f["fault"] == FaultKind.FALL.value:
+                    falls, fell_at, reason = 1, k * dt, "fell"
+                break
+            if not fresh or read is None:
+                if last_cmd is not None:  # young missing/stale state: hold the last command
+                    backend.write_command(last_cmd)
+                continue
+            if not started:
+                ramp_s = ramp.start(read.q_rad, read.dq_rad_s, robot.default_q)
+                started = True
+            tilt = float(math3d.tilt(read.imu_quat_wxyz))
             q_cmd, dq_cmd, _ = ramp.step()
-            log.add(k * dt, state, tilt, q_cmd)
+            log.add(k * dt, read, tilt, q_cmd)
             if video is not None:
                 video.maybe_grab(k)
-            if _fallen(robot, state, tilt):
-                falls, fell_at, reason = 1, k * dt, "fell"
-                break
-            backend.write_command(JointCommand(q_rad=q_cmd, dq_rad_s=dq_cmd,
-                                               kp_nm_per_rad=gains[0], kd_nm_s_per_rad=gains[1],
-                                               tau_ff_nm=zeros))
+            last_cmd = JointCommand(q_rad=q_cmd, dq_rad_s=dq_cmd, kp_nm_per_rad=gains[0],
+                                    kd_nm_s_per_rad=gains[1], tau_ff_nm=zeros)
+            backend.write_command(last_cmd)
     except KeyboardInterrupt:
         reason = "interrupted"
         raise
@@ -157,6 +183,15 @@ def run_stand(backend: RobotBackend, config: StandConfig | None = None,
                 video.save(out / "stand.gif")
             (out / "summary.json").write_text(summary.to_json() + "\n")
     return summary
+
+
+def _read(backend: RobotBackend) -> RobotState | None:
+    """This tick's state, or ``None`` when the read failed (the supervisor judges how long
+    that may last)."""
+    try:
+        return backend.read_state()
+    except HalError:  # HalTimeoutError included
+        return None
 
 
 class _Video:
@@ -194,11 +229,6 @@ def _wait(backend: RobotBackend, dt: float, deadline: float) -> int:
     if remaining > 0:
         time.sleep(remaining)
     return int(time.monotonic() - deadline > dt)
-
-
-def _fallen(robot, state: RobotState, tilt: float) -> bool:
-    low = state.root is not None and state.root.pos_m[2] <= robot.safety.fall_height_m
-    return bool(low or tilt > robot.safety.tilt_max_rad)
 
 
 def _damp(backend: RobotBackend, state: RobotState | None) -> bool:

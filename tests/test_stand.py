@@ -43,15 +43,49 @@ def test_a_fall_stops_the_stand_and_damps(robot, tmp_path):
 
 
 def test_an_error_still_damps_and_writes_the_summary(robot, tmp_path):
-    mock = MockBackend(robot)
-    mock.inject(MockFault.READ_TIMEOUT, at_read=5)
+    class Broken(MockBackend):
+        def _read_state(self):
+            if self.reads == 5:
+                raise RuntimeError("driver crashed")
+            return super()._read_state()
+
+    mock = Broken(robot)
     with mock:
-        with pytest.raises(HalTimeoutError):
+        with pytest.raises(RuntimeError, match="driver crashed"):
             run_stand(mock, StandConfig(duration_s=2.0), tmp_path)
         assert np.all(mock.commands[-1].kp_nm_per_rad == 0)
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["stop_reason"].startswith("error: HalTimeoutError")
+    assert summary["stop_reason"].startswith("error: RuntimeError")
     assert summary["ticks"] == 5 and summary["ended_in_damping"]
+
+
+@pytest.mark.parametrize(("fault", "kind"), [(MockFault.NAN_STATE, "non_finite_state"),
+                                             (MockFault.MOTOR_ERROR, "fault_flags")])
+def test_stand_goes_through_the_supervisor_nan_or_a_fault_flag_damps(robot, tmp_path, fault,
+                                                                      kind):
+    mock = MockBackend(robot)
+    mock.inject(fault, at_read=20)
+    with mock:
+        summary = run_stand(mock, StandConfig(duration_s=2.0), tmp_path)
+        stiff = [bool(np.any(c.kp_nm_per_rad)) for c in mock.commands]
+        assert stiff == [True] * 20 + [False]  # on the faulty state (read 20): damping only
+        assert np.all(np.isfinite(mock.commands[-1].q_rad))
+    assert summary.stop_reason.startswith(f"fault: {kind}") and summary.ended_in_damping
+    assert summary.ticks == 20 and summary.falls == 0
+
+
+def test_stand_rides_out_a_short_read_timeout_and_damps_a_long_one(robot, tmp_path):
+    mock = MockBackend(robot)
+    mock.inject(MockFault.READ_TIMEOUT, at_read=10, count=3)  # 60 ms < stale_state_s
+    with mock:
+        summary = run_stand(mock, StandConfig(duration_s=1.0), tmp_path)
+    assert summary.stop_reason == "duration reached" and summary.ticks == 47
+    mock = MockBackend(robot)
+    mock.inject(MockFault.STALE_STATE, at_read=10, count=1000)
+    with mock:
+        summary = run_stand(mock, StandConfig(duration_s=2.0), tmp_path)
+        assert np.all(mock.commands[-1].kp_nm_per_rad == 0)
+    assert summary.stop_reason.startswith("fault: stale_state") and summary.ticks == 10
 
 
 def test_cli_stand_writes_a_run_directory(tmp_path, capsys):
