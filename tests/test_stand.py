@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from rbfm_sdk.cli import main
-from rbfm_sdk.errors import HalTimeoutError
 from rbfm_sdk.hal import create_backend
 from rbfm_sdk.hal.mock import MockBackend, MockFault
 from rbfm_sdk.stand import StandConfig, run_stand
