@@ -9,6 +9,13 @@ of every listed file, and the manifest against the robot config (robot id, joint
 and order, dimensions, fps, action arrays). Every problem found becomes one line of a
 single :class:`~rbfm_sdk.errors.BundleError`. Model files load on the chosen engine
 (TorchScript by default; a format registered in :mod:`rbfm_sdk.exporters.base`).
+
+A manifest is untrusted input: every path it names must resolve inside the bundle
+directory (symlinks followed), and a manifest of the wrong shape (missing keys, wrong
+types, a list where an object belongs) is a BundleError naming the field, never a
+KeyError/TypeError/AttributeError. The sha256 hashes guard against corruption, **not**
+tampering (whoever can edit a file can edit its hash), and ``torch.jit.load`` runs code
+from the bundle: load only bundles you trust (``docs/hostile_input.md``).
 """
 
 from __future__ import annotations
@@ -80,11 +87,15 @@ class LocomotionExpert:
 
 def _parse_expert(raw: Any) -> LocomotionExpert:
     from rbfm_sdk.policies.blend import BlendConfig
-    from rbfm_sdk.policies.spec import load_spec
+    from rbfm_sdk.policies.spec import available_specs, load_spec
 
     if not isinstance(raw, dict) or set(raw) != {"policy", "model_sha256", "blend"}:
         raise ConfigError("locomotion_expert must be an object with policy, model_sha256 "
                           "and blend")
+    shipped = available_specs()
+    if raw["policy"] not in shipped:  # a name, never a path: a bundle names no YAML to read
+        raise ConfigError(f"locomotion_expert.policy = {_kind(raw['policy'])}: valid: "
+                          f"{', '.join(shipped)} (the policies shipped with this SDK)")
     spec = load_spec(str(raw["policy"]))
     if raw["model_sha256"] != spec.sha256:
         raise ConfigError(f"locomotion_expert.model_sha256 = {raw['model_sha256']!r}, but "
@@ -94,7 +105,7 @@ def _parse_expert(raw: Any) -> LocomotionExpert:
         raise ConfigError("locomotion_expert.blend must be an object")
     try:
         BlendConfig(**blend)
-    except TypeError as exc:
+    except (TypeError, ValueError) as exc:
         raise ConfigError(f"locomotion_expert.blend: {exc}") from None
     return LocomotionExpert(policy=spec.name, model_sha256=spec.sha256, blend=dict(blend))
 
@@ -128,10 +139,17 @@ def read_manifest(path: str | Path, robot: RobotConfig) -> BundleManifest:
     manifest = None
     try:
         manifest = _parse(root, raw)
-    except (ConfigError, KeyError, TypeError, ValueError) as exc:
+    except ConfigError as exc:
         problems.append(f"{MANIFEST_NAME}: malformed: {exc}")
+    except (AttributeError, IndexError, KeyError, TypeError, ValueError,
+            OverflowError) as exc:  # a shape _parse does not check yet: still a BundleError
+        problems.append(f"{MANIFEST_NAME}: malformed: {type(exc).__name__}: {exc}")
     if manifest is not None:
-        problems += _check_robot(manifest, robot)
+        try:
+            problems += _check_robot(manifest, robot)
+        except (AttributeError, IndexError, KeyError, TypeError, ValueError,
+                OverflowError) as exc:
+            problems.append(f"{MANIFEST_NAME}: malformed: {type(exc).__name__}: {exc}")
     if problems:
         raise BundleError(f"bundle {root} rejected ({len(problems)} problem"
                           f"{'s' if len(problems) > 1 else ''}):\n  - " + "\n  - ".join(problems))
@@ -175,7 +193,12 @@ def _model_file(manifest: BundleManifest, engine: str, model: str) -> tuple[Any,
     if files is None:
         raise BundleError(f"bundle {manifest.path} has no {engine!r} models; it has: "
                           f"{', '.join(manifest.engines) or 'none'}")
-    return get_format(engine), manifest.path / files[model]
+    fmt = get_format(engine)
+    field = f"engines.{engine}.{model}"
+    problem = _outside(manifest.path, files.get(model), field)
+    if problem is not None:  # checked by read_manifest; again here, where the file is opened
+        raise BundleError(f"bundle {manifest.path}: {problem}")
+    return fmt, manifest.path / files[model]
 
 
 def _planner(manifest: BundleManifest, engine: str, warmup: bool) -> ModelPlanner:
@@ -225,12 +248,45 @@ def _bfm_tracker(manifest: BundleManifest, engine: str, robot: RobotConfig,
     return tracker
 
 
+def _kind(v: Any) -> str:
+    """A short description of a JSON value for an error message."""
+    if isinstance(v, dict):
+        return f"an object ({len(v)} keys)"
+    if isinstance(v, list):
+        return f"a list ({len(v)} items)"
+    if isinstance(v, str):
+        return repr(v) if len(v) <= 60 else f"a string of {len(v)} chars"
+    return "null" if v is None else repr(v)[:60]
+
+
+def _outside(root: Path, name: Any, field: str) -> str | None:
+    """Why the manifest path ``name`` (at ``field``) may not be opened, or ``None``: it must
+    be a relative path that resolves (symlinks followed) inside ``root``."""
+    if not isinstance(name, str) or not name or "\x00" in name:
+        return f"{field} = {_kind(name)}: expected a file name inside the bundle"
+    if Path(name).is_absolute():
+        return f"{field} = {name!r}: an absolute path; refused (paths are relative to the bundle)"
+    base = root.resolve()
+    try:
+        target = (root / name).resolve()
+    except (OSError, RuntimeError) as exc:  # a symlink loop
+        return f"{field} = {name!r}: cannot resolve ({exc}); refused"
+    if target == base or not target.is_relative_to(base):
+        return (f"{field} = {name!r}: resolves outside the bundle directory ({target}); "
+                f"refused")
+    return None
+
+
 def _check_files(root: Path, raw: dict) -> list[str]:
     files = raw.get("files")
     if not isinstance(files, dict) or not files:
         return [f"{MANIFEST_NAME}: 'files' must list every file with its sha256"]
     problems = []
     for name, entry in files.items():
+        outside = _outside(root, name, f"files[{name!r}]")
+        if outside is not None:
+            problems.append(outside)  # never hashed, never opened
+            continue
         fpath = root / name
         expected = entry.get("sha256") if isinstance(entry, dict) else None
         if not fpath.is_file():
@@ -242,30 +298,86 @@ def _check_files(root: Path, raw: dict) -> list[str]:
             if actual != expected:
                 problems.append(f"{name}: sha256 mismatch (manifest {expected[:12]}…, file "
                                 f"{actual[:12]}…): the file is corrupted or was modified")
-    for engine, names in (raw.get("engines") or {}).items():
+    engines = raw.get("engines")
+    if not isinstance(engines, dict) or not engines:
+        return problems + [f"engines = {_kind(engines)}: expected an object naming each "
+                           f"engine's planner and tracker files"]
+    for engine, names in engines.items():
         for kind in ("planner", "tracker"):
             name = names.get(kind) if isinstance(names, dict) else None
-            if name not in files:
-                problems.append(f"engines.{engine}.{kind} = {name!r}: not among the hashed files")
+            field = f"engines.{engine}.{kind}"
+            if not isinstance(name, str) or name not in files:
+                problems.append(f"{field} = {_kind(name)}: not among the hashed files")
+            elif (outside := _outside(root, name, field)) is not None:
+                problems.append(outside)
     return problems
 
 
+_MISSING = object()
+
+
+def _get(raw: Any, path: str, kind: type | tuple[type, ...], what: str) -> Any:
+    """``raw["a"]["b"]`` for ``path`` ``"a.b"``, which must be a ``kind`` (never a bool
+    unless ``kind`` is bool); a ConfigError names the field otherwise."""
+    value = raw
+    done: list[str] = []
+    for key in path.split("."):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{'.'.join(done)} = {_kind(value)}: expected an object")
+        value = value.get(key, _MISSING)
+        done.append(key)
+        if value is _MISSING:
+            raise ConfigError(f"{path}: missing")
+    bad_bool = isinstance(value, bool) and kind is not bool
+    if bad_bool or not isinstance(value, kind):
+        raise ConfigError(f"{path} = {_kind(value)}: expected {what}")
+    return value
+
+
+def _numbers(raw: Any, path: str) -> np.ndarray:
+    value = _get(raw, path, list, "a list of numbers")
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
+        bad = next(i for i, v in enumerate(value)
+                   if not isinstance(v, int | float) or isinstance(v, bool))
+        raise ConfigError(f"{path}[{bad}] = {_kind(value[bad])}: expected a number")
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except OverflowError:  # an integer beyond float64
+        raise ConfigError(f"{path}: a number beyond float64") from None
+
+
 def _parse(root: Path, raw: dict) -> BundleManifest:
-    action = raw["action"]
-    arrays = {k: np.asarray(action[k], dtype=np.float64) for k in ACTION_KEYS}
-    tracker = raw["tracker"]
+    arrays = {k: _numbers(raw, f"action.{k}") for k in ACTION_KEYS}
+    joint_names = _get(raw, "robot.joint_names", list, "a list of joint names")
+    if not all(isinstance(n, str) for n in joint_names):
+        raise ConfigError("robot.joint_names: expected a list of strings")
+    text_encoder = _get(raw, "text_encoder", dict, "an object")
+    _get(raw, "text_encoder.name", str, "a string")
+    _get(raw, "text_encoder.dim", int, "an integer")
+    engines = _get(raw, "engines", dict, "an object")
+    for engine in engines:
+        for kind in ("planner", "tracker"):
+            _get(raw, f"engines.{engine}.{kind}", str, "a file name")
+    files = _get(raw, "files", dict, "an object")
+    for name in files:
+        if not isinstance(files[name], dict):
+            raise ConfigError(f"files[{name!r}] = {_kind(files[name])}: expected an object "
+                              f"with its sha256")
+    expert = raw.get("locomotion_expert", _MISSING)
     return BundleManifest(
-        path=root, schema_version=raw["schema_version"], created_utc=str(raw["created_utc"]),
-        robot_id=raw["robot"]["robot_id"], joint_names=tuple(raw["robot"]["joint_names"]),
-        fps=int(raw["robot"]["fps"]),
-        planner=PlannerConfig.from_dict(raw["planner"]["config"], "planner.config"),
-        tracker=TrackerConfig.from_dict(tracker["config"], "tracker.config"),
-        state_mean=np.asarray(raw["planner"]["state_mean"], dtype=np.float64),
-        state_std=np.asarray(raw["planner"]["state_std"], dtype=np.float64),
-        text_encoder=dict(raw["text_encoder"]), engines=dict(raw["engines"]),
-        files=dict(raw["files"]), raw=raw, **arrays,
-        locomotion_expert=(_parse_expert(raw["locomotion_expert"])
-                           if "locomotion_expert" in raw else None),
+        path=root, schema_version=_get(raw, "schema_version", int, "an integer"),
+        created_utc=_get(raw, "created_utc", str, "a string"),
+        robot_id=_get(raw, "robot.robot_id", str, "a string"), joint_names=tuple(joint_names),
+        fps=_get(raw, "robot.fps", int, "an integer"),
+        planner=PlannerConfig.from_dict(_get(raw, "planner.config", dict, "an object"),
+                                        "planner.config"),
+        tracker=TrackerConfig.from_dict(_get(raw, "tracker.config", dict, "an object"),
+                                        "tracker.config"),
+        state_mean=_numbers(raw, "planner.state_mean"),
+        state_std=_numbers(raw, "planner.state_std"),
+        text_encoder=dict(text_encoder), engines=dict(engines), files=dict(files), raw=raw,
+        **arrays,
+        locomotion_expert=None if expert is _MISSING else _parse_expert(expert),
     )
 
 

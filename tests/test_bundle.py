@@ -205,3 +205,168 @@ def test_planner_accepts_read_only_inputs_without_warning(robot, tmp_path):
         warnings.simplefilter("error")
         out = planner.plan(prefix, emb, None)
     assert out.shape == (planner.chunk_len, 36) and np.all(np.isfinite(out))
+
+
+# ------------------------------------------------------------------ hostile manifests
+
+
+def _add_file(bundle: Path, name: str, engine_field: str | None = "tracker") -> None:
+    """List ``name`` in the manifest with its true sha256 (and point the torchscript
+    ``engine_field`` at it): the hash alone never makes a path acceptable."""
+    from rbfm_sdk.bundle import sha256_file
+
+    target = bundle / name
+
+    def edit(m):
+        m["files"][name] = {"sha256": sha256_file(target) if target.is_file() else "0" * 64}
+        if engine_field:
+            m["engines"]["torchscript"][engine_field] = name
+
+    _edit_manifest(bundle, edit)
+
+
+def test_paths_outside_the_bundle_are_refused_naming_the_field(robot, bundle, tmp_path):
+    outside = tmp_path / "outside.pt"
+    shutil.copy(bundle / "tracker.pt", outside)  # a valid model, correctly hashed
+    _add_file(bundle, "../outside.pt")
+    with pytest.raises(BundleError) as info:
+        load_bundle(bundle, robot)
+    problems = _problems(info)
+    assert ("files['../outside.pt'] = '../outside.pt': resolves outside the bundle directory "
+            f"({outside.resolve()}); refused") in problems
+    assert any(p.startswith("engines.torchscript.tracker = '../outside.pt': resolves outside")
+               for p in problems)
+
+
+def test_a_symlink_leading_out_of_the_bundle_is_refused(robot, bundle, tmp_path):
+    outside = tmp_path / "elsewhere" / "tracker.pt"
+    outside.parent.mkdir()
+    shutil.copy(bundle / "tracker.pt", outside)
+    (bundle / "link.pt").symlink_to(outside)
+    (bundle / "sub").mkdir()
+    (bundle / "sub" / "up").symlink_to(tmp_path / "elsewhere", target_is_directory=True)
+    _add_file(bundle, "link.pt")
+    _add_file(bundle, "sub/up/tracker.pt", engine_field=None)
+    with pytest.raises(BundleError) as info:
+        read_manifest(bundle, robot)
+    problems = " | ".join(_problems(info))
+    assert "files['link.pt'] = 'link.pt': resolves outside the bundle directory" in problems
+    assert "files['sub/up/tracker.pt'] = 'sub/up/tracker.pt': resolves outside" in problems
+    assert "engines.torchscript.tracker = 'link.pt': resolves outside" in problems
+
+
+def test_absolute_and_odd_paths_are_refused_but_an_inside_detour_loads(robot, bundle):
+    _add_file(bundle, str((bundle / "tracker.pt").resolve()))
+    with pytest.raises(BundleError, match=r"engines.torchscript.tracker = '/.*': an absolute "
+                                          r"path; refused"):
+        read_manifest(bundle, robot)
+    _edit_manifest(bundle, lambda m: m["files"].pop(str((bundle / "tracker.pt").resolve())))
+    (bundle / "sub").mkdir()
+    _add_file(bundle, "sub/../tracker.pt")  # stays inside: fine
+    _, tracker, manifest = load_bundle(bundle, robot, warmup=False)
+    assert manifest.engines["torchscript"]["tracker"] == "sub/../tracker.pt"
+    assert isinstance(tracker, Tracker)
+    # a manifest altered after the check cannot point the loader outside either
+    from rbfm_sdk.bundle import _model_file
+
+    manifest.engines["torchscript"]["tracker"] = "../../tracker.pt"
+    with pytest.raises(BundleError, match="engines.torchscript.tracker = '../../tracker.pt': "
+                                          "resolves outside"):
+        _model_file(manifest, "torchscript", "tracker")
+
+
+@pytest.mark.parametrize(("edit", "field"), [
+    (lambda m: m.pop("action"), "action.default_q_rad: missing"),
+    (lambda m: m.update(action=[1, 2]), r"action = a list \(2 items\): expected an object"),
+    (lambda m: m["action"].update(kp_nm_per_rad="high"), "action.kp_nm_per_rad = 'high'"),
+    (lambda m: m["action"]["kd_nm_s_per_rad"].__setitem__(2, None),
+     r"action.kd_nm_s_per_rad\[2\] = null: expected a number"),
+    (lambda m: m["action"]["action_scale"].__setitem__(0, 10**400), "beyond float64"),
+    (lambda m: m.update(robot="g1"), "robot = 'g1': expected an object"),
+    (lambda m: m["robot"].update(joint_names="left_hip"), "robot.joint_names = 'left_hip'"),
+    (lambda m: m["robot"]["joint_names"].__setitem__(0, 7), "robot.joint_names: expected a "
+                                                           "list of strings"),
+    (lambda m: m["robot"].update(fps="50"), "robot.fps = '50': expected an integer"),
+    (lambda m: m["robot"].update(fps=True), "robot.fps = True: expected an integer"),
+    (lambda m: m["robot"].pop("robot_id"), "robot.robot_id: missing"),
+    (lambda m: m["planner"].update(config=[]), "planner.config = a list"),
+    (lambda m: m["planner"]["config"].update(d_model="x"), "planner.config.d_model = 'x'"),
+    (lambda m: m["tracker"].pop("config"), "tracker.config: missing"),
+    (lambda m: m.update(text_encoder=[]), "text_encoder = a list"),
+    (lambda m: m["text_encoder"].pop("dim"), "text_encoder.dim: missing"),
+    (lambda m: m.update(engines=["torchscript"]), "engines = a list"),
+    (lambda m: m["engines"].update(torchscript="planner.pt"),
+     "engines.torchscript.planner = null: not among the hashed files"),
+    (lambda m: m["engines"]["torchscript"].update(tracker=["tracker.pt"]),
+     r"engines.torchscript.tracker = a list \(1 items\): not among"),
+    (lambda m: m["files"].update({"tracker.pt": "be7c"}), "tracker.pt: no sha256"),
+    (lambda m: m.update(files=[]), "'files' must list every file"),
+    (lambda m: m.update(created_utc=None), "created_utc = null: expected a string"),
+    (lambda m: m.update(locomotion_expert=[]), "locomotion_expert must be an object"),
+    (lambda m: m.update(locomotion_expert={"policy": "../../../tmp/evil", "model_sha256": "0",
+                                           "blend": {}}),
+     "locomotion_expert.policy = '../../../tmp/evil': valid: holosoma-loco"),
+    (lambda m: m.update(locomotion_expert={"policy": "holosoma-loco", "model_sha256": "0",
+                                           "blend": {}}), "locomotion_expert.model_sha256"),
+])
+def test_a_malformed_manifest_is_a_bundle_error_naming_the_field(robot, bundle, edit, field):
+    """Each of these raised KeyError / TypeError / AttributeError / OverflowError (or read
+    a YAML outside the SDK) before."""
+    _edit_manifest(bundle, edit)
+    with pytest.raises(BundleError, match=field):
+        read_manifest(bundle, robot)
+
+
+def _paths(node, prefix=()):
+    yield prefix
+    items = (node.items() if isinstance(node, dict)
+             else enumerate(node) if isinstance(node, list) else ())
+    for key, child in items:
+        yield from _paths(child, (*prefix, key))
+
+
+def test_fuzz_manifest_mutations_give_a_bundle_error_or_load(robot, bundle):
+    import random
+
+    rng = random.Random(1234)
+    original = json.loads((bundle / "manifest.json").read_text())
+    values = [None, True, False, 0, -1, 3.5, 10**400, "", "x", "../tracker.pt", "/etc/passwd",
+              "../../../../etc/passwd", [], {}, [1, 2, 3], {"a": 1}, ["tracker.pt"],
+              {"sha256": None}, float("nan")]
+    outcomes = {"error": 0, "loaded": 0}
+    for _ in range(250):
+        m = json.loads(json.dumps(original))
+        for _ in range(rng.randint(1, 3)):
+            path = rng.choice(list(_paths(m))[1:])
+            parent = m
+            for key in path[:-1]:
+                parent = parent[key]
+            key = path[-1]
+            op = rng.choice(["delete", "replace", "wrap_list", "wrap_dict", "rename"])
+            if op == "delete" or (op == "rename" and isinstance(parent, list)):
+                del parent[key]
+            elif op == "replace":
+                parent[key] = rng.choice(values)
+            elif op == "wrap_list":
+                parent[key] = [parent[key]]
+            elif op == "wrap_dict":
+                parent[key] = {"value": parent[key]}
+            else:
+                parent[f"{key}_"] = parent.pop(key)
+            if rng.random() < 0.3:
+                break
+        if rng.random() < 0.1:
+            m = rng.choice([[m], "manifest", 7, None])
+        (bundle / "manifest.json").write_text(json.dumps(m))
+        try:
+            manifest = read_manifest(bundle, robot)
+        except BundleError:
+            outcomes["error"] += 1
+            continue
+        # accepted: every model path it names is inside the bundle and hashed
+        for files in manifest.engines.values():
+            for kind in ("planner", "tracker"):
+                assert (bundle / files[kind]).resolve().parent == bundle.resolve()
+                assert files[kind] in manifest.files
+        outcomes["loaded"] += 1
+    assert outcomes["error"] > 150 and outcomes["loaded"] > 5, outcomes
