@@ -60,7 +60,7 @@ class RobotBackend(abc.ABC):
         self._connected = False
         self._closed = False
         self._io_lock = threading.RLock()  # read / write / damp hooks, from any thread
-        self._last_q: np.ndarray | None = None  # the last command's q (inside the limits)
+        self._damp_q: np.ndarray | None = None  # the last command's q (inside the limits)
         self.damped_reason: str | None = None  # set by damp(): damping is latched
 
     # ------------------------------------------------------------------ lifecycle
@@ -125,7 +125,7 @@ class RobotBackend(abc.ABC):
             if self.damped_reason is not None and np.any(command.kp_nm_per_rad):
                 command = JointCommand.damping(self.robot, command.q_rad)  # latched
             self._write_command(command)
-            self._last_q = command.q_rad
+            self._damp_q = command.q_rad
 
     def damp(self, reason: str, *, timeout_s: float = 0.5) -> bool:
         """Send damping now and latch it (see the module docstring); safe from any thread.
@@ -139,7 +139,7 @@ class RobotBackend(abc.ABC):
         try:
             if not self._connected:
                 return False
-            self._write_command(JointCommand.damping(self.robot, self._last_q))
+            self._write_command(JointCommand.damping(self.robot, self._damp_q))
             return True
         except Exception:  # a dead link: the latch holds, the caller reports it
             return False

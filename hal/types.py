@@ -28,6 +28,7 @@ class Fault(enum.IntFlag):
     BUS_OFF = enum.auto()  # the bus controller went bus-off
     OVER_TEMPERATURE = enum.auto()  # a motor is above its temperature limit
     COMMAND_DROPPED = enum.auto()  # a command did not reach the motors
+    FOREIGN_COMMANDER = enum.auto()  # another node commands the motors (e.g. on rt/lowcmd)
 
 
 @dataclass(frozen=True, kw_only=True)

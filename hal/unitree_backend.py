@@ -17,9 +17,17 @@ not needed (``unitree_sdk2py`` is not on PyPI). The message mapping, packing and
    ``mode_machine`` is copied from the latest LowState into every LowCmd.
 
 ``read_state()`` takes the newest LowState (STALE if none arrived since the previous read;
-a CRC mismatch drops the sample and flags BUS_ERROR + STALE; LowCmd traffic from another node
-while running flags COMMAND_DROPPED). ``close()`` publishes damping (kp 0, kd of the damping
-mode) as the last LowCmds (50 ms at 500 Hz). Real time only: ``advance()`` raises.
+a CRC mismatch drops the sample and flags BUS_ERROR + STALE; a motor whose ``motorstate`` has a
+bit of ``motor_error_mask`` set flags MOTOR_ERROR with its joint; LowCmd traffic from another
+node while running flags FOREIGN_COMMANDER + COMMAND_DROPPED — fatal for the supervisor, which
+damps — unless ``foreign_commander="warn"``, which flags COMMAND_DROPPED only). Temperatures
+are judged by the supervisor (``safety.motor_temp_enter_c``).
+
+LowCmd has no field for a motor-side command timeout, so none is configured here; what the
+robot's firmware does when LowCmd stops is not this SDK's to rely on: the runtime's watchdog
+(:class:`rbfm_sdk.runtime.safety.Watchdog`) damps from its own thread when the loop stops
+ticking. ``close()`` publishes damping (kp 0, kd of the damping mode) as the last LowCmds
+(50 ms at 500 Hz). Real time only: ``advance()`` raises.
 """
 
 # no `from __future__ import annotations`: CycloneDDS reads the IDL field annotations at
@@ -51,12 +59,17 @@ class UnitreeOptions(BackendOptions):
     state_timeout_s: float = 2.0
     check_state_crc: bool = True
     mode_pr: int = um.MODE_PR
+    motor_error_mask: int = 0xFFFFFFFF  # motorstate bits that are a motor error
+    foreign_commander: str = "fault"  # another node on lowcmd while running: fault | warn
 
     def __post_init__(self) -> None:
         if not 0 <= self.domain_id <= 232:
             raise ConfigError(f"unitree.domain_id = {self.domain_id}: must be in [0, 232]")
         if self.mode_pr not in (um.MODE_PR, um.MODE_AB):
             raise ConfigError(f"unitree.mode_pr = {self.mode_pr}: 0 (PR) or 1 (AB)")
+        if self.foreign_commander not in ("fault", "warn"):
+            raise ConfigError(f"unitree.foreign_commander = {self.foreign_commander!r}: "
+                              "fault (damp) or warn")
         for key in ("foreign_check_s", "state_timeout_s"):
             if not getattr(self, key) > 0:
                 raise ConfigError(f"unitree.{key} = {getattr(self, key)}: must be > 0")
@@ -260,13 +273,18 @@ class UnitreeBackend(RobotBackend):
         if foreign:
             self.foreign_commands += foreign
             faults |= Fault.COMMAND_DROPPED
+            if self.options.foreign_commander == "fault":
+                faults |= Fault.FOREIGN_COMMANDER
             messages.append(f"{foreign} LowCmd sample(s) from another commander")
         if not self._fresh:
             faults |= Fault.STALE
         self._fresh = False
+        mask = self.options.motor_error_mask
+        for slot, word in um.motor_errors(self._last, self.robot.n_joints, error_mask=mask):
+            messages.append(f"{self.robot.joint_names[slot]}: motorstate {word:#010x}")
         self.fault_messages = tuple(messages)
         return um.state_from_lowstate(self._last, self.robot, timestamp_s=self._last_time_s,
-                                      faults=faults)
+                                      faults=faults, error_mask=mask)
 
     def _poll_state(self) -> tuple[Fault, list[str]]:
         """Take every LowState that arrived; keep the newest with a valid CRC."""

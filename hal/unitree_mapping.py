@@ -196,12 +196,26 @@ def fill_lowcmd(msg: Any, command: JointCommand, *, mode_machine: int,
     return msg
 
 
+def motor_errors(msg: Any, n: int, *, error_mask: int = 0xFFFFFFFF) -> list[tuple[int, int]]:
+    """``(slot, motorstate)`` of each of the first ``n`` motors of LowState ``msg`` whose
+    ``motorstate`` word has a bit of ``error_mask`` set (0 is a healthy motor)."""
+    return [(i, int(m.motorstate)) for i, m in enumerate(msg.motor_state[:n])
+            if int(m.motorstate) & error_mask]
+
+
 def state_from_lowstate(msg: Any, robot: RobotConfig, *, timestamp_s: float,
-                        faults: Fault = Fault.NONE) -> RobotState:
+                        faults: Fault = Fault.NONE,
+                        error_mask: int = 0xFFFFFFFF) -> RobotState:
     """LowState ``msg`` → :class:`RobotState` (the first n motor slots; temperature is the
-    hotter of the motor's two sensors; the IMU quaternion is already w, x, y, z)."""
+    hotter of the motor's two sensors; the IMU quaternion is already w, x, y, z). A motor
+    whose ``motorstate`` has a bit of ``error_mask`` set is flagged MOTOR_ERROR and named in
+    ``fault_joints`` (:func:`motor_errors`); temperatures are judged by the safety supervisor
+    against ``safety.motor_temp_enter_c``, as for every backend."""
     n = robot.n_joints
     motors = msg.motor_state[:n]
+    errors = motor_errors(msg, n, error_mask=error_mask)
+    if errors:
+        faults |= Fault.MOTOR_ERROR
     imu = msg.imu_state
     quat = np.array(imu.quaternion, dtype=np.float64)
     norm = float(np.linalg.norm(quat))
@@ -217,4 +231,5 @@ def state_from_lowstate(msg: Any, robot: RobotConfig, *, timestamp_s: float,
         accel_m_s2=np.array(imu.accelerometer, dtype=np.float64),
         motor_temp_c=np.array([max(m.temperature) for m in motors], dtype=np.float64),
         faults=faults,
+        fault_joints=tuple(i for i, _ in errors),
     )

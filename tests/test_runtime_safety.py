@@ -278,3 +278,50 @@ def test_backend_damp_from_another_thread_never_interleaves_with_a_write(robot):
         damper.join()
         assert result["sent"]
         assert [bool(np.any(c.kp_nm_per_rad)) for c in mock.commands] == [True, False]
+
+
+# --------------------------------------------------------------------------- temperature
+
+
+def _hot(state, joint: int, temp_c: float):
+    t = state.motor_temp_c.copy()
+    t[joint] = temp_c
+    return replace(state, motor_temp_c=t)  # no fault flag: the supervisor decides
+
+
+def test_over_temperature_is_decided_by_the_supervisor_from_the_temperatures(robot):
+    h = Harness(robot)
+    to_active(h)
+    state = h.mock.read_state()
+    h.sup.begin_tick(60)
+    assert h.sup.check_state(_hot(state, 4, 89.9), state.timestamp_s)  # below enter: fine
+    assert h.sup.mode is Mode.ACTIVE
+    assert not h.sup.check_state(_hot(state, 4, 90.5), state.timestamp_s)
+    assert h.sup.mode is Mode.DAMPING and h.faults() == ["over_temperature"]
+    detail = [f["detail"] for kind, _, f in h.events if kind == "fault"][0]
+    assert "left_ankle_pitch_joint 90.5 °C (limit 90.0 °C)" in detail
+
+
+def test_engaging_is_refused_until_the_motors_cooled_below_the_exit_temperature(robot):
+    h = Harness(robot)
+    state = h.mock.read_state()
+    h.sup.begin_tick(0)
+    warm = _hot(state, 16, 87.0)  # between exit 85 and enter 90: no fault, but no engaging
+    assert h.sup.check_state(warm, state.timestamp_s)
+    h.sup.engage(warm)
+    h.sup.engage(warm)
+    assert h.sup.mode is Mode.PASSIVE and h.faults() == []
+    refused = [f for kind, _, f in h.events if kind == "engage_refused"]
+    assert len(refused) == 1 and "left_shoulder_roll_joint at 87.0 °C" in refused[0]["detail"]
+    h.sup.engage(_hot(state, 16, 84.0))
+    assert h.sup.mode is Mode.RAMP
+
+
+def test_a_foreign_commander_is_fatal(robot):
+    h = Harness(robot)
+    to_active(h)
+    state = h.mock.read_state()
+    h.sup.begin_tick(70)
+    h.sup.check_state(replace(state, faults=Fault.FOREIGN_COMMANDER | Fault.COMMAND_DROPPED),
+                      state.timestamp_s)
+    assert h.sup.mode is Mode.DAMPING and h.faults() == ["fault_flags"]

@@ -193,3 +193,56 @@ def test_bad_crc_is_dropped_and_silence_is_stale(robot):
 def test_advance_is_refused(robot):
     with pytest.raises(HalError, match="runs in real time"):
         unitree(robot, fresh_domain()).advance(0.02)
+
+
+class ErroringG1(FakeG1):
+    """A G1 whose left knee motor reports an error word."""
+
+    def state(self, tick: int):
+        s = super().state(tick)
+        s.motor_state[3].motorstate = 0x20
+        s.crc = um.lowstate_crc(s)
+        return s
+
+
+def test_a_motor_error_word_is_a_motor_error_fault_over_dds(robot):
+    domain = fresh_domain()
+    with ErroringG1(robot, domain), unitree(robot, domain) as backend:
+        time.sleep(0.02)
+        s = backend.read_state()
+        assert Fault.MOTOR_ERROR in s.faults and s.fault_joints == (3,)
+        assert "left_knee_joint: motorstate 0x00000020" in backend.fault_messages
+
+
+@pytest.mark.parametrize(("policy", "expected"), [
+    ("fault", Fault.FOREIGN_COMMANDER | Fault.COMMAND_DROPPED),
+    ("warn", Fault.COMMAND_DROPPED),
+])
+def test_a_second_commander_while_running_is_fatal_unless_configured(robot, policy, expected):
+    from cyclonedds.pub import DataWriter
+    from cyclonedds.topic import Topic
+
+    from rbfm_sdk.hal.unitree_backend import idl_types, join_domain, new_lowcmd
+    from rbfm_sdk.runtime.safety import FATAL_FLAGS
+
+    domain = fresh_domain()
+    with FakeG1(robot, domain), unitree(robot, domain, foreign_commander=policy) as backend:
+        backend.read_state()
+        dp = join_domain(domain, "")
+        other = DataWriter(dp, Topic(dp, "rt/lowcmd", idl_types()["LowCmd_"]))
+        faults = Fault.NONE
+        deadline = time.monotonic() + 3.0
+        while not faults & Fault.COMMAND_DROPPED and time.monotonic() < deadline:
+            other.write(new_lowcmd())
+            time.sleep(0.01)
+            faults = backend.read_state().faults & ~Fault.STALE
+        assert faults == expected
+        assert bool(faults & FATAL_FLAGS) is (policy == "fault")
+        del other
+
+
+def test_foreign_commander_option_is_checked(robot):
+    from rbfm_sdk.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="foreign_commander = 'ignore': fault \\(damp\\) or warn"):
+        unitree(robot, fresh_domain(), foreign_commander="ignore")

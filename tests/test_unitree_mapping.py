@@ -130,3 +130,45 @@ def test_state_from_lowstate_maps_the_first_29_slots(robot):
     np.testing.assert_allclose(state.imu_quat_wxyz, [0, 0, 0, 1])
     np.testing.assert_allclose(state.gyro_rad_s, [0.1, 0.2, 0.3])
     assert state.timestamp_s == 12.5 and state.faults == Fault.STALE and state.root is None
+
+
+def _healthy_lowstate(robot) -> um.LowState:
+    s = um.LowState(mode_machine=5)
+    for i, m in enumerate(s.motor_state[:robot.n_joints]):
+        m.q, m.temperature = float(robot.default_q[i]), [40, 41]
+    return s
+
+
+def test_a_motor_error_word_becomes_a_fault_flag_naming_the_joint(robot):
+    s = _healthy_lowstate(robot)
+    assert um.state_from_lowstate(s, robot, timestamp_s=0.0).faults == Fault.NONE
+    s.motor_state[3].motorstate = 0x0000_0020  # left knee
+    s.motor_state[30].motorstate = 0xFFFF  # an unused slot: not a joint of this robot
+    state = um.state_from_lowstate(s, robot, timestamp_s=0.0, faults=Fault.STALE)
+    assert state.faults == Fault.MOTOR_ERROR | Fault.STALE and state.fault_joints == (3,)
+    assert um.motor_errors(s, robot.n_joints) == [(3, 0x20)]
+    # bits outside the configured error mask are not errors
+    masked = um.state_from_lowstate(s, robot, timestamp_s=0.0, error_mask=0x0F)
+    assert masked.faults == Fault.NONE and masked.fault_joints == ()
+
+
+def test_the_supervisor_damps_on_a_lowstate_motor_error_and_an_over_temperature(robot):
+    from rbfm_sdk.runtime.safety import Mode, Supervisor
+
+    def supervised(msg):
+        events = []
+        sup = Supervisor(robot, emit=lambda kind, tick, **f: events.append((kind, f)))
+        state = um.state_from_lowstate(msg, robot, timestamp_s=1.0)
+        sup.begin_tick(0)
+        fresh = sup.check_state(state, 1.0)
+        return fresh, sup.mode, [f["fault"] for kind, f in events if kind == "fault"], events
+
+    s = _healthy_lowstate(robot)
+    assert supervised(s)[:3] == (True, Mode.PASSIVE, [])
+    s.motor_state[3].motorstate = 0x20
+    assert supervised(s)[:3] == (False, Mode.DAMPING, ["fault_flags"])
+    s = _healthy_lowstate(robot)
+    s.motor_state[9].temperature = [70, 91]  # right knee, hotter sensor 91 > enter 90 °C
+    fresh, mode, kinds, events = supervised(s)
+    assert (fresh, mode, kinds) == (False, Mode.DAMPING, ["over_temperature"])
+    assert "right_knee_joint 91.0 °C (limit 90.0 °C)" in events[0][1]["detail"]

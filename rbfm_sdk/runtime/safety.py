@@ -13,11 +13,13 @@ Modes::
 * ACTIVE sends the tracker's targets with the tracker's gains.
 
 Faults that end in DAMPING at once: fall (pelvis at or below ``safety.fall_height_m`` or
-tilt above ``safety.tilt_max_rad``), non-finite state, fatal fault flags (motor error,
-bus-off, over-temperature), joint velocity above ``joint_velocity_factor × dq_max``,
-non-finite tracker output, a failed HAL write. HAL state that is missing (read timeout) or
-stale is tolerated, re-sending the previous command, until it is older than
-``safety.stale_state_s``; then it is a fault. Planner starvation (no reference for the
+tilt above ``safety.tilt_max_rad``), non-finite state, a motor above
+``safety.motor_temp_enter_c`` (decided here from the state's temperatures, for every backend;
+engaging is refused while one is above ``safety.motor_temp_exit_c``), fatal fault flags (motor
+error, bus-off, over-temperature, a foreign commander), joint velocity above
+``joint_velocity_factor × dq_max``, non-finite tracker output, a failed HAL write. HAL state
+that is missing (read timeout) or stale is tolerated, re-sending the previous command, until it
+is older than ``safety.stale_state_s``; then it is a fault. Planner starvation (no reference for the
 tick) sends ACTIVE to HOLD; if it lasts ``starvation_damping_s`` the supervisor damps.
 
 Every command is clamped to the joint limits (position, velocity, feed-forward torque).
@@ -45,7 +47,8 @@ from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.hal.base import RobotBackend
 from rbfm_sdk.hal.types import Fault, JointCommand, RobotState
 
-FATAL_FLAGS = Fault.NON_FINITE | Fault.MOTOR_ERROR | Fault.BUS_OFF | Fault.OVER_TEMPERATURE
+FATAL_FLAGS = (Fault.NON_FINITE | Fault.MOTOR_ERROR | Fault.BUS_OFF | Fault.OVER_TEMPERATURE
+               | Fault.FOREIGN_COMMANDER)
 Emit = Callable[..., None]  # emit(kind, tick, **fields)
 
 
@@ -68,6 +71,7 @@ class FaultKind(enum.StrEnum):
     HAL_WRITE = "hal_write"
     PLANNER_STARVATION = "planner_starvation"
     WATCHDOG = "watchdog"
+    OVER_TEMPERATURE = "over_temperature"
 
 
 class JointRampLike(Protocol):
@@ -140,6 +144,7 @@ class Supervisor:
         self._tracker_engaged = False  # ACTIVE was reached: the tracker has a history
         self.ramp_serial = 0  # counts ramps started (a new ramp restarts its reference)
         self.on_hold: Callable[[], None] | None = None  # e.g. clear the chunk buffer
+        self._refused = False  # engage_refused was reported
 
     # ------------------------------------------------------------------ transitions
 
@@ -160,7 +165,18 @@ class Supervisor:
         self._to(Mode.DAMPING, f"{kind.value}: {detail}")
 
     def engage(self, state: RobotState) -> None:
-        """PASSIVE → RAMP: start the ramp from the measured pose to the default pose."""
+        """PASSIVE → RAMP: start the ramp from the measured pose to the default pose; refused
+        (stays PASSIVE, emits ``engage_refused`` once) while a motor is above
+        ``safety.motor_temp_exit_c`` (the over-temperature hysteresis)."""
+        hot = np.flatnonzero(np.asarray(state.motor_temp_c) > self.robot.safety.motor_temp_exit_c)
+        if self.mode is Mode.PASSIVE and hot.size:
+            if not self._refused:
+                self._refused = True
+                j = int(hot[0])
+                self._emit("engage_refused", self.tick, detail=(
+                    f"{self.robot.joint_names[j]} at {state.motor_temp_c[j]:.1f} °C, above "
+                    f"motor_temp_exit_c {self.robot.safety.motor_temp_exit_c} °C"))
+            return
         if self.mode is Mode.PASSIVE:
             self._start_ramp(state.q_rad, state.dq_rad_s)
             self._to(Mode.RAMP, "engaged")
@@ -237,6 +253,8 @@ class Supervisor:
         if self.mode is Mode.DAMPING:
             return state is not None and state.finite
         fresh = state is not None and Fault.STALE not in state.faults
+        if state is not None and state.finite and self._too_hot(state):
+            return False
         if state is not None and (not state.finite or state.faults & FATAL_FLAGS):
             kind = FaultKind.NON_FINITE_STATE if not state.finite else FaultKind.FAULT_FLAGS
             self._fault(kind, f"flags {state.faults!r} joints {state.fault_joints}")
@@ -253,6 +271,17 @@ class Supervisor:
             return False
         assert state is not None
         return self._check_fresh(state)
+
+    def _too_hot(self, state: RobotState) -> bool:
+        """The over-temperature decision, from the state's temperatures and the config."""
+        limit = self.robot.safety.motor_temp_enter_c
+        hot = np.flatnonzero(np.asarray(state.motor_temp_c) > limit)
+        if not hot.size:
+            return False
+        names = ", ".join(f"{self.robot.joint_names[i]} {state.motor_temp_c[i]:.1f} °C"
+                          for i in hot)
+        self._fault(FaultKind.OVER_TEMPERATURE, f"{names} (limit {limit} °C)")
+        return True
 
     def _check_fresh(self, state: RobotState) -> bool:
         s = self.robot.safety
