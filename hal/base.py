@@ -44,6 +44,7 @@ class RobotBackend(abc.ABC):
     name: ClassVar[str] = "base"
     Options: ClassVar[type[BackendOptions]] = BackendOptions
     lockstep: bool = False  # True when the caller advances time with advance()
+    has_imu: bool = True  # False: states carry placeholder IMU fields (RobotState.imu False)
 
     @classmethod
     def for_options(cls, options: BackendOptions) -> type[RobotBackend]:

@@ -25,7 +25,9 @@ every bus; the motor bank (:mod:`rbfm_sdk.hal.can_bank`) steps its physics once 
 reply with their new state. ``clock_s()`` is then the simulated time.
 
 There is no IMU on a motor bus: the IMU fields are those of a fixed base (the config's initial
-orientation, no rotation) — except with an in-process ``emulator``, where the IMU fields and the
+orientation, no rotation), marked ``RobotState.imu = False`` (``has_imu`` False): the
+supervisor refuses to leave PASSIVE on them and the runtime refuses to start, since a fall
+could not be seen — except with an in-process ``emulator``, where the IMU fields and the
 ground-truth root pose come from the emulator (standing in for the IMU a robot carries beside
 its motor bus), so the supervisor's fall detection works in emulation.
 """
@@ -106,6 +108,7 @@ class CanBackend(RobotBackend):
                               f"{len(self.map.buses)} buses of {self.map.source} "
                               f"({', '.join(self.map.channels)})")
         self._timeout_s = o.reply_timeout_s or (0.25 if o.lockstep else 0.010)
+        self.has_imu = bool(o.emulator)  # the emulator stands in for an IMU beside the bus
         n = robot.n_joints
         self._rng = self.map.range_arrays()
         self._encoder = codec.CommandEncoder(self._rng)
@@ -235,7 +238,8 @@ class CanBackend(RobotBackend):
         return RobotState(
             timestamp_s=self._state_time_s, q_rad=self._q.copy(), dq_rad_s=self._dq.copy(),
             tau_est_nm=self._tau.copy(), imu_quat_wxyz=quat, gyro_rad_s=gyro, accel_m_s2=accel,
-            motor_temp_c=self._temp.copy(), faults=faults, fault_joints=joints, root=root)
+            motor_temp_c=self._temp.copy(), faults=faults, fault_joints=joints, root=root,
+            imu=body is not None)
 
     def _take_faults(self) -> tuple[Fault, tuple[int, ...]]:
         faults, joints = self._faults, set(self._fault_joints)

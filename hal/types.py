@@ -60,6 +60,7 @@ class RobotState:
     faults: Fault = Fault.NONE
     fault_joints: tuple[int, ...] = ()  # SDK indices the fault flags refer to, where known
     root: RootPose | None = None
+    imu: bool = True  # False: the IMU fields are placeholders (no IMU source: no tilt check)
 
     @property
     def finite(self) -> bool:

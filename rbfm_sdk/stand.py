@@ -113,7 +113,9 @@ def run_stand(backend: RobotBackend, config: StandConfig | None = None,
     fatal fault flags (motor error, bus-off, over-temperature), joint velocity over the limit
     or no fresh state for ``safety.stale_state_s`` end the stand in damping at once
     (``stop_reason`` ``fault: KIND: ...``); a missing or stale state younger than that
-    repeats the previous command, as in the runtime."""
+    repeats the previous command, as in the runtime. The supervisor also starts the ramp, and
+    refuses to (``stop_reason`` ``refused: ...``, nothing stiff is sent) on a backend without
+    an IMU source or while a motor is above ``safety.motor_temp_exit_c``."""
     from rbfm_sdk.runtime.safety import FaultKind, Mode, Supervisor
 
     config = config if config is not None else StandConfig()
@@ -124,8 +126,15 @@ def run_stand(backend: RobotBackend, config: StandConfig | None = None,
     ramp = JointRamp(robot, dt, config.max_vel_rad_s, config.max_acc_rad_s2,
                      config.max_jerk_rad_s3)
     faults: list[dict[str, object]] = []
-    sup = Supervisor(robot, emit=lambda kind, tick, **f: faults.append({"tick": tick, **f})
-                     if kind == "fault" else None, ramp_factory=lambda _r: ramp)
+    refused: list[object] = []
+
+    def emit(kind: str, tick: int, **f: object) -> None:
+        if kind == "fault":
+            faults.append({"tick": tick, **f})
+        elif kind == "engage_refused":
+            refused.append(f["detail"])
+
+    sup = Supervisor(robot, emit=emit, ramp_factory=lambda _r: ramp)
     gains = (robot.kp, robot.kd)
     zeros = np.zeros(robot.n_joints)
     falls, fell_at, late, reason = 0, None, 0, "duration reached"
@@ -154,9 +163,12 @@ def run_stand(backend: RobotBackend, config: StandConfig | None = None,
                 if last_cmd is not None:  # young missing/stale state: hold the last command
                     backend.write_command(last_cmd)
                 continue
-            if not started:
-                ramp_s = ramp.start(read.q_rad, read.dq_rad_s, robot.default_q)
-                started = True
+            if not started:  # the supervisor starts the ramp (or refuses: hot, no IMU)
+                sup.engage(read)
+                if sup.mode is Mode.PASSIVE:
+                    reason = f"refused: {refused[-1] if refused else 'not engaged'}"
+                    break
+                ramp_s, started = ramp.duration_s, True
             tilt = float(math3d.tilt(read.imu_quat_wxyz))
             q_cmd, dq_cmd, _ = ramp.step()
             log.add(k * dt, read, tilt, q_cmd)

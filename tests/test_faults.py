@@ -213,3 +213,75 @@ def test_a_command_above_the_gain_bound_is_never_sent(robot):
                                                r" = 4444: outside the valid range \[0, 4400\]"):
             mock.write_command(JointCommand.position(robot, robot.default_q, kp=kp))
         assert mock.commands == []
+
+
+# --------------------------------------------------------------------------- fall detection
+
+
+def test_an_imu_tilt_beyond_the_limit_damps_without_a_root_pose(robot, models):
+    """Hardware without a pelvis pose: the height check cannot run (root None), the IMU
+    tilt is what sees the fall. The mock serves upright IMU states, then from read 81 (tick
+    80) an IMU tilted 1.2 rad > tilt_max_rad 1.0."""
+    from dataclasses import replace as dc_replace
+
+    from rbfm_sdk import math3d
+    from rbfm_sdk.hal import RobotState
+
+    n = robot.n_joints
+    upright = RobotState(timestamp_s=0.0, q_rad=robot.default_q.copy(), dq_rad_s=np.zeros(n),
+                         tau_est_nm=np.zeros(n), imu_quat_wxyz=np.array([1.0, 0, 0, 0]),
+                         gyro_rad_s=np.zeros(3), accel_m_s2=np.array([0, 0, 9.81]),
+                         motor_temp_c=np.full(n, 35.0), root=None)
+    tilted = dc_replace(upright, imu_quat_wxyz=math3d.from_axis_angle(np.array([0.0, 1, 0]),
+                                                                       1.2))
+    backend = MockBackend(robot, MockBackend.Options(script=[upright] * 81 + [tilted]))
+    cfg = RunConfig(hal="mock", worker="thread", duration_s=3.0)
+    with Runtime(cfg, models, backend=backend, robot=robot) as rt:
+        s = rt.run()
+    assert s["fault_kinds"] == ["fall"] and s["falls"] == 1
+    fault = [e for e in rt.recorder.events if e["kind"] == "fault"][0]
+    assert fault["tick"] == 80 and "pelvis z inf" in fault["detail"]  # height unknown
+    assert "tilt 1.200 rad (max 1.0)" in fault["detail"] and fault["mode"] == "ACTIVE"
+    assert damping(backend.commands[-2])  # the tick's own command was already damping
+
+
+def _can_without_imu(robot):
+    """A ``can`` backend on python-can virtual buses with motors that answer (a motor bank
+    run apart, as real motors are) and no IMU: what a real CAN robot looks like to the host."""
+    import uuid
+
+    from rbfm_sdk.hal import create_backend
+    from rbfm_sdk.hal.can_bank import MotorBank
+
+    tag = uuid.uuid4().hex[:8]
+    channels = tuple(f"imu-{tag}-can{i}" for i in range(4))
+    bank = MotorBank(robot, MockBackend(robot), channels=channels)
+    return bank, lambda: create_backend("can", robot, channels=channels)
+
+
+def test_real_can_motors_without_an_imu_refuse_to_run_active(robot, models):
+    from rbfm_sdk.errors import ConfigError
+    from rbfm_sdk.runtime.safety import Mode, Supervisor
+
+    bank, make_can = _can_without_imu(robot)
+    can = make_can()
+    assert not can.has_imu
+    cfg = RunConfig(hal="can", lockstep=False, worker="thread", duration_s=1.0)
+    with pytest.raises(ConfigError, match="no IMU source.*could not see a fall.*refusing "
+                                          "to run active"):
+        with Runtime(cfg, models, backend=can, robot=robot):
+            pass
+    assert not can.connected  # refused before connect: no motor was enabled
+    # the supervisor refuses too (for embedders that build their own loop), on real frames
+    can = make_can()
+    events = []
+    sup = Supervisor(robot, emit=lambda kind, tick, **f: events.append((kind, f)))
+    with bank, can:
+        state = can.read_state()
+        assert not state.imu and state.faults == 0
+        sup.begin_tick(0)
+        assert sup.check_state(state, can.clock_s())
+        sup.engage(state)
+        assert sup.mode is Mode.PASSIVE
+        assert [k for k, _ in events] == ["engage_refused"]
+        assert "no IMU source" in events[0][1]["detail"]

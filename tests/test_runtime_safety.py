@@ -325,3 +325,19 @@ def test_a_foreign_commander_is_fatal(robot):
     h.sup.check_state(replace(state, faults=Fault.FOREIGN_COMMANDER | Fault.COMMAND_DROPPED),
                       state.timestamp_s)
     assert h.sup.mode is Mode.DAMPING and h.faults() == ["fault_flags"]
+
+
+def test_states_without_an_imu_may_not_leave_passive_and_fault_in_an_active_mode(robot):
+    h = Harness(robot)
+    state = replace(h.mock.read_state(), imu=False, root=None)
+    h.sup.begin_tick(0)
+    assert h.sup.check_state(state, state.timestamp_s)  # PASSIVE: damping, nothing to see
+    h.sup.engage(state)
+    assert h.sup.mode is Mode.PASSIVE
+    to_active(h)  # with an IMU it engages
+    h.sup.begin_tick(h.k + 1)
+    assert not h.sup.check_state(state, state.timestamp_s)
+    assert h.sup.mode is Mode.DAMPING and h.faults() == ["no_imu"]
+    lax = Supervisor(robot, SupervisorConfig(require_imu=False))  # a robot bolted to a stand
+    lax.engage(state)
+    assert lax.mode is Mode.RAMP

@@ -107,3 +107,14 @@ def test_stand_can_write_an_offscreen_video(robot, tmp_path):
         run_stand(sim, StandConfig(duration_s=0.4, video_fps=10), tmp_path)
     with Image.open(tmp_path / "stand.gif") as gif:
         assert gif.n_frames == 4 and gif.size == (320, 240)
+
+
+def test_stand_refuses_to_stiffen_a_robot_without_an_imu(robot, tmp_path):
+    from dataclasses import replace
+
+    blind = replace(MockBackend(robot).__enter__().read_state(), imu=False, root=None)
+    mock = MockBackend(robot, MockBackend.Options(script=[blind]))
+    with mock:
+        summary = run_stand(mock, StandConfig(duration_s=1.0), tmp_path)
+        assert all(np.all(c.kp_nm_per_rad == 0) for c in mock.commands)  # damping only
+    assert summary.stop_reason.startswith("refused: the backend has no IMU source")

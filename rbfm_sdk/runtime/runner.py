@@ -294,6 +294,13 @@ class Runtime:
             self.server.start()
             mark("command_server")
         clock = self._make_clock()
+        if c.supervisor.require_imu and not self.backend.has_imu:
+            raise ConfigError(
+                f"--hal {self.backend.name}: this backend has no IMU source (real CAN motors "
+                "carry none), so the supervisor could not see a fall (no tilt, no pelvis "
+                "height): refusing to run active. Give the robot an IMU source, run the "
+                "emulated bank (can: emulator='mujoco'), or, for a robot bolted to a stand "
+                "only, SupervisorConfig(require_imu=False)")
         sup = Supervisor(r, c.supervisor, emit=self.recorder.emit)
         replanner: PlanSource
         if policy is not None:

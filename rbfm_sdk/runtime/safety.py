@@ -50,6 +50,8 @@ from rbfm_sdk.hal.types import Fault, JointCommand, RobotState
 FATAL_FLAGS = (Fault.NON_FINITE | Fault.MOTOR_ERROR | Fault.BUS_OFF | Fault.OVER_TEMPERATURE
                | Fault.FOREIGN_COMMANDER)
 Emit = Callable[..., None]  # emit(kind, tick, **fields)
+NO_IMU_MESSAGE = ("the backend has no IMU source (placeholder orientation): a fall could not "
+                  "be detected, so the robot may not leave PASSIVE")
 
 
 class Mode(enum.IntEnum):
@@ -72,6 +74,7 @@ class FaultKind(enum.StrEnum):
     PLANNER_STARVATION = "planner_starvation"
     WATCHDOG = "watchdog"
     OVER_TEMPERATURE = "over_temperature"
+    NO_IMU = "no_imu"
 
 
 class JointRampLike(Protocol):
@@ -85,12 +88,16 @@ class JointRampLike(Protocol):
 @dataclass(frozen=True, kw_only=True)
 class SupervisorConfig:
     """``starvation_damping_s``: how long HOLD may wait for a plan after starvation or a
-    planner failure before damping. ``watchdog_ticks``: control periods without a finished
-    tick before the :class:`Watchdog` damps (0: no watchdog); it runs in real time, and in
-    lockstep only with ``watchdog_in_lockstep`` (simulated time stands still while a lockstep
-    loop hangs, and a lockstep tick may legitimately wait for the planner)."""
+    planner failure before damping. ``require_imu``: states without an IMU source
+    (``RobotState.imu`` False: no tilt, so no fall detection where the pelvis height is
+    unknown too) may not leave PASSIVE; in an active mode they are a fault (``no_imu``) —
+    switch it off only for a robot bolted to a stand. ``watchdog_ticks``: control periods
+    without a finished tick before the :class:`Watchdog` damps (0: no watchdog); it runs in
+    real time, and in lockstep only with ``watchdog_in_lockstep`` (simulated time stands still
+    while a lockstep loop hangs, and a lockstep tick may legitimately wait for the planner)."""
 
     starvation_damping_s: float = 1.0
+    require_imu: bool = True  # refuse to leave PASSIVE on states without an IMU source
     watchdog_ticks: float = 3.0
     watchdog_in_lockstep: bool = False
 
@@ -169,13 +176,17 @@ class Supervisor:
         (stays PASSIVE, emits ``engage_refused`` once) while a motor is above
         ``safety.motor_temp_exit_c`` (the over-temperature hysteresis)."""
         hot = np.flatnonzero(np.asarray(state.motor_temp_c) > self.robot.safety.motor_temp_exit_c)
-        if self.mode is Mode.PASSIVE and hot.size:
+        why = ""
+        if hot.size:
+            j = int(hot[0])
+            why = (f"{self.robot.joint_names[j]} at {state.motor_temp_c[j]:.1f} °C, above "
+                   f"motor_temp_exit_c {self.robot.safety.motor_temp_exit_c} °C")
+        elif self.config.require_imu and not state.imu:
+            why = NO_IMU_MESSAGE
+        if self.mode is Mode.PASSIVE and why:
             if not self._refused:
                 self._refused = True
-                j = int(hot[0])
-                self._emit("engage_refused", self.tick, detail=(
-                    f"{self.robot.joint_names[j]} at {state.motor_temp_c[j]:.1f} °C, above "
-                    f"motor_temp_exit_c {self.robot.safety.motor_temp_exit_c} °C"))
+                self._emit("engage_refused", self.tick, detail=why)
             return
         if self.mode is Mode.PASSIVE:
             self._start_ramp(state.q_rad, state.dq_rad_s)
@@ -285,6 +296,10 @@ class Supervisor:
 
     def _check_fresh(self, state: RobotState) -> bool:
         s = self.robot.safety
+        if (self.config.require_imu and not state.imu
+                and self.mode not in (Mode.PASSIVE, Mode.DAMPING)):
+            self._fault(FaultKind.NO_IMU, NO_IMU_MESSAGE)
+            return False
         tilt = float(math3d.tilt(state.imu_quat_wxyz))
         z = float(state.root.pos_m[2]) if state.root is not None else np.inf
         if z <= s.fall_height_m or tilt > s.tilt_max_rad:
