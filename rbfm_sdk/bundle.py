@@ -82,7 +82,7 @@ class LocomotionExpert:
 
     policy: str
     model_sha256: str
-    blend: dict[str, float]
+    blend: dict[str, Any]  # BlendConfig fields (numbers; a mode string)
 
 
 def _parse_expert(raw: Any) -> LocomotionExpert:

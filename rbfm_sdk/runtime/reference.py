@@ -39,16 +39,15 @@ from rbfm_sdk.runtime.replan import Delivery
 
 def load_reference(path: str | Path) -> np.ndarray:
     """Frames ``(T, 36)`` (50 fps, world frame, wxyz, SDK joint order) from an ``.npz``
-    holding ``frames`` — the corpus format (``rbfm-sdk train corpus``, the importers)."""
+    holding ``frames`` — the corpus format (``rbfm-sdk train corpus``) — or any motion file
+    the importers read (LAFAN1 CSV, GMR pickle, BeyondMimic npz), resampled to 50 fps."""
+    from rbfm_sdk.training.importers import read_motion_frames
+
     path = Path(path)
     try:
-        with np.load(path) as data:
-            if "frames" not in data:
-                raise ConfigError(f"--reference {path}: no 'frames' array; has "
-                                  f"{', '.join(data.files) or 'nothing'}")
-            frames = np.asarray(data["frames"], dtype=np.float64)
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"--reference {path}: cannot read: {exc}") from exc
+        frames = read_motion_frames(path)
+    except ValueError as exc:  # MotionImportError: names the file, the key and the shapes
+        raise ConfigError(f"--reference {exc}") from exc
     if frames.ndim != 2 or frames.shape[1] != FRAME_DIM or len(frames) < 2:
         raise ConfigError(f"--reference {path}: frames shape {frames.shape}, expected "
                           f"(T >= 2, {FRAME_DIM})")
