@@ -5,6 +5,7 @@ the runtime (loop, supervisor, live TCP commands, pushes)."""
 from __future__ import annotations
 
 import copy
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -374,6 +375,50 @@ def _standing_blend(robot):
     return blend, cfg, state
 
 
+def test_with_arms_from_the_tracker_the_expert_walks_and_the_skill_holds_the_arms(robot):
+    """``arms="tracker"``: a walk hands legs and waist to the expert, the arms stay with the
+    skills tracker (gains and targets), and the expert observes its own arm targets at rest
+    instead of the measured (reaching) arms."""
+    from rbfm_sdk.hal import create_backend
+    from rbfm_sdk.policies.blend import BlendConfig, GaitBlendTracker
+
+    skills = _StillSkills(robot)
+    blend = GaitBlendTracker.with_expert(skills, "holosoma-loco", robot,
+                                         BlendConfig(arms="tracker"))
+    arms = [i for i, n in enumerate(robot.joint_names)
+            if "shoulder" in n or "elbow" in n or "wrist" in n]
+    legs = [i for i in range(robot.n_joints) if i not in arms]
+    assert len(arms) == 14 and arms == list(range(15, 29))
+    with create_backend("mujoco", robot) as hal:
+        state = hal.read_state()
+    blend.reset(state, state.root)
+    seen = []
+    step = blend.expert.policy.step
+
+    def spy(st, root, cmd):
+        seen.append(st.q_rad.copy())
+        return step(st, root, cmd)
+
+    blend.expert.policy.step = spy
+    reaching = replace(state, q_rad=state.q_rad + np.where(np.isin(
+        np.arange(robot.n_joints), arms), 0.7, 0.0))
+    for k in range(80):  # a walk at 0.4 m/s, the measured arms far from the expert's
+        q = blend.act(reaching, state.root, _moving_goals(blend.goal_offsets, 0.4, k))
+    assert blend.alpha == 1.0
+    e = blend.expert
+    np.testing.assert_allclose(q[arms], skills.q[arms])
+    np.testing.assert_allclose(blend.kp_nm_per_rad[arms], skills.kp_nm_per_rad[arms])
+    np.testing.assert_allclose(q[legs], e.policy._q_out[legs])
+    np.testing.assert_allclose(blend.kp_nm_per_rad[legs], e.kp_nm_per_rad[legs])
+    assert np.abs(seen[0][arms] - reaching.q_rad[arms]).max() == 0.0  # first tick: measured
+    last_targets = e.policy._q_out[arms]
+    assert np.abs(seen[-1][arms] - reaching.q_rad[arms]).min() > 0.3  # then its own targets
+    assert np.abs(seen[-1][arms] - last_targets).max() < 0.3
+    np.testing.assert_allclose(seen[-1][legs], reaching.q_rad[legs])
+    with pytest.raises(ConfigError, match="arms = 'legs'"):
+        BlendConfig(arms="legs")
+
+
 def test_a_reference_that_steps_in_place_is_a_walk_even_without_root_speed(robot):
     from rbfm_sdk.dynamics import ReferenceDynamics
 
@@ -439,7 +484,7 @@ def _demo_variant(tmp_path, edit):
 
 @pytest.mark.parametrize(("edit", "message"), [
     (lambda e: e.update(model_sha256="0" * 64), "model_sha256 .* pins c9d310"),
-    (lambda e: e.update(policy="no-such-policy"), "no such policy"),
+    (lambda e: e.update(policy="no-such-policy"), "policy = 'no-such-policy': valid: holosoma"),
     (lambda e: e["blend"].update(fade_s=0), "fade_s = 0: must be a number > 0"),
     (lambda e: e["blend"].update(fade=1), "unexpected keyword argument 'fade'"),
     (lambda e: e.pop("blend"), "policy, model_sha256 and blend"),

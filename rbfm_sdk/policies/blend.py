@@ -46,7 +46,7 @@ bundles opt into the blend with a ``locomotion_expert`` entry in their manifest.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -79,6 +79,7 @@ class BlendConfig:
     speed_filter_s: float = 0.1
     step_on_m: float = 0.03  # the demo planner's standing chunks keep the soles within 1 cm
     step_hold_s: float = 0.5  # a step's double support is still a walk
+    arms: str = "expert"  # who holds the arms while the expert walks: "expert" or "tracker"
 
     def __post_init__(self) -> None:
         for name in ("walk_on_m_s", "turn_on_rad_s", "fade_s", "engage_s", "settle_s",
@@ -89,6 +90,9 @@ class BlendConfig:
                 raise ConfigError(f"locomotion_expert.{name} = {v!r}: must be a number > 0")
         if not 0 < self.off < 1:
             raise ConfigError(f"locomotion_expert.off = {self.off!r}: must be in (0, 1)")
+        if self.arms not in ("expert", "tracker"):
+            raise ConfigError(f"locomotion_expert.arms = {self.arms!r}: must be 'expert' or "
+                              "'tracker'")
 
 
 class GaitBlendTracker:
@@ -129,6 +133,16 @@ class GaitBlendTracker:
         self._still = 0  # consecutive ticks with reference and robot still
         c = self.config
         expert.stand_below = (c.off * c.walk_on_m_s, c.off * c.turn_on_rad_s)
+        # the expert's share per joint: the arms stay with the tracker when configured so
+        names = expert.policy.robot.joint_names
+        self._arm_joints = np.array([i for i, n in enumerate(names)
+                                     if any(k in n for k in ("shoulder", "elbow", "wrist"))])
+        self._expert_share = np.ones_like(self.kp_nm_per_rad)
+        if c.arms == "tracker":
+            self._expert_share[self._arm_joints] = 0.0
+        self._a = np.zeros_like(self.kp_nm_per_rad)
+        self._b = np.zeros_like(self.kp_nm_per_rad)
+        self._arm_seen: np.ndarray | None = None  # the expert's own last arm targets
 
     @classmethod
     def with_expert(cls, skills: Tracker, policy: str, robot: RobotConfig,
@@ -148,6 +162,7 @@ class GaitBlendTracker:
         self.expert.reset(state, root)
         self.alpha, self.walking, self._still, self._moving = 0.0, False, 0, 0
         self._ticks, self.rescuing, self._speed, self._stepped = 0, False, 0.0, 0
+        self._arm_seen = None
 
     def _steps(self, goals_w: np.ndarray) -> bool:
         """Whether the reference has lifted a foot within the last ``step_hold_s`` (its soles
@@ -191,15 +206,28 @@ class GaitBlendTracker:
         up = self._rescue_step if self.rescuing else self._step
         self.alpha += float(np.clip(target - self.alpha, -self._step, up))
 
+    def _expert_view(self, state: RobotState) -> RobotState:
+        """What the expert observes: with the arms held by the tracker, its own arm targets
+        at rest in place of the measured arms — the arms move as the skill asks, and the
+        expert, which never saw its arms do anything but swing, does not react to them."""
+        if self._arm_seen is None:
+            return state
+        q, dq = state.q_rad.copy(), state.dq_rad_s.copy()
+        q[self._arm_joints], dq[self._arm_joints] = self._arm_seen, 0.0
+        return replace(state, q_rad=q, dq_rad_s=dq)
+
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
         np.take(goals_w, self._expert_rows, axis=0, out=self._expert_goals)
         np.take(goals_w, self._skills_rows, axis=0, out=self._skills_goals)
         stepping = self._steps(goals_w)
         self.expert.reference_steps = stepping
-        q_e = self.expert.act(state, root, self._expert_goals)
+        q_e = self.expert.act(self._expert_view(state), root, self._expert_goals)
+        if self.config.arms == "tracker":
+            self._arm_seen = q_e[self._arm_joints].copy()
         q_t = np.asarray(self.skills.act(state, root, self._skills_goals))
         self._update_alpha(root, stepping)
-        a, b = self.alpha, 1.0 - self.alpha
+        a, b = np.multiply(self.alpha, self._expert_share, out=self._a), self._b
+        np.subtract(1.0, a, out=b)
         kp_e, kp_t, kp, q = (self.expert.kp_nm_per_rad, self.skills.kp_nm_per_rad,
                              self.kp_nm_per_rad, self._q)
         np.multiply(a, kp_e, out=kp)  # kp = a·kp_e + b·kp_t

@@ -193,6 +193,11 @@ class ExpertRecorder:
 
         self.robot, self.cfg = robot, cfg
         self.policy = OnnxPolicy(load_spec(cfg.policy), robot)
+        # a reach's state: the arm as the expert observes it (its own targets), the
+        # kinematic IK path, and the integrated correction of the measured palm error
+        self._arm_seen = np.zeros(0)
+        self._arm_kin = np.zeros(0)
+        self._arm_bias = np.zeros(0)
 
     def _act(self, backend, cmd: np.ndarray, state=None,
              arm: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
