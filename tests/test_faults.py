@@ -285,3 +285,39 @@ def test_real_can_motors_without_an_imu_refuse_to_run_active(robot, models):
         assert sup.mode is Mode.PASSIVE
         assert [k for k, _ in events] == ["engage_refused"]
         assert "no IMU source" in events[0][1]["detail"]
+
+
+# --------------------------------------------------------------------------- localisation
+
+
+def _pelvis_dropout_run(robot, models, start_s: float, duration_s: float):
+    from rbfm_sdk.localization.emulator import Dropout
+    from rbfm_sdk.runtime.reaching import ReachingConfig
+
+    reaching = ReachingConfig(target="static:x=0.5,y=0.2,z=1.0", localization="emulated",
+                              dropouts=(Dropout(start_s=start_s, duration_s=duration_s,
+                                                trackers=("pelvis",)),))
+    cfg = RunConfig(hal="mock", worker="thread", duration_s=5.0, reaching=reaching)
+    with Runtime(cfg, models, backend=MockBackend(robot), robot=robot) as rt:
+        s = rt.run()
+    return rt, s
+
+
+def test_pelvis_localisation_lost_holds_then_damps_after_the_bound(robot, models):
+    """The real Localization service on the emulated trackers: the pelvis tracker goes
+    silent at 1.5 s for good. The pose is held (stale after 0.1 s), the run goes on, and
+    root_lost_damping_s = 1.5 s later the supervisor damps."""
+    rt, s = _pelvis_dropout_run(robot, models, 1.5, 10.0)
+    assert s["fault_kinds"] == ["localization_lost"] and s["final_mode"] == "DAMPING"
+    lost = [e for e in rt.recorder.events if e["kind"] == "localization_lost"][0]
+    fault = [e for e in rt.recorder.events if e["kind"] == "fault"][0]
+    assert 1.5 <= lost["tick"] * 0.02 <= 1.5 + 0.2  # held 0.1 s after the last sample
+    assert fault["tick"] - lost["tick"] == 75  # 1.5 s of 20 ms ticks
+    assert "pelvis pose held (localisation lost) for 1.50 s" in fault["detail"]
+
+
+def test_a_short_pelvis_dropout_is_ridden_out(robot, models):
+    rt, s = _pelvis_dropout_run(robot, models, 1.5, 0.5)
+    assert s["faults"] == 0 and s["transitions"][-1] == "STOPPING->DAMPING"
+    kinds = [e["kind"] for e in rt.recorder.events]
+    assert kinds.count("localization_lost") == 1 and kinds.count("localization_recovered") == 1

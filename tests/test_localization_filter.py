@@ -7,7 +7,13 @@ import pytest
 
 from rbfm_sdk import math3d
 from rbfm_sdk.errors import ConfigError
-from rbfm_sdk.localization.filter import FilterConfig, PoseFilter, TrackerFilter, UpdateResult
+from rbfm_sdk.localization.filter import (
+    FilterConfig,
+    PoseFilter,
+    ReseedConfig,
+    TrackerFilter,
+    UpdateResult,
+)
 from rbfm_sdk.localization.so3 import quat_angle, quat_exp, quat_log
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
@@ -89,15 +95,49 @@ def test_an_outlier_is_gated_without_touching_the_state():
     assert f.stats().gated == 2
 
 
-def test_a_real_jump_resets_after_consecutive_rejections():
+def test_a_real_jump_resets_after_a_consistent_run_of_rejections():
     cfg = FilterConfig(reset_after_rejections=3, recovery_blend_s=0.0)
     f = TrackerFilter(cfg)
     for k in range(50):
         f.update(0.01 * k, np.zeros(3), IDENTITY)
     jumped = np.array([1.0, 0.0, 0.0])
-    results = [f.update(0.5 + 0.01 * k, jumped, IDENTITY) for k in range(3)]
-    assert results == [UpdateResult.GATED, UpdateResult.GATED, UpdateResult.RESET]
-    np.testing.assert_allclose(f.estimate(0.52).pos_m, jumped)
+    # the tracker really moved (a re-localisation): samples that agree with each other for
+    # min_span_s = 0.2 s; the filter holds its pose meanwhile, then re-seeds once
+    results = [f.update(0.5 + 0.01 * k, jumped, IDENTITY) for k in range(21)]
+    assert results == [UpdateResult.GATED] * 20 + [UpdateResult.RESET]
+    np.testing.assert_allclose(f.estimate(0.70).pos_m, jumped)
+
+
+@pytest.mark.parametrize("same_offset", [True, False])
+def test_a_burst_of_outliers_never_reseeds_the_filter_onto_them(same_offset):
+    """5 outliers in a row (the old re-seed count) 0.3 m off — all at one offset (a
+    reflection) or in random directions (the emulator's outliers) — then good samples: the
+    filter stays on the truth; 15 random ones (3x the old count) form no run either. (Past
+    ~0.2 s without an accepted sample the grown covariance lets a 0.3 m sample through the
+    gate: that is the stale-recovery path, not a re-seed.)"""
+    f = TrackerFilter(FilterConfig(recovery_blend_s=0.0))
+    for k in range(50):
+        f.update(0.01 * k, np.zeros(3), IDENTITY)
+    rng = np.random.default_rng(5)
+    for k in range(5 if same_offset else 15):
+        d = np.array([1.0, 0, 0]) if same_offset else rng.standard_normal(3)
+        res = f.update(0.5 + 0.01 * k, 0.3 * d / np.linalg.norm(d), IDENTITY)
+        assert res is UpdateResult.GATED, k
+    t = 0.5 + 0.01 * (5 if same_offset else 15)
+    assert f.update(t, np.zeros(3), IDENTITY) is UpdateResult.ACCEPTED
+    assert np.linalg.norm(f.estimate(t).pos_m) < 0.01 and f.stats().resets == 0
+
+
+def test_the_reseed_rule_is_configurable_and_checked():
+    f = TrackerFilter(FilterConfig(reset_after_rejections=5, recovery_blend_s=0.0),
+                      ReseedConfig(min_span_s=0.0))
+    for k in range(50):
+        f.update(0.01 * k, np.zeros(3), IDENTITY)
+    jumped = np.array([0.0, 1.0, 0.0])
+    results = [f.update(0.5 + 0.01 * k, jumped, IDENTITY) for k in range(5)]
+    assert results[-1] is UpdateResult.RESET  # without the span: the old count of 5
+    with pytest.raises(ConfigError, match="ReseedConfig.agree_m = -1"):
+        ReseedConfig(agree_m=-1)
 
 
 def test_dropout_grows_uncertainty_flags_stale_and_holds():

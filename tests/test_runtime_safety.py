@@ -341,3 +341,21 @@ def test_states_without_an_imu_may_not_leave_passive_and_fault_in_an_active_mode
     lax = Supervisor(robot, SupervisorConfig(require_imu=False))  # a robot bolted to a stand
     lax.engage(state)
     assert lax.mode is Mode.RAMP
+
+
+def test_a_held_pelvis_pose_damps_after_the_bound_but_not_before_it_was_anchored(robot):
+    h = Harness(robot)
+    to_active(h)
+    for _ in range(100):  # held from the start (world not anchored yet): never counted
+        h.sup.root_status(True)
+        h.tick(have_ref=True, q_track=robot.default_q)
+    assert h.sup.mode is Mode.ACTIVE
+    cfg = SupervisorConfig(starvation_damping_s=0.2, root_lost_damping_s=0.1)
+    h.sup = Supervisor(robot, cfg, emit=lambda kind, tick, **f: h.events.append((kind, tick, f)))
+    to_active(h)
+    h.sup.root_status(False)  # anchored
+    modes = []
+    for _ in range(7):
+        h.sup.root_status(True)
+        modes.append(h.tick(have_ref=True, q_track=robot.default_q))
+    assert modes.index(Mode.DAMPING) == 5 and h.faults() == ["localization_lost"]

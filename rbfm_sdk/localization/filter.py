@@ -16,9 +16,15 @@ linear. Because both halves sit in one filter they get the same timing, the same
 to the tick, one joint Mahalanobis gate (6 dof, χ² threshold) and the same staleness — the
 orientation is smoothed *consistently* with the position by construction.
 
-Outliers (``d² > gate_chi2``) are dropped without touching the state; after
-``reset_after_rejections`` in a row the filter re-initialises at the newest measurement
-(the tracker really moved, e.g. a re-localisation). Queries more than
+Outliers (``d² > gate_chi2``) are dropped without touching the state. The filter
+re-initialises at the newest measurement (the tracker really moved, e.g. a re-localisation)
+only after a **consistent run** of rejected samples (:class:`ReseedConfig`): at least
+``reset_after_rejections`` of them in a row, each agreeing with the one before (within
+``agree_m`` + ``max_speed_m_s``·dt and ``agree_rad`` + ``max_ang_speed_rad_s``·dt), spanning at
+least ``min_span_s``. A burst of outliers — a handful of samples, or samples scattered in
+random directions — never re-seeds the filter onto an outlier: it stays gated, the pose is
+held and turns stale, and the runtime's supervisor damps if that lasts
+(``SupervisorConfig.root_lost_damping_s``). Queries more than
 ``max_extrapolation_s`` after the last accepted sample hold the pose reached at that horizon
 (velocities reported 0), while the covariance keeps growing with the full age, and ``stale``
 turns on after ``stale_after_s``. When samples come back after a stale spell (or after a
@@ -67,13 +73,32 @@ class FilterConfig:
                                   + (" (or 0)" if f.name == "recovery_blend_s" else ""))
 
 
+@dataclass(frozen=True, kw_only=True)
+class ReseedConfig:
+    """When a run of rejected samples is a real move rather than an outlier burst (see the
+    module docstring). The defaults: a 5-sample burst at 100 Hz spans 0.04 s (< 0.2 s), and
+    two outliers 0.3 m off in random directions agree within 5 cm < 1 % of the time."""
+
+    min_span_s: float = 0.2
+    agree_m: float = 0.03
+    agree_rad: float = 0.05
+    max_speed_m_s: float = 2.0
+    max_ang_speed_rad_s: float = 4.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ConfigError(f"ReseedConfig.{f.name} = {value!r}: must be finite and >= 0")
+
+
 class UpdateResult(enum.IntEnum):
     """What :meth:`TrackerFilter.update` did with a measurement."""
 
     ACCEPTED = 0
     INITIALISED = 1
     GATED = 2  # Mahalanobis outlier, dropped
-    RESET = 3  # too many outliers in a row: re-initialised at this measurement
+    RESET = 3  # a consistent run of rejected samples: re-initialised at this measurement
     LATE = 4  # not newer than the last accepted one, dropped
 
 
@@ -121,8 +146,11 @@ def _q_terms(psd_lin: float, psd_ang: float) -> tuple[np.ndarray, np.ndarray, np
 class TrackerFilter:
     """The Kalman filter of one tracker (see the module docstring)."""
 
-    def __init__(self, config: FilterConfig | None = None) -> None:
+    def __init__(self, config: FilterConfig | None = None,
+                 reseed: ReseedConfig | None = None) -> None:
         self.config = config or FilterConfig()
+        self.reseed = reseed or ReseedConfig()
+        self._run: list[tuple[float, np.ndarray, np.ndarray]] = []  # the rejected run
         c = self.config
         self._kf = KalmanFilter(dim_x=12, dim_z=6)
         self._kf.H = _H.copy()
@@ -166,6 +194,7 @@ class TrackerFilter:
         self.t_s = t_s
         self.initialised = True
         self._rejections = 0
+        self._run = []
 
     # ------------------------------------------------------------------ API
 
@@ -188,7 +217,7 @@ class TrackerFilter:
         S = _H @ P_pred @ _H.T + self._kf.R
         if float(y @ np.linalg.solve(S, y)) > self.config.gate_chi2:
             self._rejections += 1
-            if self._rejections < self.config.reset_after_rejections:
+            if not self._extend_run(t_s, pos_m, quat_wxyz):
                 self._counts["gated"] += 1
                 return UpdateResult.GATED
             self._counts["resets"] += 1
@@ -201,9 +230,25 @@ class TrackerFilter:
         self._fold()
         self.t_s = t_s
         self._rejections = 0
+        self._run = []
         self._counts["accepted"] += 1
         self._start_blend(t_s, before)
         return UpdateResult.ACCEPTED
+
+    def _extend_run(self, t_s: float, pos_m: np.ndarray, quat_wxyz: np.ndarray) -> bool:
+        """Add a rejected sample to the run of mutually agreeing ones (a disagreeing sample
+        starts a new run); whether the run now makes a re-seed."""
+        r = self.reseed
+        if self._run:
+            t0, p0, q0 = self._run[-1]
+            dt = max(t_s - t0, 0.0)
+            angle = float(np.linalg.norm(quat_log(qmul(quat_wxyz, qconj(q0)))))
+            if (np.linalg.norm(pos_m - p0) > r.agree_m + r.max_speed_m_s * dt
+                    or angle > r.agree_rad + r.max_ang_speed_rad_s * dt):
+                self._run = []
+        self._run.append((t_s, pos_m.copy(), quat_wxyz.copy()))
+        return (len(self._run) >= self.config.reset_after_rejections
+                and self._run[-1][0] - self._run[0][0] >= r.min_span_s - 1e-9)
 
     def _start_blend(self, t_s: float, before: FilteredPose | None) -> None:
         if before is None or self.config.recovery_blend_s <= 0:

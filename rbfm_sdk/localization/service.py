@@ -19,8 +19,10 @@ Samples of the root tracker anchor the world first (:class:`~.world.WorldCalibra
 the robot must stand still for ``calibration.samples``), then every sample is moved into the
 robot world (pelvis via its mounting offset) and fused by its tracker's Kalman filter.
 The root pose never disappears once calibrated: while stale it is held
-(``status().root_stale``); the target is reported ``None`` while stale so that reaching
-pauses instead of chasing a frozen point.
+(``status().root_stale``, ``RootPose.held``); the runtime's supervisor damps when it stays held
+for ``SupervisorConfig.root_lost_damping_s`` (``localization_lost``). The target is reported
+``None`` while stale so that reaching pauses instead of chasing a frozen point. A burst of
+outliers is gated and never re-seeds a filter (:class:`~.filter.ReseedConfig`).
 """
 
 from __future__ import annotations

@@ -165,6 +165,7 @@ class ControlLoop:
         self._damping_since = -1
         self._state: RobotState | None = None
         self._read_errors = 0
+        self._root_held = False
         self.tick = -1
         self.done = False
         self.on_tick: Callable[[int], None] | None = None  # e.g. a video recorder
@@ -235,6 +236,7 @@ class ControlLoop:
         if fresh:
             assert state is not None
             self._measure(state)
+            sup.root_status(self._root_held)
             self.history.push(self._frame)
             if sup.mode is Mode.PASSIVE and self.auto_engage and self._stop_reason is None:
                 sup.engage(state)
@@ -320,6 +322,7 @@ class ControlLoop:
 
     def _measure(self, state: RobotState) -> None:
         root = self._root(state)
+        self._root_held = root.held
         self._frame[ROOT_POS] = root.pos_m
         self._frame[ROOT_QUAT] = root.quat_wxyz
         self._frame[JOINTS] = state.q_rad

@@ -75,6 +75,7 @@ class FaultKind(enum.StrEnum):
     WATCHDOG = "watchdog"
     OVER_TEMPERATURE = "over_temperature"
     NO_IMU = "no_imu"
+    LOCALIZATION_LOST = "localization_lost"
 
 
 class JointRampLike(Protocol):
@@ -88,7 +89,11 @@ class JointRampLike(Protocol):
 @dataclass(frozen=True, kw_only=True)
 class SupervisorConfig:
     """``starvation_damping_s``: how long HOLD may wait for a plan after starvation or a
-    planner failure before damping. ``require_imu``: states without an IMU source
+    planner failure before damping. ``root_lost_damping_s``: how long the pelvis pose may be
+    *held* (``RootPose.held``: the localisation lost the pelvis and repeats its last pose)
+    once it was seen, before the supervisor damps (``localization_lost``); meanwhile the
+    loop goes on with the held pose (a 1 s dropout of every tracker rides through, as
+    reaching expects). ``require_imu``: states without an IMU source
     (``RobotState.imu`` False: no tilt, so no fall detection where the pelvis height is
     unknown too) may not leave PASSIVE; in an active mode they are a fault (``no_imu``) —
     switch it off only for a robot bolted to a stand. ``watchdog_ticks``: control periods
@@ -97,6 +102,7 @@ class SupervisorConfig:
     while a lockstep loop hangs, and a lockstep tick may legitimately wait for the planner)."""
 
     starvation_damping_s: float = 1.0
+    root_lost_damping_s: float = 1.5
     require_imu: bool = True  # refuse to leave PASSIVE on states without an IMU source
     watchdog_ticks: float = 3.0
     watchdog_in_lockstep: bool = False
@@ -105,6 +111,9 @@ class SupervisorConfig:
         if not self.starvation_damping_s > 0:
             raise ValueError(
                 f"SupervisorConfig.starvation_damping_s = {self.starvation_damping_s}: > 0")
+        if not self.root_lost_damping_s > 0:
+            raise ValueError(
+                f"SupervisorConfig.root_lost_damping_s = {self.root_lost_damping_s}: > 0")
         if not (self.watchdog_ticks == 0 or self.watchdog_ticks >= 1):
             raise ValueError(f"SupervisorConfig.watchdog_ticks = {self.watchdog_ticks}: "
                              "0 (off) or >= 1")
@@ -152,6 +161,9 @@ class Supervisor:
         self.ramp_serial = 0  # counts ramps started (a new ramp restarts its reference)
         self.on_hold: Callable[[], None] | None = None  # e.g. clear the chunk buffer
         self._refused = False  # engage_refused was reported
+        self._root_seen = False  # a pelvis pose that was not held (localisation anchored)
+        self._root_held_since = -1  # tick the pelvis pose started being held
+        self._root_lost_ticks = max(1, round(self.config.root_lost_damping_s / self._dt))
 
     # ------------------------------------------------------------------ transitions
 
@@ -314,6 +326,28 @@ class Supervisor:
                         f"> {self._dq_limit[i]:.3g}")
             return False
         return True
+
+    def root_status(self, held: bool) -> None:
+        """The pelvis pose of this tick's fresh state: ``held`` (localisation lost, last pose
+        repeated) for ``root_lost_damping_s`` after it was once seen is a fault. Held poses
+        before the first real one (the world frame is not anchored yet) do not count."""
+        if not held:
+            self._root_seen = True
+            if self._root_held_since >= 0:
+                self._emit("localization_recovered", self.tick,
+                           after_s=round((self.tick - self._root_held_since) * self._dt, 3))
+                self._root_held_since = -1
+            return
+        if not self._root_seen or self.mode in (Mode.PASSIVE, Mode.DAMPING):
+            return
+        if self._root_held_since < 0:
+            self._root_held_since = self.tick
+            self._emit("localization_lost", self.tick, mode=self.mode.name)
+        elif self.tick - self._root_held_since >= self._root_lost_ticks:
+            self._fault(FaultKind.LOCALIZATION_LOST,
+                        f"pelvis pose held (localisation lost) for "
+                        f"{(self.tick - self._root_held_since) * self._dt:.2f} s "
+                        f"(limit {self.config.root_lost_damping_s} s)")
 
     def update_reference(self, have_reference: bool, state: RobotState | None) -> None:
         """Mode changes driven by the chunk buffer: HOLD ↔ ACTIVE, starvation."""
