@@ -17,6 +17,7 @@ from rbfm_sdk.config import config_path, parse_robot_config
 from rbfm_sdk.errors import BundleError
 from rbfm_sdk.hal.types import RobotState, RootPose
 from rbfm_sdk.interfaces import Planner, Tracker
+from rbfm_sdk.runtime.runner import pick_engine
 from tests.test_export import TINY_PLANNER, TINY_TRACKER, make_tiny_bundle
 
 
@@ -317,6 +318,18 @@ def test_a_malformed_manifest_is_a_bundle_error_naming_the_field(robot, bundle, 
         read_manifest(bundle, robot)
 
 
+@pytest.mark.parametrize("top", [[], "manifest", 5, {"engines": 5}, {"engines": ["onnx"]}])
+def test_run_side_engine_pick_survives_a_manifest_of_the_wrong_shape(robot, bundle, top):
+    """``pick_engine`` (run --engine auto) read the manifest before the bundle check and
+    raised AttributeError/TypeError on a manifest that is not an object."""
+    from rbfm_sdk.runtime.runner import BundleModels
+
+    (bundle / "manifest.json").write_text(json.dumps(top))
+    assert pick_engine(bundle) == "torchscript"
+    with pytest.raises(BundleError):
+        BundleModels(path=str(bundle)).load_tracker()
+
+
 def _paths(node, prefix=()):
     yield prefix
     items = (node.items() if isinstance(node, dict)
@@ -358,6 +371,7 @@ def test_fuzz_manifest_mutations_give_a_bundle_error_or_load(robot, bundle):
         if rng.random() < 0.1:
             m = rng.choice([[m], "manifest", 7, None])
         (bundle / "manifest.json").write_text(json.dumps(m))
+        assert pick_engine(bundle) in ("torchscript", "onnx")  # `run` picks before the check
         try:
             manifest = read_manifest(bundle, robot)
         except BundleError:

@@ -84,9 +84,9 @@ def pick_engine(path: str | Path, engine: str = "auto") -> str:
 
     try:
         engines = json.loads((Path(path) / "manifest.json").read_text()).get("engines") or {}
-    except (OSError, ValueError):
+    except (OSError, ValueError, AttributeError):  # AttributeError: not an object
         return "torchscript"  # the bundle check on load names what is wrong
-    if "onnx" in engines and importlib.util.find_spec("onnxruntime") is not None:
+    if isinstance(engines, dict) and "onnx" in engines and importlib.util.find_spec("onnxruntime"):
         return "onnx"
     return "torchscript"
 
