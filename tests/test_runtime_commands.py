@@ -264,6 +264,23 @@ def test_a_command_sent_mid_run_reaches_the_plan(robot, tmp_path):
     assert requests and requests[0]["k0"] == tick_applied
 
 
+def test_a_run_requires_the_token_of_its_environment(robot, tmp_path, monkeypatch):
+    """The run side of the token: `rbfm-sdk run` under RBFM_COMMAND_TOKEN (no other set-up)."""
+    models = write_fixture_models(tmp_path / "m", robot)
+    monkeypatch.setenv(TOKEN_ENV, "run-token")
+    cfg = RunConfig(hal="mock", worker="thread", duration_s=4.0, text="stand still", port=0)
+    with Runtime(cfg, models, backend=MockBackend(robot), robot=robot) as rt:
+        port = rt.server.port
+        refused = send_command({"stop": True}, port=port, token_env=None)
+        accepted = send_command({"text": "wave right hand"}, port=port)
+        rt.loop.clock.start()
+        rt.loop.step(cfg.duration_s)
+        stats = rt.server.stats()
+    assert refused["ok"] is False and "'token'" in refused["error"] and accepted["ok"]
+    assert stats.unauthorized == 1 and stats.accepted == 1
+    assert not rt.loop.commands.stop_requested and rt.loop.commands.text == "wave right hand"
+
+
 def test_a_script_changes_the_text_on_time(robot, tmp_path):
     from tests.fixtures.runs import events, mock_run
 
