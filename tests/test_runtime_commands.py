@@ -15,6 +15,7 @@ from rbfm_sdk.errors import ConfigError, RbfmError
 from rbfm_sdk.hal.mock import MockBackend
 from rbfm_sdk.runtime.commands import (
     MAX_LINE_BYTES,
+    MAX_RATE_HZ,
     TOKEN_ENV,
     Command,
     CommandServer,
@@ -197,6 +198,25 @@ def test_an_idle_or_trickling_connection_is_closed():
                 time.sleep(0.15)
                 assert _ask(sock, f, b'{"text": "hi"}')["ok"]
         assert server.stats().idle_closed == 2
+
+
+def test_a_flood_of_valid_commands_is_rate_limited():
+    state = CommandState()
+    with CommandServer(state, port=0, token_env=None) as server:
+        with _Conn(server.port) as (sock, f):
+            t0 = time.monotonic()
+            sock.sendall(b'{"cmd_vel": [0.1, 0, 0]}\n' * 2000)  # pipelined: one burst
+            answers = [json.loads(f.readline()) for _ in range(2000)]
+            elapsed = time.monotonic() - t0
+        ok = sum(a["ok"] for a in answers)
+        busy = [a for a in answers if not a["ok"]]
+        assert 200 <= ok <= 200 + MAX_RATE_HZ * elapsed + 1
+        assert busy and all("busy: more than 200 commands/s" in a["error"] for a in busy)
+        assert server.stats().busy == len(busy) == server.malformed and server.accepted == ok
+        time.sleep(0.05)  # the bucket refills: served again
+        assert send_command({"text": "after"}, port=server.port, token_env=None)["ok"]
+    state.poll(0.0, 0)
+    assert len(state.applied) == ok + 1  # only accepted commands reach the loop
 
 
 def test_a_shared_token_is_required_when_configured(monkeypatch, capsys):

@@ -19,7 +19,8 @@
   are closed); a connection that completes no line within ``idle_timeout_s`` is closed;
   non-UTF-8 bytes, JSON nested deeper than :data:`MAX_DEPTH`, integers of more than
   :data:`MAX_INT_DIGITS` digits, NaN/inf, duplicate or unknown keys and out-of-range values
-  are answered with an error naming the field and the valid range, and counted. With a
+  are answered with an error naming the field and the valid range, and counted; valid
+  commands beyond :data:`MAX_RATE_HZ` a second are answered ``busy``. With a
   shared token (``token=``, or the :data:`TOKEN_ENV` environment variable, the pose
   stream's idea: same alphabet, constant-time compare) every message must carry
   ``"token": "..."``; a wrong or missing one is answered, counted and the connection closed.
@@ -55,6 +56,7 @@ MAX_CONNECTIONS = 8  # simultaneous connections; more are refused
 IDLE_TIMEOUT_S = 30.0  # a connection must complete a line within this
 MAX_DEPTH = 4  # JSON nesting (a valid message has 2: an object holding a list)
 MAX_INT_DIGITS = 20
+MAX_RATE_HZ = 200.0  # accepted commands per second, all connections (a burst of as many)
 TARGET_MAX_M = 100.0  # |x|, |y|, |z| of a target (m, world)
 CMD_VEL_MAX = 5.0  # |vx|, |vy| (m/s), |wz| (rad/s)
 TOKEN_ENV = "RBFM_COMMAND_TOKEN"  # the shared token of `rbfm-sdk run` and `rbfm-sdk send`
@@ -324,13 +326,15 @@ class CommandState:
 @dataclass(frozen=True, kw_only=True)
 class CommandStats:
     """What the channel saw. ``malformed`` counts every line answered ``ok: false`` (of
-    them: ``too_long`` over :data:`MAX_LINE_BYTES`, ``unauthorized`` wrong/missing token);
+    them: ``too_long`` over :data:`MAX_LINE_BYTES`, ``unauthorized`` wrong/missing token,
+    ``busy`` valid but over :data:`MAX_RATE_HZ`);
     ``refused`` connections over the cap, ``idle_closed`` connections closed for idling."""
 
     accepted: int
     malformed: int
     too_long: int
     unauthorized: int
+    busy: int
     refused: int
     idle_closed: int
     connections: int
@@ -444,9 +448,9 @@ class CommandServer:
                  token: str | None = None, token_env: str | None = TOKEN_ENV,
                  max_connections: int = MAX_CONNECTIONS,
                  idle_timeout_s: float = IDLE_TIMEOUT_S) -> None:
+        where = "token" if token else str(token_env)
         token = token or command_token(token_env)
         if token is not None and not _TOKEN_RE.fullmatch(token):
-            where = "token" if token_env is None or not os.environ.get(token_env) else token_env
             raise ConfigError(f"command channel {where}: must match "
                               f"[A-Za-z0-9._~+/=-]{{1,128}}")
         if max_connections < 1 or not idle_timeout_s > 0:
@@ -457,8 +461,10 @@ class CommandServer:
         self.idle_timeout_s = float(idle_timeout_s)
         self._lock = threading.Lock()
         self._counts = dict.fromkeys(("accepted", "malformed", "too_long", "unauthorized",
-                                      "refused", "idle_closed", "connections",
+                                      "busy", "refused", "idle_closed", "connections",
                                       "handler_errors"), 0)
+        self._allowance = MAX_RATE_HZ  # token bucket: a flood cannot swamp the loop's poll
+        self._allowance_t = time.monotonic()
         self._active: set[socket.socket] = set()
         try:
             self._server = _Server(("127.0.0.1", port), _Handler)
@@ -483,6 +489,7 @@ class CommandServer:
             c = dict(self._counts)
         return CommandStats(accepted=c["accepted"], malformed=c["malformed"],
                             too_long=c["too_long"], unauthorized=c["unauthorized"],
+                            busy=c["busy"],
                             refused=c["refused"], idle_closed=c["idle_closed"],
                             connections=c["connections"])
 
@@ -523,7 +530,21 @@ class CommandServer:
         except Exception as exc:  # noqa: BLE001 - a bug here must not kill the channel
             self._count("malformed", "handler_errors")
             return {"ok": False, "error": f"internal error: {type(exc).__name__}"}, False
-        self._count("accepted")
+        with self._lock:
+            now = time.monotonic()
+            self._allowance = min(MAX_RATE_HZ, self._allowance
+                                  + (now - self._allowance_t) * MAX_RATE_HZ)
+            self._allowance_t = now
+            busy = self._allowance < 1.0
+            if busy:
+                self._counts["malformed"] += 1
+                self._counts["busy"] += 1
+            else:
+                self._allowance -= 1.0
+                self._counts["accepted"] += 1
+        if busy:
+            return {"ok": False, "error": f"busy: more than {MAX_RATE_HZ:g} commands/s; "
+                    f"slow down"}, False
         return {"ok": True, "seq": self.state.push(cmd)}, False
 
     def __enter__(self) -> CommandServer:
