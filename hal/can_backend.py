@@ -14,11 +14,14 @@ disable frames.
 Faults of the exchanges since the previous read are reported in :attr:`RobotState.faults` with
 the joints in ``fault_joints`` (and in words in :attr:`CanBackend.fault_messages`):
 MISSING_REPLY + STALE (a motor did not answer in time, or its reply was unusable: its values are
-from an earlier exchange), BUS_ERROR (error frames, malformed replies, a failed send, with
-COMMAND_DROPPED), BUS_OFF (a bus-off error frame or a controller in the error state; latched per
-bus until that bus answers fully again), MOTOR_ERROR (an error code in a reply, or a position far
-outside the joint's range) and OVER_TEMPERATURE (a temperature error code). The safety supervisor
-damps on BUS_OFF / MOTOR_ERROR at once and on STALE when it lasts.
+from an earlier exchange), MOTOR_MISSING (a motor from which no frame at all came by the
+deadline: it is marked missing at that first timeout — fatal for the supervisor, which damps —
+and no exchange waits for it again until it answers; its frames are still sent), BUS_ERROR
+(error frames, malformed replies, a failed send, with COMMAND_DROPPED), BUS_OFF (a bus-off error
+frame or a controller in the error state; latched per bus until that bus answers fully again),
+MOTOR_ERROR (an error code in a reply, or a position far outside the joint's range) and
+OVER_TEMPERATURE (a temperature error code). The safety supervisor damps on BUS_OFF /
+MOTOR_MISSING / MOTOR_ERROR at once and on STALE when it lasts.
 
 Lockstep (``lockstep=True``, for emulated motors only): ``advance(dt)`` sends a SYNC frame on
 every bus; the motor bank (:mod:`rbfm_sdk.hal.can_bank`) steps its physics once and the motors
@@ -122,6 +125,8 @@ class CanBackend(RobotBackend):
         self._tx = np.zeros((n, 8), np.uint8)  # the frame each motor got last
         self._rx = np.zeros((n, 8), np.uint8)
         self._got = np.zeros(n, bool)
+        self._heard = np.zeros(n, bool)  # any frame of the motor's id, even an unusable one
+        self.missing = np.zeros(n, bool)  # marked missing: no exchange waits for these
         self._q, self._dq, self._tau = np.zeros(n), np.zeros(n), np.zeros(n)
         self._temp = np.zeros(n)
         self._buses: list[Any] = []
@@ -156,8 +161,11 @@ class CanBackend(RobotBackend):
                                   is_extended_id=False) for m in self.map.motors]
         self._tx[:] = np.frombuffer(codec.special_frame(codec.Special.ENABLE), np.uint8)
         timeout_s = max(self._timeout_s, CONNECT_TIMEOUT_S)
+        self.missing[:] = False
         self._exchange(timeout_s=timeout_s)
         missing = [self.robot.joint_names[j] for j in np.flatnonzero(~self._got)]
+        self.missing[:] = False  # connect refuses instead (below)
+        self._faults, self._fault_joints, self._messages = Fault.NONE, set(), []
         if missing:
             raise HalError(f"can: no reply to the enable frame from {', '.join(missing)} within "
                            f"{timeout_s * 1e3:.1f} ms; check power, wiring, ids, bitrate")
@@ -282,8 +290,9 @@ class CanBackend(RobotBackend):
 
     def _gather(self, timeout_s: float) -> None:
         deadline = time.perf_counter() + timeout_s
+        self._heard[:] = False
         for b, bus in enumerate(self._buses):
-            self._waiting = len(self._joints_on[b])
+            self._waiting = int(np.count_nonzero(~self.missing[self._joints_on[b]]))
             while self._waiting:
                 # past the deadline, still take what has already arrived (timeout 0)
                 msg = bus.recv(timeout=max(deadline - time.perf_counter(), 0.0))
@@ -295,15 +304,31 @@ class CanBackend(RobotBackend):
             names = ", ".join(self.robot.joint_names[j] for j in missing)
             self._fault(Fault.MISSING_REPLY | Fault.STALE, missing,
                         f"no valid reply within {timeout_s * 1e3:.1f} ms from {names}")
+        self.missing &= ~self._got  # a motor that answers again is awaited again
+        new = ~self._got & ~self._heard & ~self.missing
+        if new.any():
+            names = ", ".join(self.robot.joint_names[j] for j in np.flatnonzero(new))
+            self._messages.append(f"{names}: silent for a whole exchange "
+                                  f"({timeout_s * 1e3:.1f} ms): marked missing, no longer "
+                                  "waited for")
+            self.missing |= new
+        if self.missing.any():
+            self._fault(Fault.MOTOR_MISSING, np.flatnonzero(self.missing), "missing: " + ", ".join(
+                self.robot.joint_names[j] for j in np.flatnonzero(self.missing)))
         for b, joints in enumerate(self._joints_on):
             if b in self._bus_off and self._got[joints].all():
                 self._bus_off.discard(b)
 
     def _drain(self, b: int, bus: Any) -> None:
-        """Late replies of an earlier exchange are dropped; error frames are taken."""
+        """Late replies of an earlier exchange are dropped (one from a motor marked missing
+        gets it awaited again); error frames are taken."""
         while (msg := bus.recv(timeout=0)) is not None:
             if msg.is_error_frame:
                 self._take(b, msg)
+            elif msg.arbitration_id == self._master[b] and len(msg.data):
+                j = self._slot_by_id[b].get(msg.data[0])
+                if j is not None:
+                    self.missing[j] = False
         self._check_state(b, bus)
 
     def _check_state(self, b: int, bus: Any) -> None:
@@ -317,6 +342,7 @@ class CanBackend(RobotBackend):
         if msg.is_error_frame:
             if msg.arbitration_id & CAN_ERR_RESTARTED:
                 self._bus_off.discard(b)
+                self.missing[self._joints_on[b]] = False  # the bus is back: await them again
             elif msg.arbitration_id & CAN_ERR_BUSOFF:
                 self._bus_off.add(b)
                 self._fault(Fault.BUS_OFF, self._joints_on[b], f"{ch}: bus-off")
@@ -327,6 +353,8 @@ class CanBackend(RobotBackend):
         if msg.arbitration_id != self._master[b] or msg.is_extended_id or msg.is_remote_frame:
             return  # not a motor reply (another node's traffic)
         j = self._slot_by_id[b].get(data[0]) if len(data) else None
+        if j is not None:
+            self._heard[j] = True
         if j is None:
             self._fault(Fault.BUS_ERROR, (), f"{ch}: reply from unknown motor id "
                         f"{data[0] if len(data) else '(empty)'}")
@@ -337,7 +365,8 @@ class CanBackend(RobotBackend):
             self._rx[j] = np.frombuffer(data, np.uint8)
             if not self._got[j]:
                 self._got[j] = True
-                self._waiting -= 1
+                if not self.missing[j]:  # a missing motor is not counted as awaited
+                    self._waiting -= 1
 
     def _decode(self) -> None:
         got = self._got

@@ -29,6 +29,7 @@ class Fault(enum.IntFlag):
     OVER_TEMPERATURE = enum.auto()  # a motor is above its temperature limit
     COMMAND_DROPPED = enum.auto()  # a command did not reach the motors
     FOREIGN_COMMANDER = enum.auto()  # another node commands the motors (e.g. on rt/lowcmd)
+    MOTOR_MISSING = enum.auto()  # a motor stopped answering: marked missing, no longer awaited
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -74,32 +74,61 @@ def test_state_comes_back_through_the_frames(robot):
     assert np.all(s.motor_temp_c == 35.0)
 
 
-def test_silent_motor_is_named_and_becomes_a_stale_fault(robot):
+def test_a_silent_motor_is_marked_missing_at_the_first_timeout_damps_and_is_not_awaited(robot):
+    """python-can virtual buses, the emulated bank: the left knee stops answering. The first
+    exchange waits its deadline once, marks it missing (fatal: the supervisor damps on that
+    tick); no later exchange waits for it, and the damping reaches every other motor."""
+    import time
+
     faults = []
     sup = Supervisor(robot, emit=lambda kind, tick, **f: faults.append(f) if kind == "fault"
                      else None)
-    with emulated(robot, reply_timeout_s=0.1) as backend:
+    timeout_s = 1.0  # long, to stand out of a loaded machine's exchanges (~0.2 s a tick here)
+    with emulated(robot, reply_timeout_s=timeout_s) as backend:
         state = tick(backend, robot)
         assert sup.check_state(state, backend.clock_s())
+        sup.engage(state)
         backend.bank.inject(BankFault.SILENT, joint="left_knee_joint")
-        silent_since = backend.clock_s()
-        state = tick(backend, robot)
-        assert Fault.MISSING_REPLY in state.faults and Fault.STALE in state.faults
-        assert state.fault_joints == (3,)
-        assert any("left_knee_joint" in m for m in backend.fault_messages)
-        for _ in range(10):  # tolerated as stale until safety.stale_state_s, then damped
-            assert not sup.check_state(state, backend.clock_s())
-            if sup.mode is Mode.DAMPING:
-                break
+        t0 = time.perf_counter()
+        state = tick(backend, robot)  # two exchanges: the command, then the SYNC step
+        first = time.perf_counter() - t0
+        assert Fault.MOTOR_MISSING in state.faults and Fault.MISSING_REPLY in state.faults
+        assert state.fault_joints == (3,) and backend.missing[3] and backend.missing.sum() == 1
+        assert any("left_knee_joint: silent for a whole exchange" in m
+                   for m in backend.fault_messages)
+        assert not sup.check_state(state, backend.clock_s())
+        assert sup.mode is Mode.DAMPING and faults[-1]["fault"] == "fault_flags"  # same tick
+        backend.bank.events.clear()
+        t0 = time.perf_counter()
+        for _ in range(5):
             state = tick(backend, robot, sup.command(state, False, None))
-        damped_after = backend.clock_s() - silent_since
-    assert sup.mode is Mode.DAMPING and faults[-1]["fault"] == "stale_state"
-    assert robot.safety.stale_state_s < damped_after <= robot.safety.stale_state_s + 0.045
+        later = (time.perf_counter() - t0) / 5
+        assert Fault.MOTOR_MISSING in state.faults  # still missing, still reported
+        took = {j: e for j, e in backend.bank.events}
+        assert set(took) == set(range(robot.n_joints)) - {3}
+        assert all(e.kp_nm_per_rad == 0 for e in took.values())  # damping everywhere else
+    # the first tick waited the deadline once (the SYNC exchange no longer waited), later
+    # ticks not at all (before: 2 x 1 s per tick, for as long as the motor was silent)
+    assert timeout_s <= first < 2 * timeout_s, first
+    assert later < 0.6 * timeout_s, later
+
+
+def test_a_missing_motor_that_answers_again_is_awaited_again(robot):
+    with emulated(robot, reply_timeout_s=0.1) as backend:
+        tick(backend, robot)
+        backend.bank.inject(BankFault.SILENT, joint="right_wrist_yaw_joint")
+        tick(backend, robot)
+        assert backend.missing[28]
+        backend.bank.clear()
+        tick(backend, robot)
+        state = tick(backend, robot)
+        assert not backend.missing.any() and state.faults == Fault.NONE
 
 
 @pytest.mark.parametrize("fault, flags", [
     (BankFault.SHORT_REPLY, Fault.BUS_ERROR | Fault.MISSING_REPLY | Fault.STALE),
-    (BankFault.WRONG_ID, Fault.BUS_ERROR | Fault.MISSING_REPLY | Fault.STALE),
+    (BankFault.WRONG_ID,  # its replies cannot be told apart from silence: marked missing
+     Fault.BUS_ERROR | Fault.MISSING_REPLY | Fault.STALE | Fault.MOTOR_MISSING),
     (BankFault.BAD_POSITION, Fault.MOTOR_ERROR),
 ])
 def test_corrupted_replies_are_refused_and_flagged(robot, fault, flags):

@@ -16,7 +16,7 @@ Faults that end in DAMPING at once: fall (pelvis at or below ``safety.fall_heigh
 tilt above ``safety.tilt_max_rad``), non-finite state, a motor above
 ``safety.motor_temp_enter_c`` (decided here from the state's temperatures, for every backend;
 engaging is refused while one is above ``safety.motor_temp_exit_c``), fatal fault flags (motor
-error, bus-off, over-temperature, a foreign commander), joint velocity above
+error, bus-off, over-temperature, a foreign commander, a motor marked missing), joint velocity above
 ``joint_velocity_factor × dq_max``, non-finite tracker output, a failed HAL write. HAL state
 that is missing (read timeout) or stale is tolerated, re-sending the previous command, until it
 is older than ``safety.stale_state_s``; then it is a fault. Planner starvation (no reference for the
@@ -48,7 +48,7 @@ from rbfm_sdk.hal.base import RobotBackend
 from rbfm_sdk.hal.types import Fault, JointCommand, RobotState
 
 FATAL_FLAGS = (Fault.NON_FINITE | Fault.MOTOR_ERROR | Fault.BUS_OFF | Fault.OVER_TEMPERATURE
-               | Fault.FOREIGN_COMMANDER)
+               | Fault.FOREIGN_COMMANDER | Fault.MOTOR_MISSING)
 Emit = Callable[..., None]  # emit(kind, tick, **fields)
 NO_IMU_MESSAGE = ("the backend has no IMU source (placeholder orientation): a fall could not "
                   "be detected, so the robot may not leave PASSIVE")
