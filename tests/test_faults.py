@@ -321,3 +321,36 @@ def test_a_short_pelvis_dropout_is_ridden_out(robot, models):
     assert s["faults"] == 0 and s["transitions"][-1] == "STOPPING->DAMPING"
     kinds = [e["kind"] for e in rt.recorder.events]
     assert kinds.count("localization_lost") == 1 and kinds.count("localization_recovered") == 1
+
+
+# --------------------------------------------------------------------------- tracker exception
+
+
+class RaisingTracker(HangingTracker):
+    def act(self, state, root, goals):
+        self.calls += 1
+        if self.calls == self.hang_at:
+            raise RuntimeError("tracker blew up")
+        return self.inner.act(state, root, goals)
+
+
+@dataclass
+class RaisingModels(HangingModels):
+    def load_tracker(self):
+        self.tracker = RaisingTracker(self.base.load_tracker(), hang_at=60)
+        return self.tracker
+
+
+def test_a_tracker_exception_damps_on_the_same_tick(robot, models):
+    backend = MockBackend(robot)
+    cfg = RunConfig(hal="mock", worker="thread", duration_s=3.0)
+    rm = RaisingModels(models)
+    with Runtime(cfg, rm, backend=backend, robot=robot) as rt:
+        s = rt.run()
+    assert s["fault_kinds"] == ["non_finite_action"] and s["final_mode"] == "DAMPING"
+    fault = [e for e in rt.recorder.events if e["kind"] == "fault"][0]
+    damp = [e for e in rt.recorder.events if e["kind"] == "state" and e["to"] == "DAMPING"][0]
+    assert "RuntimeError: tracker blew up" in fault["detail"] and damp["tick"] == fault["tick"]
+    a = rt.recorder.arrays()
+    i = int(np.flatnonzero(a["tick"] == fault["tick"])[0])
+    assert a["mode"][i] == 5  # that tick's command was already damping (Mode.DAMPING)
