@@ -3,7 +3,7 @@
 * :class:`HandPoints` — the palms of both hands in the HAL's world from the emulator's
   ground-truth bodies (``MujocoBackend.data``, also behind the emulated CAN bank), or by
   forward kinematics of a ground-truth state (e.g. the mock); the palm is the point the
-  planner's reach data was made with (:data:`rbfm_sdk.training.ik.HAND_POINT_M`).
+  planner's reach data was made with (:data:`rbfm_sdk.kinematics.HAND_POINT_M`).
 * :func:`score_reaching` — :func:`~rbfm_sdk.localization.targets.evaluate_reaching` on the
   nearer hand per tick, time within the radius, localisation errors (all ticks, and
   "steady": away from stream losses and the 0.5 s after them), and per stream loss
@@ -21,8 +21,8 @@ import numpy as np
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.hal.base import RobotBackend
 from rbfm_sdk.hal.types import RobotState
+from rbfm_sdk.kinematics import HAND_POINT_M, HANDS
 from rbfm_sdk.localization.targets import ReachCriteria, evaluate_reaching
-from rbfm_sdk.training.ik import HAND_POINT_M, HANDS
 
 ACTIVE = 3  # rbfm_sdk.runtime.safety.Mode.ACTIVE (not imported: keeps this module light)
 SETTLE_S = 0.5  # after a loss, the window in which a late jump would still be counted
@@ -56,9 +56,9 @@ class HandPoints:
         if state is None or state.root is None or not state.root.ground_truth:
             return None
         if self._kin is None:
-            from rbfm_sdk.training.ik import G1Kinematics
+            from rbfm_sdk.kinematics import G1ForwardKinematics
 
-            self._kin = G1Kinematics(self.robot)
+            self._kin = G1ForwardKinematics(self.robot)
         self._kin.set_frame(np.concatenate([state.root.pos_m, state.root.quat_wxyz, state.q_rad]))
         return np.array([self._kin.hand_pos(0), self._kin.hand_pos(1)])
 

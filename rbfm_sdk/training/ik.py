@@ -1,5 +1,7 @@
 """Kinematics of the project's G1 model for the motion generators: FK, CoM, leg and hand IK.
 
+The forward pieces (FK, CoM, :data:`HANDS`, :data:`HAND_POINT_M`) live beside the robot
+model in :mod:`rbfm_sdk.kinematics`, which the runtime uses; they are re-exported here.
 One :class:`G1Kinematics` owns an ``MjModel`` (from :func:`rbfm_sdk.g1_model.build_model`)
 and an ``MjData``; every solve writes the pose into that data, so calls are not thread-safe.
 Poses are 36-dim frames (root pos, root quat wxyz, 29 joints SDK order), world z up.
@@ -18,10 +20,11 @@ import numpy as np
 
 from rbfm_sdk import math3d
 from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.kinematics import FEET, HAND_POINT_M, HANDS, G1ForwardKinematics
 
-FEET = ("left_ankle_roll_link", "right_ankle_roll_link")
-HANDS = ("left_wrist_yaw_link", "right_wrist_yaw_link")
-HAND_POINT_M = np.array([0.08, 0.0, 0.0])  # palm, in the wrist-yaw link frame
+__all__ = ["ANKLE_HEIGHT_M", "ARM_JOINTS", "FEET", "HAND_POINT_M", "HANDS", "LEG_JOINTS",
+           "G1Kinematics", "IkResult"]
+
 ANKLE_HEIGHT_M = 0.035  # ankle-roll origin above the floor with the sole flat (G1_FACTS §1.5)
 LEG_JOINTS = np.arange(12)
 ARM_JOINTS = {0: np.array([12, 14, 15, 16, 17, 18]), 1: np.array([12, 14, 22, 23, 24, 25])}
@@ -34,50 +37,16 @@ class IkResult:
     err_rad: float  # worst orientation error (legs only; 0 for hands)
 
 
-class G1Kinematics:
-    """FK / CoM / IK on the project's G1 MJCF."""
+class G1Kinematics(G1ForwardKinematics):
+    """FK / CoM (:class:`rbfm_sdk.kinematics.G1ForwardKinematics`) and IK on the project's
+    G1 MJCF."""
 
     def __init__(self, robot: RobotConfig) -> None:
-        import mujoco
-
-        from rbfm_sdk.g1_model import build_model
-
-        self._mj = mujoco
-        self.robot = robot
-        self.model = build_model(robot)
-        self.data = mujoco.MjData(self.model)
+        super().__init__(robot)
         self.q_min = np.array(robot.q_min)
         self.q_max = np.array(robot.q_max)
-        self._foot_ids = [self.model.body(n).id for n in FEET]
-        self._hand_ids = [self.model.body(n).id for n in HANDS]
         self._jacp = np.zeros((3, self.model.nv))
         self._jacr = np.zeros((3, self.model.nv))
-
-    # ------------------------------------------------------------------ forward
-
-    def set_frame(self, frame: np.ndarray) -> None:
-        self.data.qpos[:] = frame
-        self._mj.mj_kinematics(self.model, self.data)
-        self._mj.mj_comPos(self.model, self.data)  # cdof: needed by the Jacobians
-
-    def foot_pose(self, side: int) -> tuple[np.ndarray, np.ndarray]:
-        b = self._foot_ids[side]
-        return self.data.xpos[b].copy(), self.data.xquat[b].copy()
-
-    def hand_pos(self, side: int) -> np.ndarray:
-        b = self._hand_ids[side]
-        return self.data.xpos[b] + self.data.xmat[b].reshape(3, 3) @ HAND_POINT_M
-
-    def com(self) -> np.ndarray:
-        return self.data.subtree_com[1].copy()
-
-    def sole_points_w(self) -> np.ndarray:
-        """World positions ``(2, 4, 3)`` of the sole sphere centres of (left, right)."""
-        out = np.zeros((2, 4, 3))
-        for side, prefix in enumerate(("left", "right")):
-            for k in range(4):
-                out[side, k] = self.data.geom(f"{prefix}_sole_{k}").xpos
-        return out
 
     # ------------------------------------------------------------------ inverse
 

@@ -1,0 +1,137 @@
+"""Layering: the runtime never needs the training code.
+
+Each check runs in a fresh interpreter with ``rbfm_sdk.training`` blocked (a ``sys.meta_path``
+finder that raises ImportError for it and everything under it), so a training import added
+anywhere the runtime goes — at module level or lazily on the way through a run — fails here.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+BLOCK = """
+import importlib.abc
+import sys
+
+
+class _BlockTraining(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name == "rbfm_sdk.training" or name.startswith("rbfm_sdk.training."):
+            raise ImportError(f"layering: the runtime imported {name}")
+        return None
+
+
+sys.meta_path.insert(0, _BlockTraining())
+"""
+
+# every module of these packages is imported (their optional third-party extras aside)
+RUNTIME_PACKAGES = ("rbfm_sdk.runtime", "rbfm_sdk.policies", "rbfm_sdk.localization",
+                    "rbfm_sdk.hal")
+
+
+def _run_blocked(body: str, timeout_s: float = 240.0) -> subprocess.CompletedProcess:
+    code = BLOCK + textwrap.dedent(body)
+    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=timeout_s)
+
+
+def _ok(proc: subprocess.CompletedProcess) -> None:
+    assert proc.returncode == 0, f"stdout:\n{proc.stdout}\nstderr:\n{proc.stderr[-4000:]}"
+
+
+def test_the_block_itself_refuses_training_imports():
+    proc = _run_blocked("""
+        try:
+            import rbfm_sdk.training.ik  # noqa: F401
+        except ImportError as exc:
+            assert "layering" in str(exc), exc
+            print("refused")
+        else:
+            raise SystemExit("rbfm_sdk.training.ik imported under the block")
+    """)
+    _ok(proc)
+    assert "refused" in proc.stdout
+
+
+def test_runtime_modules_import_without_training():
+    proc = _run_blocked(f"""
+        import importlib
+        import pkgutil
+
+        import rbfm_sdk.bundle
+        import rbfm_sdk.commands.run
+        import rbfm_sdk.kinematics
+        import rbfm_sdk.policies
+        import rbfm_sdk.runtime.runner
+
+        skipped = []
+        for pkg_name in {RUNTIME_PACKAGES!r}:
+            pkg = importlib.import_module(pkg_name)
+            for info in pkgutil.walk_packages(pkg.__path__, pkg_name + "."):
+                try:
+                    importlib.import_module(info.name)
+                except ModuleNotFoundError as exc:  # an optional extra (unitree_sdk2py, ...)
+                    if exc.name is None or exc.name.startswith("rbfm_sdk"):
+                        raise
+                    skipped.append((info.name, exc.name))
+        print("skipped", skipped)
+        assert not [m for m in sys.modules if m.startswith("rbfm_sdk.training")]
+    """)
+    _ok(proc)
+
+
+def test_demo_bundle_tracker_and_a_reaching_run_without_training():
+    """The demo bundle resolves and builds its tracker (BFM + gait blend); a Runtime runs a
+    lockstep mock reach (its scoring takes the palms by forward kinematics: the mock has no
+    emulator bodies) with the fixture models, all with the training package blocked."""
+    proc = _run_blocked("""
+        import tempfile
+        from pathlib import Path
+
+        from rbfm_sdk.config import load_robot_config
+        from rbfm_sdk.hal.mock import MockBackend
+        from rbfm_sdk.runtime.reaching import ReachingConfig
+        from rbfm_sdk.runtime.runner import RunConfig, Runtime, resolve_bundle
+        from tests.fixtures.models import write_fixture_models
+
+        robot = load_robot_config()
+        demo = resolve_bundle(None, preload_text=False, engine="torchscript")
+        tracker = demo.load_tracker()
+        print("tracker", type(tracker).__name__, len(tracker.goal_offsets))
+
+        models = write_fixture_models(Path(tempfile.mkdtemp()), robot)
+        reaching = ReachingConfig(target="static:x=0.5,y=0.2,z=1.0", localization="emulated")
+        cfg = RunConfig(hal="mock", worker="thread", duration_s=1.0, reaching=reaching)
+        with Runtime(cfg, models, backend=MockBackend(robot), robot=robot) as rt:
+            summary = rt.run()
+        assert "HOLD->ACTIVE" in summary["transitions"], summary["transitions"]
+        assert summary["reaching"]["scored"], summary["reaching"]
+        print("reached", summary["reaching"]["min_distance_m"])
+        assert not [m for m in sys.modules if m.startswith("rbfm_sdk.training")]
+    """)
+    _ok(proc)
+    assert "tracker GaitBlendTracker" in proc.stdout and "reached" in proc.stdout
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "known: rbfm_sdk.runtime.reference.load_reference (run --reference) still imports "
+    "rbfm_sdk.training.importers.read_motion_frames; drop this marker once it does not"))
+def test_run_reference_loads_a_motion_without_training(tmp_path):
+    import numpy as np
+
+    frames = np.zeros((10, 36))
+    frames[:, 2], frames[:, 3] = 0.78, 1.0
+    np.savez(tmp_path / "m.npz", frames=frames)
+    proc = _run_blocked(f"""
+        from rbfm_sdk.runtime.reference import load_reference
+
+        assert load_reference({str(tmp_path / "m.npz")!r}).shape == (10, 36)
+    """)
+    _ok(proc)
