@@ -81,9 +81,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.set_defaults(lockstep=None)
     parser.add_argument("--push", action="append", default=[], metavar="T[:BODY[:FX,FY,FZ[:DUR]]]",
                         help="push at T s (default torso_link, 100,0,0 N, 0.1 s); repeatable")
-    parser.add_argument("--reference", default=None, metavar="MOTION.npz",
-                        help="track this motion (an .npz with 'frames' (T, 36), the corpus "
-                             "format) with no planner: the open-loop baseline")
+    parser.add_argument("--reference", default=None, metavar="MOTION",
+                        help="track this motion with no planner (the open-loop baseline): a "
+                             "corpus .npz ('frames' (T, 36)), a LAFAN1 .csv, a GMR .pkl or a "
+                             "BeyondMimic .npz")
     parser.add_argument("--video", default=None, metavar="OUT.mp4",
                         help="record a video (lockstep runs only)")
     parser.add_argument("--worker", choices=("process", "thread"), default="process",
