@@ -123,22 +123,51 @@ def test_consistent_chunks_reproduce_the_trajectory_exactly(schedule, mode, m):
             assert abs(np.dot(refs[k][ROOT_QUAT], want[ROOT_QUAT])) == pytest.approx(1.0)
 
 
-@settings(max_examples=60, deadline=None)
-@given(schedule=schedules, mode=st.sampled_from(MODES), m=st.floats(0.0, 0.2))
-def test_continuity_at_chunk_boundaries(schedule, mode, m):
-    """Chunks that disagree by at most eps: between consecutive covered ticks the
-    reference moves at most speed + 2·eps (a prediction's own step plus the disagreement
-    that any change of blend can expose); crossfade spreads the disagreement over the fade."""
-    speed, eps = 0.01, 0.05
-    buf = ChunkBuffer(EnsembleConfig(mode=mode, act_m=m))
-    refs, covered, _ = run_schedule(buf, schedule, speed, with_offsets=True)
+# In-order replanning as the runtime does it: one request in flight, a fixed latency, each
+# reply arriving while the previous chunk still covers >= crossfade_ticks (8) ticks from its
+# arrival (gap + latency <= 33 with 40-frame chunks) and >= 9 ticks after the previous one
+# (so the previous crossfade has finished).
+replans = st.integers(1, 12).flatmap(lambda lat: st.lists(
+    st.integers(9, 33 - lat), min_size=2, max_size=6).map(
+    lambda gaps: [(g, lat, 0.0) for g in gaps]))
+
+
+def _alternating(schedule, eps: float):
+    """Consecutive chunks offset by +eps / -eps: every seam exposes a disagreement of 2·eps
+    (exactly 2·eps on the root position, up to 2·eps on the joints)."""
+    return [(g, lat, eps if i % 2 == 0 else -eps) for i, (g, lat, _) in enumerate(schedule)]
+
+
+def _max_steps(refs, covered):
     ks = [k for k, ok in covered.items() if ok]
+    q = pos = 0.0
     for a, b in zip(ks, ks[1:], strict=False):
-        if b != a + 1:
-            continue
-        step = np.max(np.abs(refs[b][JOINTS] - refs[a][JOINTS]))
-        assert step <= speed + 2 * eps + 1e-9
-        assert np.max(np.abs(refs[b][ROOT_POS] - refs[a][ROOT_POS])) <= speed + 2 * eps + 1e-9
+        if b == a + 1:
+            q = max(q, float(np.max(np.abs(refs[b][JOINTS] - refs[a][JOINTS]))))
+            pos = max(pos, float(np.max(np.abs(refs[b][ROOT_POS] - refs[a][ROOT_POS]))))
+    return q, pos
+
+
+@settings(max_examples=60, deadline=None)
+@given(schedule=replans, mode=st.sampled_from([EnsembleMode.ACT, EnsembleMode.CROSSFADE]),
+       m=st.floats(0.0, 0.2))
+def test_continuity_at_chunk_boundaries(schedule, mode, m):
+    """Consecutive chunks that disagree by 2·eps: between consecutive covered ticks the
+    reference moves at most a prediction's own step (speed) plus the share of the
+    disagreement the blend exposes in one tick: 1/(fade + 1) of it for the crossfade (its
+    weight on the new chunk grows by 1/9 a tick), at most the largest ACT weight for ACT
+    (a change of the blended set moves at most that much weight). ``latest`` exposes all
+    of it at once and breaks either bound (checked on the same schedule)."""
+    speed, eps = 0.01, 0.05
+    schedule = _alternating(schedule, eps)
+    buf = ChunkBuffer(EnsembleConfig(mode=mode, act_m=m, crossfade_ticks=8))
+    q_step, pos_step = _max_steps(*run_schedule(buf, schedule, speed, with_offsets=True)[:2])
+    share = 1.0 / 9.0 if mode is EnsembleMode.CROSSFADE else float(act_weights(2, m)[0])
+    bound = speed + share * 2 * eps + 1e-9
+    assert q_step <= bound and pos_step <= bound
+    latest = ChunkBuffer(EnsembleConfig(mode=EnsembleMode.LATEST))
+    _, latest_pos = _max_steps(*run_schedule(latest, schedule, speed, with_offsets=True)[:2])
+    assert latest_pos >= 2 * eps - 1e-9 > bound  # z: the whole 2·eps in one tick
 
 
 def test_crossfade_is_smoother_than_latest_at_a_seam():
@@ -162,17 +191,26 @@ def test_crossfade_is_smoother_than_latest_at_a_seam():
     assert steps[EnsembleMode.ACT] < steps[EnsembleMode.LATEST]
 
 
-def test_quaternions_are_sign_aligned_before_blending():
-    buf = ChunkBuffer()
+@pytest.mark.parametrize(("mode", "w_new"), [(EnsembleMode.ACT, 0.5),
+                                             (EnsembleMode.CROSSFADE, 5.0 / 9.0),
+                                             (EnsembleMode.LATEST, 1.0)])
+def test_quaternions_are_sign_aligned_before_blending(mode, w_new):
+    """Two chunks 0.2 rad of yaw apart, the newer stored on the other hemisphere (−q).
+    The weight on the newer one at tick 5 by the documented rules: ACT with m = 0: 1/2;
+    crossfade: 40 overlapping frames → fade 8, first tick 1, so 5/(8 + 1); latest: 1. The
+    aligned blend normalises (1 − w)·q(0) + w·q(0.2): yaw 2·atan2(w·sin 0.1,
+    1 − w + w·cos 0.1). An unaligned sum of q(0) and −q(0.2) would point about π away."""
+    buf = ChunkBuffer(EnsembleConfig(mode=mode, act_m=0.0, crossfade_ticks=8))
     f = trajectory(np.arange(1, 41), 0.0)
     g = f.copy()
-    g[:, ROOT_QUAT] *= -1.0  # the same orientations, the other hemisphere
+    g[:, ROOT_QUAT] = -math3d.from_yaw(np.full(40, 0.2))
     buf.insert(f, 1, now_tick=0)
     buf.insert(g, 1, now_tick=0)
     out = np.zeros(FRAME_DIM)
     assert buf.take(5, out)
+    want_yaw = 2.0 * np.arctan2(w_new * np.sin(0.1), 1.0 - w_new + w_new * np.cos(0.1))
     assert np.linalg.norm(out[ROOT_QUAT]) == pytest.approx(1.0)
-    assert abs(np.dot(out[ROOT_QUAT], f[4, ROOT_QUAT])) == pytest.approx(1.0)
+    assert abs(np.dot(out[ROOT_QUAT], math3d.from_yaw(want_yaw))) == pytest.approx(1.0, abs=1e-12)
 
 
 def test_window_repeats_the_last_planned_frame_past_the_plan():
