@@ -47,13 +47,67 @@ def test_replans_below_n_buf_and_drops_frames_already_executed(robot, models):
     assert np.all(a["n_predictions"][active] >= 1)
 
 
+def _expected_crossfade(deliveries, ticks, fade_max: int = 8, keep: int = 4,
+                        latest: bool = False) -> np.ndarray:
+    """The reference joints ``(len(ticks), 29)`` by the documented default blend, from the
+    delivered chunks ``(arrival tick, k0, chunk (40, 36))`` alone: chunk ``i`` covers ticks
+    ``max(k0 + 1, arrival) … k0 + 40`` (earlier ones had executed); a tick takes the newest
+    ``keep`` chunks covering it and crossfades from the second newest to the newest with
+    ``alpha = min(1, j / (fade + 1))``, ``j`` counting from the newest's first tick (1 there),
+    ``fade = min(fade_max, its ticks already covered by earlier chunks)``, at least 1.
+    ``latest``: the newest chunk only (no blend)."""
+    spans = [(max(k0 + 1, arr), k0 + len(c), k0, c) for arr, k0, c in deliveries]
+    fades = []
+    for i, (lo, hi, _, _) in enumerate(spans):
+        covered = sum(any(a <= t <= b for a, b, _, _ in spans[:i]) for t in range(lo, hi + 1))
+        fades.append(max(1, min(fade_max, covered)))
+    out = np.full((len(ticks), 29), np.nan)
+    for row, k in enumerate(ticks):
+        cover = [i for i, (lo, hi, _, _) in enumerate(spans) if lo <= k <= hi][-keep:]
+        if not cover:
+            continue
+        new = spans[cover[-1]]
+        q_new = new[3][k - new[2] - 1, 7:]
+        if len(cover) == 1 or latest:
+            out[row] = q_new
+            continue
+        prev = spans[cover[-2]]
+        alpha = min(1.0, (k - new[0] + 1) / (fades[cover[-1]] + 1))
+        out[row] = (1.0 - alpha) * prev[3][k - prev[2] - 1, 7:] + alpha * q_new
+    return out
+
+
 def test_the_executed_reference_reproduces_the_buffered_blend(robot, models):
-    """The tracker (pass-through) sends exactly the ensembled reference joints."""
-    rt, _ = mock_run(robot, models, text="raise both arms")
+    """The reference each ACTIVE tick executed is the crossfade of the planner's delivered
+    chunks (recomputed here from the chunks, not read back from the buffer), and the
+    tracker (pass-through) sends exactly its joints, clipped to the limits."""
+    from rbfm_sdk.hal.mock import MockBackend
+    from rbfm_sdk.runtime.runner import RunConfig, Runtime
+
+    cfg = RunConfig(hal="mock", worker="thread", duration_s=3.0, text="raise both arms")
+    delivered = []
+    with Runtime(cfg, models, backend=MockBackend(robot), robot=robot) as rt:
+        collect = rt.loop.replanner.collect
+
+        def recording_collect(k):
+            delivery, failure = collect(k)
+            if delivery is not None:
+                delivered.append((k, delivery.reply.k0, np.array(delivery.reply.chunk_w)))
+            return delivery, failure
+
+        rt.loop.replanner.collect = recording_collect
+        rt.run()
+    discarded = {e["tick"] for e in events(rt, "replan") if e.get("discarded")}
+    delivered = [d for d in delivered if d[0] not in discarded]
+    assert len(delivered) >= 4
     a = rt.recorder.arrays()
     active = np.flatnonzero(a["mode"] == Mode.ACTIVE)
-    np.testing.assert_allclose(a["command_q"][active], np.clip(
-        a["reference"][active, 7:], robot.q_min, robot.q_max))
+    want = _expected_crossfade(delivered, a["tick"][active])
+    newest_only = _expected_crossfade(delivered, a["tick"][active], latest=True)
+    assert np.abs(want - newest_only).max() > 1e-4  # the chunks disagree: the blend shows
+    np.testing.assert_allclose(a["reference"][active, 7:], want, atol=1e-9)
+    np.testing.assert_allclose(a["command_q"][active],
+                               np.clip(want, robot.q_min, robot.q_max), atol=1e-9)
 
 
 @pytest.mark.parametrize(("fault", "kind"), [(MockFault.FALL, "fall"),
