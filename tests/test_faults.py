@@ -14,6 +14,7 @@ import pytest
 
 from rbfm_sdk.hal.mock import MockBackend
 from rbfm_sdk.runtime.runner import Push, RunConfig, Runtime
+from rbfm_sdk.runtime.safety import SupervisorConfig
 from tests.fixtures.models import FixtureModels, write_fixture_models
 
 
@@ -99,7 +100,7 @@ class HangingModels:
         return self.base.load_planner()
 
     def load_tracker(self):
-        self.tracker = HangingTracker(self.base.load_tracker(), hang_at=60)
+        self.tracker = HangingTracker(self.base.load_tracker(), hang_at=20)
         return self.tracker
 
 
@@ -121,7 +122,7 @@ def run_until_hang(cfg: RunConfig, models: HangingModels, robot, backend=None,
     thread.start()
     t_damp = None
     deadline = time.monotonic() + 60.0
-    while time.monotonic() < deadline and "error" not in box:
+    while time.monotonic() < deadline and "error" not in box and thread.is_alive():
         tracker = models.tracker
         if tracker is not None and tracker.hung.is_set():
             rt = box["rt"]
@@ -136,14 +137,22 @@ def run_until_hang(cfg: RunConfig, models: HangingModels, robot, backend=None,
         models.tracker.release.set()
     thread.join(30.0)
     assert "error" not in box, box.get("error")
+    assert models.tracker is not None and models.tracker.hung.is_set(), (
+        "the run ended before the tracker hung", box["summary"]["watchdog"],
+        box["summary"]["fault_kinds"])
     return t_damp, box["summary"]
+
+
+WATCHDOG = SupervisorConfig()  # the default: 3 periods with the loop's thread blocked
 
 
 def check_watchdog(t_damp, summary, dt: float) -> None:
     assert t_damp is not None, "the motors never got damping while the tracker hung"
-    # bound 3 periods (60 ms) + the watchdog's poll (10 ms) + this test's poll and a loaded
-    # 2-core machine's scheduling; a missing watchdog never damps (the loop is blocked)
-    assert t_damp < 3 * dt + 0.15, t_damp
+    # the bound (3 periods) of a blocked thread + the watchdog's poll (bound / 6) + this
+    # test's poll and a loaded 2-core machine's scheduling; a missing watchdog never damps
+    assert summary["watchdog"]["bound_s"] == pytest.approx(3 * dt)
+    assert t_damp < 3 * dt * (1 + 1 / 6) + 0.2, t_damp
+    assert "the loop's thread blocked" in summary["watchdog"]["tripped"]
     assert summary["watchdog"]["tripped"] and summary["watchdog"]["damp_sent"]
     assert summary["final_mode"] == "DAMPING" and "watchdog" in summary["fault_kinds"]
 
@@ -151,7 +160,8 @@ def check_watchdog(t_damp, summary, dt: float) -> None:
 def test_watchdog_damps_a_hung_tracker_on_the_mock_hal_in_real_time(robot, models):
     backend = MockBackend(robot)
     hm = HangingModels(models)
-    cfg = RunConfig(hal="mock", lockstep=False, worker="thread", duration_s=6.0)
+    cfg = RunConfig(hal="mock", lockstep=False, worker="thread", duration_s=10.0,
+                    supervisor=WATCHDOG)
     t_damp, summary = run_until_hang(cfg, hm, robot, backend,
                                      sent=lambda b: b.commands[-1] if b.commands else None)
     check_watchdog(t_damp, summary, robot.control_dt_s)
@@ -162,20 +172,22 @@ def test_watchdog_damps_a_hung_tracker_on_the_mock_hal_in_real_time(robot, model
 
 def test_watchdog_damps_a_hung_tracker_on_the_mujoco_emulator(robot, models):
     hm = HangingModels(models)
-    cfg = RunConfig(hal="mujoco", lockstep=False, worker="thread", duration_s=6.0,
-                    hal_options={"process": False})
+    cfg = RunConfig(hal="mujoco", lockstep=False, worker="thread", duration_s=10.0,
+                    hal_options={"process": False}, supervisor=WATCHDOG)
     t_damp, summary = run_until_hang(cfg, hm, robot)
     check_watchdog(t_damp, summary, robot.control_dt_s)
 
 
 def test_watchdog_is_off_in_lockstep_by_default_and_silent_on_a_healthy_run(robot, models):
-    cfg = RunConfig(hal="mock", lockstep=False, worker="thread", duration_s=1.5)
+    cfg = RunConfig(hal="mock", lockstep=False, worker="thread", duration_s=1.5,
+                    supervisor=WATCHDOG)
     with Runtime(cfg, models, backend=MockBackend(robot), robot=robot) as rt:
         s = rt.run()
-    assert s["watchdog"]["tripped"] is None and s["faults"] == 0
+    assert s["watchdog"]["tripped"] is None and s["faults"] == 0, s["watchdog"]
     cfg = RunConfig(hal="mock", worker="thread", duration_s=0.5)
     with Runtime(cfg, models, backend=MockBackend(robot), robot=robot) as rt:
         assert rt.run()["watchdog"] is None
+    assert SupervisorConfig().watchdog_ticks == 3  # the default bound: 60 ms, blocked
 
 
 # --------------------------------------------------------------------------- gain bounds

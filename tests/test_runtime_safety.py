@@ -215,30 +215,75 @@ def test_tracker_balances_hold_and_stopping_only_after_it_was_engaged(robot):
 
 
 def test_watchdog_damps_the_mock_when_beats_stop_and_the_damping_latches(robot):
+    """A loop thread that beats every 20 ms, then blocks forever (a tracker waiting on
+    nothing): damped within the 60 ms bound plus a poll, through the real thread probe."""
     from rbfm_sdk.runtime.safety import Watchdog
 
     events = []
     mock = MockBackend(robot)
+    hang, release = threading.Event(), threading.Event()
+    stamps = {}
+
+    def loop() -> None:
+        for k in range(10):
+            wd.beat(k)
+            stamps["beat"] = time.monotonic()
+            time.sleep(0.02)
+        hang.set()
+        release.wait(5.0)
+
     with mock:
         mock.write_command(JointCommand.position(robot, robot.default_q))
         wd = Watchdog(mock, 0.06, emit=lambda kind, tick, **f: events.append((kind, tick, f)))
         wd.start()
-        for k in range(10):  # a healthy loop beats every 20 ms: nothing happens
-            t0 = time.monotonic()
-            wd.beat(k)
-            time.sleep(0.02)
+        thread = threading.Thread(target=loop)
+        thread.start()
+        hang.wait(5.0)
         assert wd.tripped is None and np.all(mock.commands[-1].kp_nm_per_rad > 0)
-        while not wd.damp_sent and time.monotonic() - t0 < 2.0:  # the loop "hangs"
+        while not wd.damp_sent and time.monotonic() - stamps["beat"] < 2.0:  # it "hangs"
             time.sleep(0.002)
-        waited = time.monotonic() - t0
+        waited = time.monotonic() - stamps["beat"]
+        release.set()
+        thread.join()
         wd.stop()
-        assert wd.damp_sent and 0.06 <= waited < 0.25
+        assert wd.damp_sent and 0.06 <= waited < 0.25, waited
+        assert "the loop's thread blocked" in wd.tripped
         assert np.all(mock.commands[-1].kp_nm_per_rad == 0)  # damping reached the motors
         assert events and events[0][0] == "watchdog" and events[0][1] == 9
         # the loop wakes up and sends a stiff target: the latch turns it into damping
         mock.write_command(JointCommand.position(robot, robot.default_q))
         assert np.all(mock.commands[-1].kp_nm_per_rad == 0)
         assert mock.damped_reason is not None and "watchdog" in mock.damped_reason
+
+
+def test_watchdog_gives_a_busy_loop_thread_the_busy_bound(robot):
+    """A loop thread that runs without finishing a tick (spinning, or starved of CPU on a
+    loaded machine) is not a blocked hang: damped at busy_bound_s, not at bound_s."""
+    from rbfm_sdk.runtime.safety import Watchdog
+
+    stop = threading.Event()
+    t = {}
+
+    def spin() -> None:
+        wd.beat(0)
+        t["beat"] = time.monotonic()
+        while not stop.is_set():
+            pass
+
+    with MockBackend(robot) as mock:
+        mock.write_command(JointCommand.position(robot, robot.default_q))
+        wd = Watchdog(mock, 0.06, busy_bound_s=0.3)
+        wd.start()
+        thread = threading.Thread(target=spin)
+        thread.start()
+        while not wd.damp_sent and time.monotonic() - t.get("beat", time.monotonic()) < 3.0:
+            time.sleep(0.01)
+        waited = time.monotonic() - t["beat"]
+        stop.set()
+        thread.join()
+        wd.stop()
+    assert wd.damp_sent and "busy bound 300 ms" in wd.tripped
+    assert 0.3 <= waited < 1.0, waited
 
 
 def test_supervisor_faults_when_the_watchdog_tripped(robot):
@@ -359,3 +404,26 @@ def test_a_held_pelvis_pose_damps_after_the_bound_but_not_before_it_was_anchored
         h.sup.root_status(True)
         modes.append(h.tick(have_ref=True, q_track=robot.default_q))
     assert modes.index(Mode.DAMPING) == 5 and h.faults() == ["localization_lost"]
+
+
+def test_watchdog_gives_a_stalled_process_one_more_poll_before_it_judges_the_loop(robot):
+    """A poll that comes late (this thread was stalled too: GC, the GIL, the host) does not
+    trip on its own; the next regular poll without a beat does."""
+    from rbfm_sdk.runtime.safety import Watchdog
+
+    clock = [0.0]
+    with MockBackend(robot) as mock:
+        mock.write_command(JointCommand.position(robot, robot.default_q))
+        blocked = lambda: (0.0, False)  # noqa: E731  # a loop thread that waits on nothing
+        wd = Watchdog(mock, 0.06, poll_s=0.01, probe=blocked, monotonic=lambda: clock[0])
+        wd.beat(7)
+        assert not wd.check(0.01) and not wd.check(0.02)  # regular polls, beat is young
+        assert not wd.check(0.50) and wd.tripped is None  # overslept 480 ms: not judged
+        assert wd.check(0.51) and wd.tripped is not None  # regular poll, still no beat
+        assert "after tick 7" in wd.tripped and np.all(mock.commands[-1].kp_nm_per_rad == 0)
+        wd2 = Watchdog(mock, 0.06, poll_s=0.01, probe=blocked, monotonic=lambda: clock[0])
+        wd2.beat(1)
+        assert not wd2.check(0.50)
+        clock[0] = 0.50
+        wd2.beat(2)  # the loop came back with the process: no trip
+        assert not wd2.check(0.51) and wd2.tripped is None

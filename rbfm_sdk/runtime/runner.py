@@ -322,6 +322,8 @@ class Runtime:
         sc = c.supervisor
         if sc.watchdog_ticks > 0 and (not c.lockstep or sc.watchdog_in_lockstep):
             self.watchdog = Watchdog(self.backend, sc.watchdog_ticks * r.control_dt_s,
+                                     busy_bound_s=max(sc.watchdog_busy_s,
+                                                      sc.watchdog_ticks * r.control_dt_s),
                                      emit=self.recorder.emit)
             self.loop.watchdog = self.watchdog
         for p in c.pushes:
@@ -520,8 +522,8 @@ class Runtime:
         extra["placement"] = self.placement
         wd = self.watchdog
         extra["watchdog"] = None if wd is None else {
-            "bound_s": wd.bound_s, "tripped": wd.tripped, "damp_sent": wd.damp_sent,
-            "tripped_after_s": wd.tripped_after_s}
+            "bound_s": wd.bound_s, "busy_bound_s": wd.busy_bound_s, "tripped": wd.tripped,
+            "damp_sent": wd.damp_sent, "tripped_after_s": wd.tripped_after_s}
         extra["engine"] = getattr(self.models, "engine", None) if self.config.policy is None \
             else None
         stats = getattr(self.backend, "realtime_stats", None)

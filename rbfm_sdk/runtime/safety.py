@@ -26,13 +26,15 @@ Every command is clamped to the joint limits (position, velocity, feed-forward t
 Every transition is reported through ``emit("state", ...)`` with its reason.
 
 The :class:`Watchdog` lives outside the loop's thread: the loop beats it once per tick; when
-no beat came for ``SupervisorConfig.watchdog_ticks`` control periods (the tracker, a hook or
-the loop hangs), it damps through the backend (:meth:`RobotBackend.damp`, latched), and the
+no beat came for ``SupervisorConfig.watchdog_ticks`` control periods while the loop's thread
+is blocked (the tracker, a hook or the loop hangs), or for ``watchdog_busy_s`` whatever it
+does, it damps through the backend (:meth:`RobotBackend.damp`, latched), and the
 loop, if it ever comes back, faults with ``watchdog``.
 """
 
 from __future__ import annotations
 
+import collections
 import enum
 import threading
 import time
@@ -97,14 +99,19 @@ class SupervisorConfig:
     (``RobotState.imu`` False: no tilt, so no fall detection where the pelvis height is
     unknown too) may not leave PASSIVE; in an active mode they are a fault (``no_imu``) —
     switch it off only for a robot bolted to a stand. ``watchdog_ticks``: control periods
-    without a finished tick before the :class:`Watchdog` damps (0: no watchdog); it runs in
-    real time, and in lockstep only with ``watchdog_in_lockstep`` (simulated time stands still
-    while a lockstep loop hangs, and a lockstep tick may legitimately wait for the planner)."""
+    without a finished tick, the loop's thread blocked (a hang that waits), before the
+    :class:`Watchdog` damps (0: no watchdog); ``watchdog_busy_s``: the bound whatever the
+    thread does (a spinning loop, or a machine too loaded to run it: a healthy real-time run
+    on this project's shared 2-core machine had 270 ms between ticks, and a damping is a
+    collapse, not a pause). It runs in real time, and in lockstep only with
+    ``watchdog_in_lockstep`` (simulated time stands still while a lockstep loop hangs, and a
+    lockstep tick may legitimately wait for the planner)."""
 
     starvation_damping_s: float = 1.0
     root_lost_damping_s: float = 1.5
     require_imu: bool = True  # refuse to leave PASSIVE on states without an IMU source
     watchdog_ticks: float = 3.0
+    watchdog_busy_s: float = 0.5
     watchdog_in_lockstep: bool = False
 
     def __post_init__(self) -> None:
@@ -114,6 +121,8 @@ class SupervisorConfig:
         if not self.root_lost_damping_s > 0:
             raise ValueError(
                 f"SupervisorConfig.root_lost_damping_s = {self.root_lost_damping_s}: > 0")
+        if not self.watchdog_busy_s > 0:
+            raise ValueError(f"SupervisorConfig.watchdog_busy_s = {self.watchdog_busy_s}: > 0")
         if not (self.watchdog_ticks == 0 or self.watchdog_ticks >= 1):
             raise ValueError(f"SupervisorConfig.watchdog_ticks = {self.watchdog_ticks}: "
                              "0 (off) or >= 1")
@@ -441,23 +450,44 @@ class Supervisor:
             self._to(Mode.DAMPING, f"stopped: {self.stop_reason}")
 
 
+LoopProbe = Callable[[], tuple[float, bool]]  # () -> (loop thread CPU s, runnable)
+
+
 class Watchdog:
     """Damps ``backend`` when the control loop stops finishing ticks. The loop calls
     :meth:`beat` at the end of every tick; a thread of its own checks every ``poll_s``
-    (default ``bound_s / 6``) and, once ``bound_s`` passed since the last beat, calls
-    ``backend.damp()`` (retried until it is sent) and emits ``watchdog``. Armed by the first
-    beat; :meth:`stop` ends the thread."""
+    (default ``bound_s / 6``) and calls ``backend.damp()`` (retried until it is sent, and
+    emits ``watchdog``) when no beat came
+
+    * for ``bound_s`` while the loop's thread is **blocked**: it is not runnable and used
+      (almost) no CPU over the last ``bound_s`` — a tracker or hook that waits forever, a
+      deadlock (so at most ~2 ``bound_s`` after the last beat); or
+    * for ``busy_bound_s`` (default ``10 × bound_s``) whatever it does: a loop that spins, or a
+      machine too loaded to run it.
+
+    The split keeps a slow tick on a loaded machine (a runnable loop thread that gets little
+    CPU: 270 ms gaps measured on this project's shared 2-core machine) from being damped as a
+    hang, while a hang that sleeps is damped after ``bound_s``. ``probe()`` reports the loop
+    thread's CPU time and whether it is runnable (default: the thread that beat first, from
+    its CPU clock and ``/proc``; where unavailable, every thread counts as blocked). A poll
+    that comes more than 3 polls late (this thread was stalled too) judges nothing. Armed by
+    the first beat; :meth:`stop` ends the thread."""
 
     def __init__(self, backend: RobotBackend, bound_s: float, *, emit: Emit | None = None,
-                 poll_s: float | None = None,
+                 poll_s: float | None = None, busy_bound_s: float | None = None,
+                 probe: LoopProbe | None = None,
                  monotonic: Callable[[], float] = time.monotonic) -> None:
         if not bound_s > 0:
             raise ValueError(f"Watchdog.bound_s = {bound_s}: must be > 0")
         self.backend, self.bound_s = backend, bound_s
+        self.busy_bound_s = busy_bound_s if busy_bound_s is not None else 10 * bound_s
         self._poll_s = poll_s if poll_s is not None else bound_s / 6
         self._emit = emit if emit is not None else (lambda *a, **k: None)
         self._monotonic = monotonic
+        self._probe = probe
+        self._cpu: collections.deque[tuple[float, float]] = collections.deque(maxlen=256)
         self._beat_s: float | None = None
+        self._polled_s = monotonic()
         self._tick = -1
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -472,6 +502,8 @@ class Watchdog:
         return self
 
     def beat(self, tick: int) -> None:
+        if self._probe is None:
+            self._probe = _thread_probe()
         self._tick = tick
         self._beat_s = self._monotonic()
 
@@ -482,22 +514,72 @@ class Watchdog:
         self._thread = None
 
     def _run(self) -> None:
+        self._polled_s = self._monotonic()
         while not self._stop.wait(self._poll_s):
-            if self.damp_sent:
+            if self.check(self._monotonic()):
                 return
-            beat = self._beat_s
-            if beat is None:
-                continue
-            late = self._monotonic() - beat
-            if self.tripped is None and late > self.bound_s:
+
+    def check(self, now_s: float) -> bool:
+        """One poll at ``now_s`` (the thread's, exposed for tests); returns whether the
+        watchdog is done (damping sent)."""
+        overslept = now_s - self._polled_s > 3 * self._poll_s
+        self._polled_s = now_s
+        if self.damp_sent:
+            return True
+        beat, probe = self._beat_s, self._probe
+        if beat is None or probe is None:
+            return False
+        cpu_s, runnable = probe()
+        self._cpu.append((now_s, cpu_s))
+        late = now_s - beat
+        if self.tripped is None and not overslept:
+            why = None
+            if late > self.busy_bound_s:
+                why = f"busy bound {self.busy_bound_s * 1e3:.0f} ms"
+            elif late > self.bound_s and not runnable and self._idle(now_s, cpu_s):
+                why = f"bound {self.bound_s * 1e3:.0f} ms, the loop's thread blocked"
+            if why is not None:
                 self.tripped = (f"no control tick finished for {late * 1e3:.0f} ms after tick "
-                                f"{self._tick} (bound {self.bound_s * 1e3:.0f} ms)")
+                                f"{self._tick} ({why})")
                 self.tripped_after_s = late
-            if self.tripped is not None:
-                self.damp_sent = self.backend.damp(f"watchdog: {self.tripped}")
-                if self.damp_sent:
-                    self._emit("watchdog", self._tick, detail=self.tripped,
-                               after_s=round(self._monotonic() - beat, 4))
+        if self.tripped is not None:
+            self.damp_sent = self.backend.damp(f"watchdog: {self.tripped}")
+            if self.damp_sent:
+                self._emit("watchdog", self._tick, detail=self.tripped,
+                           after_s=round(self._monotonic() - beat, 4))
+        return self.damp_sent
+
+    def _idle(self, now_s: float, cpu_s: float) -> bool:
+        """The loop's thread used < 20 µs of CPU over the last ``bound_s`` (polled): a thread
+        blocked on a lock, an event or a sleep uses none, while one waiting for the GIL wakes
+        every 5 ms switch interval (measured ~1.5 µs of CPU per ms here)."""
+        since = now_s - self.bound_s
+        old = [c for t, c in self._cpu if t <= since]
+        return bool(old) and cpu_s - old[-1] < 2e-5
+
+
+def _thread_probe() -> LoopProbe:
+    """The calling thread's CPU time and run state, readable from any thread; where the
+    platform has no per-thread CPU clock, a probe that calls the thread idle and blocked."""
+    try:
+        clock = time.pthread_getcpuclockid(threading.get_ident())
+        time.clock_gettime(clock)
+    except (AttributeError, OSError):
+        return lambda: (0.0, False)
+    stat = f"/proc/self/task/{threading.get_native_id()}/stat"
+
+    def probe() -> tuple[float, bool]:
+        try:
+            with open(stat) as f:
+                runnable = f.read().rpartition(")")[2].split()[0] == "R"
+        except (OSError, IndexError):
+            runnable = False
+        try:
+            return time.clock_gettime(clock), runnable
+        except OSError:  # the thread is gone
+            return 0.0, False
+
+    return probe
 
 
 def _ramp_output(out: Any) -> tuple[np.ndarray, bool]:
