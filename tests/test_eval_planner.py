@@ -56,6 +56,52 @@ def test_rollout_replans_every_chunk_minus_buffer():
     np.testing.assert_allclose(s[-1, :3], [3.0, 0.0, 0.75], atol=1e-9)  # back in the world
 
 
+SINK_M = 0.013  # per frame: 0.75 - 0.013·(j + 1) <= 0.45 first at generated frame j = 23
+
+
+class FallOrStandPlanner(HoldPlanner):
+    """Holds the newest prefix frame, or for a text embedding with a positive first entry
+    lowers the pelvis by :data:`SINK_M` every frame (a fall)."""
+
+    def plan(self, prefix_h, text_emb, target_h, seed=0):
+        chunk = super().plan(prefix_h, text_emb, target_h, seed)
+        if text_emb[0] > 0:
+            chunk[:, 2] -= SINK_M * np.arange(1, self.chunk_len + 1)
+        return chunk
+
+
+def _standing_batch(robot, texts):
+    from rbfm_sdk.training.windows import WindowBatch
+
+    n = len(texts)
+    pre = np.zeros((n, PREFIX_LEN, 36), np.float32)
+    pre[..., 2], pre[..., 3], pre[..., 7:] = 0.75, 1.0, robot.default_q
+    return WindowBatch(prefix=pre, future=np.zeros((n, CHUNK_LEN, 36), np.float32),
+                       texts=[[t] for t in texts], actions=[[t] for t in texts],
+                       target=np.zeros((n, 1, 3), np.float32),
+                       has_target=np.zeros((n, 1), bool), transition=np.zeros(n, bool))
+
+
+@pytest.mark.parametrize(("texts", "survival", "time_to_failure_s"), [
+    (["stand", "stand"], 1.0, 2.0),
+    (["fall", "fall"], 0.0, 23 / 50),
+    (["fall", "stand"], 0.5, (23 / 50 + 2.0) / 2),
+])
+def test_rollout_survival_of_known_standing_and_falling_rollouts(robot, texts, survival,
+                                                                 time_to_failure_s):
+    from rbfm_sdk.training.curation import Curator
+
+    def lookup(ts):
+        return np.array([[1.0 if t == "fall" else -1.0, 0, 0, 0] for t in ts])
+
+    cfg = V.EvalConfig(n_rollouts=2, rollout_s=2.0, perturb_joint_rad=0.0, perturb_height_m=0.0)
+    res = V.rollout_metrics(FallOrStandPlanner(), _standing_batch(robot, texts), lookup, robot,
+                            Curator(robot), cfg)
+    assert res["rollouts"] == 2
+    assert res["survival"] == survival
+    assert res["mean_time_to_failure_s"] == pytest.approx(time_to_failure_s, abs=1e-12)
+
+
 def test_eval_cli_end_to_end(tmp_path, robot):
     from rbfm_sdk.training.planner_recipe import PlannerTrainer, hash_encoder
     from tests.test_planner_recipe import TINY, _motion, _recipe
@@ -74,10 +120,24 @@ def test_eval_cli_end_to_end(tmp_path, robot):
                  "1", "--evaluator-steps", "5", "--text-encoder", "hash", "--out",
                  str(out)]) == 0
     res = json.loads(out.read_text())
-    real, gen = res["rows"]["real"], res["rows"]["planner"]
-    assert real["FID"] == pytest.approx(0.0, abs=1e-6) and gen["FID"] > 0.0
-    assert 0.0 <= gen["survival"] <= 1.0 and gen["rollouts"] == 1
-    assert (corpus / "evaluator.pt").exists()
+    gen = res["rows"]["planner"]
+    assert np.isfinite(gen["FID"]) and gen["rollouts"] == 1
+    # one 1 s rollout: it survived exactly when it never failed before the end
+    assert gen["survival"] in (0.0, 1.0)
+    assert (gen["survival"] == 1.0) == (gen["mean_time_to_failure_s"] == pytest.approx(1.0))
+    # the FID the CLI reports, on the evaluator it trained: real windows against other real
+    # windows of the corpus stay closer than the same windows with the joints moved
+    from rbfm_sdk.training.corpus import load_corpus
+    from rbfm_sdk.training.windows import WindowSampler
+
+    ev = E.load_evaluator(corpus / "evaluator.pt")
+    batch = WindowSampler(load_corpus(corpus), None).sample(96, np.random.default_rng(1))
+    a, b = batch.future[:48], batch.future[48:]
+    moved = a.copy()
+    moved[..., 7:] += 0.3 + np.random.default_rng(2).normal(0.0, 0.05, size=moved[..., 7:].shape)
+    za = ev.embed_motion(a)
+    real_vs_real, real_vs_moved = E.fid(za, ev.embed_motion(b)), E.fid(za, ev.embed_motion(moved))
+    assert real_vs_moved > 2.0 * real_vs_real, (real_vs_real, real_vs_moved)
 
 
 def test_contact_sheet_is_a_png_of_the_requested_size(tmp_path, robot):
