@@ -329,9 +329,8 @@ def test_model_tracker_applies_action_semantics(robot):
     assert tracker.goal_offsets == TINY_TRACKER.obs.goal_offsets
 
 
-def test_model_tracker_adds_the_inverse_dynamics_feedforward(robot):
-    """With ``feedforward = "inverse_dynamics"`` the tracker asks for ticks 0, 1, 2 as well,
-    feeds the network only its goal offsets and adds ``tau / kp`` of the reference."""
+def _ff_trackers(robot):
+    """(with the inverse-dynamics feed-forward, plain) trackers on one network."""
     from dataclasses import replace
 
     from rbfm_sdk.dynamics import ReferenceDynamics
@@ -344,21 +343,76 @@ def test_model_tracker_adds_the_inverse_dynamics_feedforward(robot):
     with pytest.raises(ValueError, match="pass dynamics=ReferenceDynamics"):
         ModelTracker(torch_step_fn(net), ObservationBuilder(spec, robot.default_q, scale),
                      kp_nm_per_rad=robot.kp, kd_nm_s_per_rad=robot.kd)
-    dyn = ReferenceDynamics(robot)
     with_ff = ModelTracker(torch_step_fn(net), ObservationBuilder(spec, robot.default_q, scale),
-                           kp_nm_per_rad=robot.kp, kd_nm_s_per_rad=robot.kd, dynamics=dyn)
+                           kp_nm_per_rad=robot.kp, kd_nm_s_per_rad=robot.kd,
+                           dynamics=ReferenceDynamics(robot))
     plain = ModelTracker(torch_step_fn(net),
                          ObservationBuilder(TINY_TRACKER.obs, robot.default_q, scale),
                          kp_nm_per_rad=robot.kp, kd_nm_s_per_rad=robot.kd)
     assert with_ff.goal_offsets == (0, *TINY_TRACKER.obs.goal_offsets)
+    return with_ff, plain
+
+
+def _ff_offset(robot, frames) -> np.ndarray:
+    """``q_ff − q_plain`` for reference frames at the feed-forward tracker's offsets: the
+    same network inputs (goals at the plain tracker's offsets), the feed-forward alone."""
+    with_ff, plain = _ff_trackers(robot)
     rng = np.random.default_rng(3)
     state, root = _state(robot, rng), _root([0, 0, 0.8], 0.0)
-    stand = np.concatenate([[0, 0, 0.7842, 1, 0, 0, 0], robot.default_q])
-    frames = np.tile(stand, (len(with_ff.goal_offsets), 1))
     for t in (with_ff, plain):
         t.reset(state, root)
-    q_ff = with_ff.act(state, root, frames)
-    q_plain = plain.act(state, root, frames[1:])  # same network inputs, no tick 0
-    tau = dyn.frame(frames[:3]).tau_nm
-    np.testing.assert_allclose(q_ff - q_plain, tau / robot.kp, atol=1e-5)
+    return with_ff.act(state, root, frames) - plain.act(state, root, frames[1:])
+
+
+def test_model_tracker_feedforward_is_the_static_gravity_load_when_standing(robot):
+    """Standing still (every reference frame the same stand pose), computed here from the
+    bare MuJoCo model: the waist and arm joints carry their gravity torque exactly (no foot
+    Jacobian reaches them), and the leg torques together with some pair of foot wrenches
+    balance gravity on every degree of freedom, the wrenches carrying the robot's weight
+    about evenly (the stand pose is left-right symmetric)."""
+    import mujoco
+
+    from rbfm_sdk.g1_model import build_model
+
+    stand = np.concatenate([[0, 0, 0.7842, 1, 0, 0, 0], robot.default_q])
+    offsets = (0, *TINY_TRACKER.obs.goal_offsets)
+    tau = _ff_offset(robot, np.tile(stand, (len(offsets), 1))) * robot.kp
+    m = build_model(robot)
+    d = mujoco.MjData(m)
+    d.qpos[:] = stand
+    mujoco.mj_forward(m, d)  # qvel = 0: qfrc_bias is the gravity load alone
+    gravity = d.qfrc_bias.copy()
+    np.testing.assert_allclose(tau[12:], gravity[6 + 12:], atol=1e-3)
+    jac = []
+    for name in ("left_ankle_roll_link", "right_ankle_roll_link"):
+        jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        body = m.body(name).id
+        point = d.xpos[body].copy()
+        mujoco.mj_jac(m, d, jp, jr, point, body)
+        jac += [jp, jr]
+    jc = np.concatenate(jac)  # (12, nv): the feet's wrenches act through J^T
+    applied = np.concatenate([np.zeros(6), tau])
+    lam, *_ = np.linalg.lstsq(jc.T, gravity - applied, rcond=None)
+    np.testing.assert_allclose(jc.T @ lam + applied, gravity, atol=1e-3)
+    weight = sum(m.body_mass) * -m.opt.gravity[2]
+    assert lam[2] + lam[8] == pytest.approx(weight, rel=1e-4)
+    assert 0.4 * weight < lam[2] < 0.6 * weight  # a symmetric stand: both feet carry it
     assert np.abs(tau).max() > 1.0  # standing needs torque: the offset is not nothing
+
+
+def test_model_tracker_feedforward_uses_ticks_0_1_2_of_a_moving_reference(robot):
+    """A reference moving every tick: the offset is ``tau / kp`` of the inverse dynamics of
+    exactly the frames at ticks 0, 1, 2 (a separate ReferenceDynamics), in that order."""
+    from rbfm_sdk.dynamics import ReferenceDynamics
+
+    offsets = np.array((0, *TINY_TRACKER.obs.goal_offsets))
+
+    def ref(o):
+        q = robot.default_q + 0.1 * np.sin(0.4 * o + 0.7 * np.arange(robot.n_joints))
+        return np.concatenate([[0.01 * o, 0, 0.7842], from_yaw(0.02 * o), q])
+
+    frames = np.stack([ref(o) for o in offsets])
+    want = ReferenceDynamics(robot).frame(np.stack([ref(0), ref(1), ref(2)])).tau_nm / robot.kp
+    np.testing.assert_allclose(_ff_offset(robot, frames), want, atol=1e-5)
+    wrong = ReferenceDynamics(robot).frame(np.stack([ref(1), ref(2), ref(3)])).tau_nm / robot.kp
+    assert np.abs(want - wrong).max() > 1e-3  # the ticks matter
