@@ -71,6 +71,9 @@ def test_stand_goes_through_the_supervisor_nan_or_a_fault_flag_damps(robot, tmp_
         assert np.all(np.isfinite(mock.commands[-1].q_rad))
     assert summary.stop_reason.startswith(f"fault: {kind}") and summary.ended_in_damping
     assert summary.ticks == 20 and summary.falls == 0
+    from rbfm_sdk.commands.stand import exit_code
+
+    assert exit_code(summary) == 1  # a damped stand is not a success, though nothing fell
 
 
 def test_stand_rides_out_a_short_read_timeout_and_damps_a_long_one(robot, tmp_path):
@@ -89,7 +92,7 @@ def test_stand_rides_out_a_short_read_timeout_and_damps_a_long_one(robot, tmp_pa
 
 def test_cli_stand_writes_a_run_directory(tmp_path, capsys):
     rc = main(["stand", "--hal", "mock", "--duration", "0.5", "--out", str(tmp_path / "run")])
-    assert rc == 0
+    assert rc == 0  # ran its duration
     assert "falls 0" in capsys.readouterr().out
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["ticks"] == 25
 

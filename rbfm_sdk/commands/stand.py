@@ -76,4 +76,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"  real-time factor {summary.realtime_factor:.3f}, late ticks {summary.late_ticks}")
     print(f"  ended in damping: {summary.ended_in_damping} ({summary.stop_reason}); "
           f"wrote {out}/summary.json")
-    return 0 if summary.falls == 0 else 1
+    return exit_code(summary)
+
+
+def exit_code(summary) -> int:  # noqa: ANN001
+    """0 only for a stand that ran its duration: a fall, a fault, a refusal or an error is 1
+    (scripts and CI must not read a damped robot as a success)."""
+    return 0 if summary.falls == 0 and summary.stop_reason == "duration reached" else 1
