@@ -12,8 +12,6 @@ import sys
 import textwrap
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 
 BLOCK = """
@@ -120,9 +118,6 @@ def test_demo_bundle_tracker_and_a_reaching_run_without_training():
     assert "tracker GaitBlendTracker" in proc.stdout and "reached" in proc.stdout
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "known: rbfm_sdk.runtime.reference.load_reference (run --reference) still imports "
-    "rbfm_sdk.training.importers.read_motion_frames; drop this marker once it does not"))
 def test_run_reference_loads_a_motion_without_training(tmp_path):
     import numpy as np
 

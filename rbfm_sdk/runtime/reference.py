@@ -41,7 +41,7 @@ def load_reference(path: str | Path) -> np.ndarray:
     """Frames ``(T, 36)`` (50 fps, world frame, wxyz, SDK joint order) from an ``.npz``
     holding ``frames`` — the corpus format (``rbfm-sdk train corpus``) — or any motion file
     the importers read (LAFAN1 CSV, GMR pickle, BeyondMimic npz), resampled to 50 fps."""
-    from rbfm_sdk.training.importers import read_motion_frames
+    from rbfm_sdk.motion_files import read_motion_frames
 
     path = Path(path)
     try:
