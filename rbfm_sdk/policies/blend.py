@@ -35,6 +35,10 @@ the reference moves — the planned root twist in the heading frame, read over t
   with neither reports zero, and then only the reference decides. While the source has
   lost the pelvis (``RootPose.held``) the speed is unknown: it keeps its last value and
   the expert is not handed back;
+* with ``arms="tracker"`` the arm joints (shoulders, elbows, wrists) stay with the skills
+  tracker whatever ``α`` is, and the expert observes its own last arm targets at rest in
+  place of the measured arms (as the recorded expert reaches do: an arm the policy never
+  saw move must not make it react); the default ``"expert"`` blends every joint;
 * the two PD laws are blended in torque, not in targets (they have different gains):
   ``kp = α kp_e + (1−α) kp_t``, ``kd`` likewise, ``q* = (α kp_e q_e + (1−α) kp_t q_t) / kp``,
   so the commanded torque is exactly the blend of the two controllers' torques.
@@ -142,7 +146,10 @@ class GaitBlendTracker:
             self._expert_share[self._arm_joints] = 0.0
         self._a = np.zeros_like(self.kp_nm_per_rad)
         self._b = np.zeros_like(self.kp_nm_per_rad)
-        self._arm_seen: np.ndarray | None = None  # the expert's own last arm targets
+        self._arm_seen = np.zeros(self._arm_joints.size)  # the expert's own last arm targets
+        self._seen_valid = False  # _arm_seen holds a tick's targets (not right after a reset)
+        self._view_q = np.zeros_like(self.kp_nm_per_rad)  # the expert's view, reused per tick
+        self._view_dq = np.zeros_like(self.kp_nm_per_rad)
 
     @classmethod
     def with_expert(cls, skills: Tracker, policy: str, robot: RobotConfig,
@@ -162,7 +169,7 @@ class GaitBlendTracker:
         self.expert.reset(state, root)
         self.alpha, self.walking, self._still, self._moving = 0.0, False, 0, 0
         self._ticks, self.rescuing, self._speed, self._stepped = 0, False, 0.0, 0
-        self._arm_seen = None
+        self._seen_valid = False
 
     def _steps(self, goals_w: np.ndarray) -> bool:
         """Whether the reference has lifted a foot within the last ``step_hold_s`` (its soles
@@ -210,9 +217,11 @@ class GaitBlendTracker:
         """What the expert observes: with the arms held by the tracker, its own arm targets
         at rest in place of the measured arms — the arms move as the skill asks, and the
         expert, which never saw its arms do anything but swing, does not react to them."""
-        if self._arm_seen is None:
+        if not self._seen_valid:
             return state
-        q, dq = state.q_rad.copy(), state.dq_rad_s.copy()
+        q, dq = self._view_q, self._view_dq
+        np.copyto(q, state.q_rad)
+        np.copyto(dq, state.dq_rad_s)
         q[self._arm_joints], dq[self._arm_joints] = self._arm_seen, 0.0
         return replace(state, q_rad=q, dq_rad_s=dq)
 
@@ -223,7 +232,8 @@ class GaitBlendTracker:
         self.expert.reference_steps = stepping
         q_e = self.expert.act(self._expert_view(state), root, self._expert_goals)
         if self.config.arms == "tracker":
-            self._arm_seen = q_e[self._arm_joints].copy()
+            np.take(q_e, self._arm_joints, out=self._arm_seen)
+            self._seen_valid = True
         q_t = np.asarray(self.skills.act(state, root, self._skills_goals))
         self._update_alpha(root, stepping)
         a, b = np.multiply(self.alpha, self._expert_share, out=self._a), self._b
