@@ -171,7 +171,8 @@ def pursuit_command(pos_xy: np.ndarray, yaw: float, target_xy: np.ndarray,
 def hold_command(pos_xy: np.ndarray, yaw: float, hold: np.ndarray) -> np.ndarray:
     """Heading-frame ``[vx, vy, wz]`` back to the pose ``hold`` = (x, y, yaw) where the
     pursuit stopped: a reaching arm shifts the balance, and the expert, left at a zero
-    command, stepped away from the target (0.3 m back within 2 s of the reach)."""
+    command, stepped away from the target (0.33 → 0.46–0.70 m in 3 trial clips, 3 s after
+    the stop)."""
     d = hold[:2] - pos_xy
     c, s = np.cos(yaw), np.sin(yaw)
     v = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
