@@ -414,7 +414,7 @@ def test_watchdog_gives_a_stalled_process_one_more_poll_before_it_judges_the_loo
     clock = [0.0]
     with MockBackend(robot) as mock:
         mock.write_command(JointCommand.position(robot, robot.default_q))
-        blocked = lambda: (0.0, False)  # noqa: E731  # a loop thread that waits on nothing
+        blocked = lambda need_state: (0.0, False)  # noqa: E731  # a loop thread that waits on nothing
         wd = Watchdog(mock, 0.06, poll_s=0.01, probe=blocked, monotonic=lambda: clock[0])
         wd.beat(7)
         assert not wd.check(0.01) and not wd.check(0.02)  # regular polls, beat is young
@@ -427,3 +427,27 @@ def test_watchdog_gives_a_stalled_process_one_more_poll_before_it_judges_the_loo
         clock[0] = 0.50
         wd2.beat(2)  # the loop came back with the process: no trip
         assert not wd2.check(0.51) and wd2.tripped is None
+
+
+def test_watchdog_judges_the_busy_bound_even_when_every_poll_is_late(robot):
+    """On a machine so loaded that the watchdog's own polls all come late (CI measured 1.87 s
+    without a damp when late polls judged nothing), the busy bound still damps; the blocked
+    bound, which needs the loop's CPU history, waits for a regular poll."""
+    from rbfm_sdk.runtime.safety import Watchdog
+
+    asked = []
+
+    def busy(need_state: bool) -> tuple[float, bool]:
+        asked.append(need_state)
+        return 0.0, False  # idle and blocked: the blocked bound would trip on a regular poll
+
+    with MockBackend(robot) as mock:
+        mock.write_command(JointCommand.position(robot, robot.default_q))
+        wd = Watchdog(mock, 0.06, poll_s=0.01, busy_bound_s=0.3, probe=busy, monotonic=lambda: 0.0)
+        wd.beat(3)
+        assert not wd.check(0.01)  # young beat: the run state is not read
+        late_polls = [0.05 * k for k in range(2, 6)]  # each poll 40-90 ms after the last: late
+        assert not any(wd.check(t) for t in late_polls) and wd.tripped is None  # <= 250 ms
+        assert wd.check(0.35) and "busy bound 300 ms" in wd.tripped
+        assert np.all(mock.commands[-1].kp_nm_per_rad == 0)
+    assert asked[0] is False and all(asked[1:])

@@ -450,7 +450,8 @@ class Supervisor:
             self._to(Mode.DAMPING, f"stopped: {self.stop_reason}")
 
 
-LoopProbe = Callable[[], tuple[float, bool]]  # () -> (loop thread CPU s, runnable)
+# (need_state) -> (loop thread CPU s, runnable); the run state is read only when asked
+LoopProbe = Callable[[bool], tuple[float, bool]]
 
 
 class Watchdog:
@@ -467,11 +468,14 @@ class Watchdog:
 
     The split keeps a slow tick on a loaded machine (a runnable loop thread that gets little
     CPU: 270 ms gaps measured on this project's shared 2-core machine) from being damped as a
-    hang, while a hang that sleeps is damped after ``bound_s``. ``probe()`` reports the loop
-    thread's CPU time and whether it is runnable (default: the thread that beat first, from
-    its CPU clock and ``/proc``; where unavailable, every thread counts as blocked). A poll
-    that comes more than 3 polls late (this thread was stalled too) judges nothing. Armed by
-    the first beat; :meth:`stop` ends the thread."""
+    hang, while a hang that sleeps is damped after ``bound_s``. ``probe(need_state)`` reports
+    the loop thread's CPU time and, when ``need_state`` (only once a beat is ``bound_s``
+    late: the ``/proc`` read costs ~56 µs a poll), whether it is runnable (default: the
+    thread that beat first, from its CPU clock and ``/proc``; where unavailable, every thread
+    counts as blocked). A poll that comes more than 3 polls late (this thread was stalled too,
+    so the loop's CPU history says nothing) does not judge the blocked bound; the busy bound
+    it judges always — on a machine so loaded that every poll is late, the busy bound is the
+    one that still damps. Armed by the first beat; :meth:`stop` ends the thread."""
 
     def __init__(self, backend: RobotBackend, bound_s: float, *, emit: Emit | None = None,
                  poll_s: float | None = None, busy_bound_s: float | None = None,
@@ -529,14 +533,15 @@ class Watchdog:
         beat, probe = self._beat_s, self._probe
         if beat is None or probe is None:
             return False
-        cpu_s, runnable = probe()
-        self._cpu.append((now_s, cpu_s))
         late = now_s - beat
-        if self.tripped is None and not overslept:
+        cpu_s, runnable = probe(late > self.bound_s)
+        self._cpu.append((now_s, cpu_s))
+        if self.tripped is None:
             why = None
             if late > self.busy_bound_s:
                 why = f"busy bound {self.busy_bound_s * 1e3:.0f} ms"
-            elif late > self.bound_s and not runnable and self._idle(now_s, cpu_s):
+            elif (late > self.bound_s and not overslept and not runnable
+                  and self._idle(now_s, cpu_s)):
                 why = f"bound {self.bound_s * 1e3:.0f} ms, the loop's thread blocked"
             if why is not None:
                 self.tripped = (f"no control tick finished for {late * 1e3:.0f} ms after tick "
@@ -565,15 +570,17 @@ def _thread_probe() -> LoopProbe:
         clock = time.pthread_getcpuclockid(threading.get_ident())
         time.clock_gettime(clock)
     except (AttributeError, OSError):
-        return lambda: (0.0, False)
+        return lambda need_state: (0.0, False)
     stat = f"/proc/self/task/{threading.get_native_id()}/stat"
 
-    def probe() -> tuple[float, bool]:
-        try:
-            with open(stat) as f:
-                runnable = f.read().rpartition(")")[2].split()[0] == "R"
-        except (OSError, IndexError):
-            runnable = False
+    def probe(need_state: bool) -> tuple[float, bool]:
+        runnable = False
+        if need_state:
+            try:
+                with open(stat) as f:
+                    runnable = f.read().rpartition(")")[2].split()[0] == "R"
+            except (OSError, IndexError):
+                pass
         try:
             return time.clock_gettime(clock), runnable
         except OSError:  # the thread is gone
