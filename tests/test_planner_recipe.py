@@ -211,6 +211,32 @@ def test_init_from_fine_tunes_from_a_checkpoint_and_refuses_another_size(corpus_
         wider.init_from(tmp_path / "base" / "planner.pt")
 
 
+def test_init_from_renormalizes_only_the_dimensions_the_new_data_moves_away(corpus_dir,
+                                                                            tmp_path):
+    """Fine-tuning on data whose last joint sits 1 rad off the checkpoint's data (the demo
+    planner's wrists on the expert corpora): that dimension takes the new data's statistics,
+    every other keeps the checkpoint's."""
+    base = PlannerTrainer(corpus_dir, tmp_path / "base", _recipe(), TINY, hash_encoder())
+    base.run()
+    rng = np.random.default_rng(1)
+    shifted = []
+    for i in range(8):
+        f = _motion("w", 200, 0.6, 0.0, rng)
+        f[:, 35] += 1.0
+        shifted.append(single_label(f"walk{i}", f, "walk", ("walk forward",), "test"))
+    write_corpus(shifted, tmp_path / "shifted", name="shifted")
+    ft = PlannerTrainer(tmp_path / "shifted", tmp_path / "ft", _recipe(), TINY, hash_encoder())
+    ft.init_from(tmp_path / "base" / "planner.pt")
+    assert ft.renormalized == [35]
+    old_mean, new_mean = base.net.state_mean, ft.net.state_mean
+    assert torch.equal(old_mean[:35], new_mean[:35])
+    assert torch.equal(base.net.state_std[:35], ft.net.state_std[:35])
+    assert abs(float(new_mean[35] - old_mean[35]) - 1.0) < 0.1
+    same = PlannerTrainer(corpus_dir, tmp_path / "same", _recipe(), TINY, hash_encoder())
+    same.init_from(tmp_path / "base" / "planner.pt")
+    assert same.renormalized == []
+
+
 def test_torch_foot_kinematics_match_the_emulator_model_and_have_gradients(robot):
     from rbfm_sdk.training.curation import Curator
     from rbfm_sdk.training.torch_fk import FootKinematics

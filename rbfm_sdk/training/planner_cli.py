@@ -97,9 +97,13 @@ def run(args: argparse.Namespace) -> int:
         trainer.resume()
     elif args.init_from:
         trainer.init_from(args.init_from)
+        if trainer.renormalized:
+            print(f"init-from: re-normalised dimensions {trainer.renormalized} (this corpus "
+                  f"moves them outside the checkpoint's statistics)")
     info = describe(trainer)
-    (out / "run.json").write_text(json.dumps({"recipe": asdict(recipe), "model": cfg.to_dict(),
-                                              "init_from": args.init_from, **info}, indent=1))
+    run_info = {"recipe": asdict(recipe), "model": cfg.to_dict(), "init_from": args.init_from,
+                "renormalized": trainer.renormalized, **info}
+    (out / "run.json").write_text(json.dumps(run_info, indent=1))
     print(f"planner: {info['params'] / 1e6:.2f} M params, {info['train_windows']} train "
           f"windows, {info['texts']} texts; step {trainer.step}/{recipe.steps}")
     bar = ProgressBar(recipe.steps)

@@ -54,6 +54,8 @@ Encoder = Callable[[list[str]], np.ndarray]
 # only with ``w_contact = 0``, ``--no-contact-loss``), never a silently changed one.
 ADDED_RECIPE_FIELDS = {"representation": "compact", "start_stop_weight": 1.0, "w_contact": 0.0,
                        "corpus_mix": ()}
+MIN_STD = 1e-2  # the floor of a dimension's normalisation std (a joint the data never moves)
+RENORM_Z = 4.0  # init_from: a dimension this many stds off the checkpoint's is re-normalised
 CONTACT_M = 0.01  # ground-truth sole bottom below this height...
 STILL_M_PER_FRAME = 0.002  # ...and moving less than this per frame: the foot stands
 
@@ -153,6 +155,7 @@ class PlannerTrainer:
         self.step = 0
         self.elapsed_s = 0.0
         self._set_normalization(np.random.default_rng(recipe.seed + 1))
+        self.renormalized: list[int] = []  # set by init_from
         self.val_batch = self.val_sampler.sample(recipe.val_windows,
                                                  np.random.default_rng(recipe.seed + 2))
         self.log = LossLog(self.out / "loss.csv")
@@ -160,14 +163,17 @@ class PlannerTrainer:
 
     # ------------------------------------------------------------------ setup
 
-    def _set_normalization(self, rng: np.random.Generator) -> None:
+    def _data_stats(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Per-dimension mean and std (floored at ``MIN_STD``) of 512 training windows."""
         b = self.sampler.sample(512, rng)
         seq = self._enc(torch.from_numpy(np.concatenate([b.prefix, b.future], axis=1)))
         flat = seq.double().numpy().reshape(-1, seq.shape[-1])
-        mean, std = flat.mean(0), flat.std(0)
+        return flat.mean(0), np.maximum(flat.std(0), MIN_STD)
+
+    def _set_normalization(self, rng: np.random.Generator) -> None:
+        mean, std = self._data_stats(rng)
         self.net.set_normalization(torch.tensor(mean, dtype=torch.float32),
-                                   torch.tensor(np.maximum(std, 1e-2), dtype=torch.float32),
-                                   min_std=1e-2)
+                                   torch.tensor(std, dtype=torch.float32), min_std=MIN_STD)
 
     # ------------------------------------------------------------------ pieces
 
@@ -332,6 +338,27 @@ class PlannerTrainer:
             raise ValueError(f"{checkpoint}: its model config {cfg} differs from this run's "
                              f"{self.cfg.to_dict()}")
         self.net.load_state_dict(state)
+        self.renormalized = self._renormalize_outliers()
+
+    def _renormalize_outliers(self) -> list[int]:
+        """Give the dimensions that this run's data moves far outside the checkpoint's
+        normalisation (mean more than ``RENORM_Z`` of its std away, or std ``RENORM_Z`` times
+        wider) this data's statistics; returns them. A checkpoint trained on data that never
+        moved a joint holds that joint's std at the floor, and data whose pose differs there
+        by a few centi-radians then reads 15 σ off (the demo planner on the expert corpora:
+        both wrist rolls, a starting loss of 8.6 against 0.04). The other dimensions keep the
+        statistics the weights were trained with."""
+        mean, std = self._data_stats(np.random.default_rng(self.recipe.seed + 1))
+        old_mean = self.net.state_mean.double().numpy()
+        old_std = self.net.state_std.double().numpy()
+        far = (np.abs(mean - old_mean) > RENORM_Z * old_std) | (std > RENORM_Z * old_std)
+        if far.any():
+            new_mean = np.where(far, mean, old_mean)
+            new_std = np.where(far, std, old_std)
+            self.net.set_normalization(torch.tensor(new_mean, dtype=torch.float32),
+                                       torch.tensor(new_std, dtype=torch.float32),
+                                       min_std=MIN_STD)
+        return [int(i) for i in np.flatnonzero(far)]
 
     def resume(self) -> None:
         st = load_state(self.out / "train_state.pt", self.net, self.opt, self.rng,
