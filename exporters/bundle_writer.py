@@ -33,6 +33,7 @@ from rbfm_sdk.models.tracker import TrackerConfig, TrackerNet
 from rbfm_sdk.motion import FRAME_DIM
 
 PARITY_TOL = 1e-5
+TEXT_TABLE_NAME = "text_embeddings.npz"
 ACTION_SEMANTICS = "q_target_rad = default_q_rad + action_scale * a"
 
 
@@ -49,11 +50,14 @@ def export_bundle(
     formats: tuple[str | ModelFormat, ...] = ("torchscript",), overwrite: bool = False,
     kp_nm_per_rad: np.ndarray | None = None, kd_nm_s_per_rad: np.ndarray | None = None,
     parity_tol: float = PARITY_TOL, parity_seed: int = 0,
-    locomotion_expert: str | None = None,
+    locomotion_expert: str | None = None, texts: tuple[str, ...] = (),
 ) -> ExportResult:
     """Write and check a bundle; gains default to the robot config's. ``locomotion_expert``:
     a policy spec name (``holosoma-loco``) that takes over while the reference walks
-    (:mod:`rbfm_sdk.policies.blend`); its model hash is pinned in the manifest."""
+    (:mod:`rbfm_sdk.policies.blend`); its model hash is pinned in the manifest. ``texts``
+    (the planner's training texts, say) are encoded now by the SDK's text encoder into
+    ``text_embeddings.npz``, so that a run commanded with one of them needs no encoder model
+    at start (:mod:`rbfm_sdk.text`)."""
     out = Path(out_dir)
     expert = None if locomotion_expert is None else expert_entry(locomotion_expert)
     if out.exists() and not overwrite:
@@ -90,6 +94,8 @@ def export_bundle(
         if failures:
             raise BundleError("parity check against eager failed, bundle not written: "
                               + "; ".join(failures))
+        if texts:
+            write_text_table(tmp, texts, planner_cfg.text_dim)
         manifest = build_manifest(
             planner=planner, planner_cfg=planner_cfg, tracker_cfg=tracker_cfg, robot=robot,
             engines=engines, parity=parity, files=_hashes(tmp),
@@ -97,6 +103,8 @@ def export_bundle(
         )
         if expert is not None:
             manifest["locomotion_expert"] = expert
+        if texts:
+            manifest["text_encoder"]["embeddings"] = TEXT_TABLE_NAME
         (tmp / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
         tmp.chmod(0o755)  # mkdtemp makes it private; a bundle is readable like any file
         _move_into_place(tmp, out)
@@ -142,6 +150,18 @@ def relative_error(value: np.ndarray, reference: np.ndarray) -> float:
         return float("inf")
     scale = max(float(np.max(np.abs(reference))), 1e-12)
     return float(np.max(np.abs(value - reference))) / scale
+
+
+def write_text_table(directory: Path, texts: tuple[str, ...], text_dim: int) -> Path:
+    """Encode ``texts`` with the SDK's text encoder into ``directory/text_embeddings.npz``."""
+    from rbfm_sdk.text import DIM, MiniLMTextEncoder, encode_table, write_table
+
+    if text_dim != DIM:
+        raise BundleError(f"texts given, but planner.config.text_dim = {text_dim}: the SDK's "
+                          f"text encoder makes {DIM}-d embeddings")
+    path = directory / TEXT_TABLE_NAME
+    write_table(encode_table(MiniLMTextEncoder(), list(texts)), path)
+    return path
 
 
 def expert_entry(policy: str) -> dict:

@@ -42,7 +42,8 @@ SCHEMA_VERSION = 1
 MANIFEST_NAME = "manifest.json"
 ACTION_KEYS = ("default_q_rad", "action_scale", "kp_nm_per_rad", "kd_nm_s_per_rad")
 __all__ = ["SCHEMA_VERSION", "MANIFEST_NAME", "TEXT_ENCODER_INFO", "BundleManifest",
-           "load_bundle", "load_planner", "load_tracker", "read_manifest", "sha256_file"]
+           "load_bundle", "load_planner", "load_text_table", "load_tracker", "read_manifest",
+           "sha256_file"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -68,6 +69,7 @@ class BundleManifest:
     files: dict[str, dict[str, Any]]
     raw: dict[str, Any]
     locomotion_expert: LocomotionExpert | None = None
+    text_embeddings: str | None = None  # file of precomputed text embeddings (text.read_table)
 
     @property
     def obs(self) -> ObsSpec:
@@ -310,7 +312,31 @@ def _check_files(root: Path, raw: dict) -> list[str]:
                 problems.append(f"{field} = {_kind(name)}: not among the hashed files")
             elif (outside := _outside(root, name, field)) is not None:
                 problems.append(outside)
+    text_encoder = raw.get("text_encoder")
+    name = text_encoder.get("embeddings") if isinstance(text_encoder, dict) else None
+    if name is not None and (not isinstance(name, str) or name not in files):
+        problems.append(f"text_encoder.embeddings = {_kind(name)}: not among the hashed files")
     return problems
+
+
+def load_text_table(manifest: BundleManifest) -> dict[str, np.ndarray]:
+    """The bundle's precomputed text embeddings (``{}`` when it ships none), checked."""
+    from rbfm_sdk.text import DIM, read_table
+
+    name = manifest.text_embeddings
+    if name is None:
+        return {}
+    field = "text_encoder.embeddings"
+    problem = _outside(manifest.path, name, field)
+    if problem is not None:
+        raise BundleError(f"bundle {manifest.path}: {problem}")
+    if manifest.planner.text_dim != DIM:
+        raise BundleError(f"bundle {manifest.path}: {field} given, but planner.config.text_dim"
+                          f" = {manifest.planner.text_dim} (the table holds {DIM}-d rows)")
+    try:
+        return read_table(manifest.path / name)
+    except (OSError, ValueError, EOFError) as exc:
+        raise BundleError(f"bundle {manifest.path}: {field} = {name!r}: {exc}") from exc
 
 
 _MISSING = object()
@@ -354,6 +380,9 @@ def _parse(root: Path, raw: dict) -> BundleManifest:
     text_encoder = _get(raw, "text_encoder", dict, "an object")
     _get(raw, "text_encoder.name", str, "a string")
     _get(raw, "text_encoder.dim", int, "an integer")
+    embeddings = text_encoder.get("embeddings")
+    if embeddings is not None:
+        _get(raw, "text_encoder.embeddings", str, "a file name")
     engines = _get(raw, "engines", dict, "an object")
     for engine in engines:
         for kind in ("planner", "tracker"):
@@ -378,6 +407,7 @@ def _parse(root: Path, raw: dict) -> BundleManifest:
         text_encoder=dict(text_encoder), engines=dict(engines), files=dict(files), raw=raw,
         **arrays,
         locomotion_expert=None if expert is _MISSING else _parse_expert(expert),
+        text_embeddings=embeddings,
     )
 
 

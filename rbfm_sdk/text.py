@@ -14,6 +14,13 @@ recorded in every bundle manifest as ``text_encoder.licence_note``).
 Embeddings are computed off the 50 Hz path and cached (LRU, keyed by the exact text after
 whitespace normalisation). ``sentence_transformers`` is imported on first use only, with
 ``HF_HUB_OFFLINE=1`` so that nothing is ever fetched from a model hub.
+
+A bundle may ship a table of precomputed embeddings (``text_embeddings.npz``: the texts its
+planner was trained on, encoded by this very encoder at export). Those texts are answered
+from the table, so a run whose command is in it needs no model at start; the model then
+loads in the background at the lowest CPU priority (:meth:`MiniLMTextEncoder.load_in_background`),
+for the first command that is not. Importing ``sentence_transformers`` alone took 11.9 s of
+the 15.9 s encoder load measured on the 2-core machine under load.
 """
 
 from __future__ import annotations
@@ -49,17 +56,42 @@ class MiniLMTextEncoder:
     name = MODEL_NAME
     dim = DIM
 
-    def __init__(self, cache_size: int = 256, device: str = "cpu") -> None:
+    def __init__(self, cache_size: int = 256, device: str = "cpu",
+                 known: dict[str, np.ndarray] | None = None) -> None:
         if cache_size < 1:
             raise ValueError(f"cache_size = {cache_size}: must be >= 1")
         self.cache_size = cache_size
         self.device = device
         self._cache: OrderedDict[str, np.ndarray] = OrderedDict()
+        self._known = {" ".join(k.split()): v for k, v in (known or {}).items()}
         self._lock = threading.Lock()
+        self._load_lock = threading.Lock()
         self._model: Any = None
         self.load_s: float | None = None  # seconds the model took to load (None: not yet)
         self.hits = 0
         self.misses = 0
+
+    @property
+    def known(self) -> int:
+        """How many texts the precomputed table answers without the model."""
+        return len(self._known)
+
+    def load_in_background(self) -> threading.Thread:
+        """Load the model on a daemon thread at the lowest CPU priority (it then takes only
+        what the planner leaves); :meth:`encode` of an unknown text meanwhile waits for it."""
+        def load() -> None:
+            try:
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+            except (AttributeError, OSError):  # not Linux: the thread keeps its priority
+                pass
+            try:
+                self._load()
+            except TextEncoderError:  # raised again, to the caller, on the first miss
+                pass
+
+        thread = threading.Thread(target=load, name="rbfm-text-encoder-load", daemon=True)
+        thread.start()
+        return thread
 
     def encode(self, text: str) -> np.ndarray:
         """Unit-norm float32 embedding ``(384,)`` of ``text`` (any non-empty string).
@@ -69,6 +101,10 @@ class MiniLMTextEncoder:
         key = " ".join(str(text).split())
         if not key:
             raise ValueError("text to encode is empty")
+        known = self._known.get(key)
+        if known is not None:
+            self.hits += 1
+            return known
         with self._lock:
             cached = self._cache.get(key)
             if cached is not None:
@@ -91,11 +127,52 @@ class MiniLMTextEncoder:
         return out
 
     def _load(self) -> Any:
-        if self._model is None:
-            t0 = time.perf_counter()
-            self._model = load_minilm(self.device)
-            self.load_s = time.perf_counter() - t0
-        return self._model
+        with self._load_lock:
+            if self._model is None:
+                t0 = time.perf_counter()
+                self._model = load_minilm(self.device)
+                self.load_s = time.perf_counter() - t0
+            return self._model
+
+
+def encode_table(encoder: MiniLMTextEncoder, texts: list[str]) -> dict[str, np.ndarray]:
+    """``texts`` (whitespace-normalised, deduplicated) → their embeddings, each computed by
+    ``encoder.encode`` one at a time: the very values a run would compute."""
+    keys = sorted({" ".join(t.split()) for t in texts} - {""})
+    return {k: encoder.encode(k) for k in keys}
+
+
+def write_table(table: dict[str, np.ndarray], path: Any) -> None:
+    """Write ``table`` as ``.npz``: ``texts`` (N,) unicode, ``emb`` (N, DIM) float32."""
+    keys = sorted(table)
+    emb = np.stack([table[k] for k in keys]).astype(np.float32) if keys \
+        else np.zeros((0, DIM), np.float32)
+    with open(path, "wb") as f:
+        np.savez(f, texts=np.array(keys, dtype=str), emb=emb)
+
+
+def read_table(path: Any) -> dict[str, np.ndarray]:
+    """Read a table written by :func:`write_table`, checked: ``texts`` unique non-empty
+    strings, ``emb`` ``(len(texts), DIM)`` finite float32 rows of unit norm (± 1e-3).
+    Raises ``ValueError`` naming the field and what was found."""
+    with np.load(path, allow_pickle=False) as z:
+        if set(z.files) != {"texts", "emb"}:
+            raise ValueError(f"holds arrays {sorted(z.files)}; expected 'texts' and 'emb'")
+        texts, emb = z["texts"], z["emb"]
+    if texts.ndim != 1 or texts.dtype.kind != "U":
+        raise ValueError(f"texts: {texts.dtype} {texts.shape}; expected a 1-d array of strings")
+    keys = [str(t) for t in texts]
+    if len(set(keys)) != len(keys) or any(" ".join(k.split()) != k or not k for k in keys):
+        raise ValueError("texts: must be unique, non-empty and whitespace-normalised")
+    if emb.shape != (len(keys), DIM) or emb.dtype != np.float32:
+        raise ValueError(f"emb: {emb.dtype} {emb.shape}; expected float32 ({len(keys)}, {DIM})")
+    norms = np.linalg.norm(emb, axis=1) if len(keys) else np.ones(0)
+    if not np.all(np.isfinite(emb)) or np.any(np.abs(norms - 1.0) > 1e-3):
+        bad = int(np.argmax(~np.isfinite(norms) | (np.abs(norms - 1.0) > 1e-3)))
+        raise ValueError(f"emb[{bad}] ({keys[bad]!r}): norm {norms[bad]:.4g}; expected 1 "
+                         f"(± 1e-3), finite")
+    emb.flags.writeable = False
+    return dict(zip(keys, emb, strict=True))
 
 
 def load_minilm(device: str = "cpu") -> Any:

@@ -175,6 +175,45 @@ def test_checkpoints_round_trip_and_cli_export(robot, tmp_path, capsys):
     assert relative_error(got, want) <= 1e-5
 
 
+def test_export_ships_the_planners_texts_encoded_and_the_bundle_serves_them(robot, tmp_path):
+    """export --planner CKPT with a training run's text_embeddings.npz beside it: the bundle
+    holds those texts (plus --texts) encoded by the SDK's encoder, hashed and named in the
+    manifest; the runtime's planner side answers them without the model; a table the
+    manifest names but does not hash is refused."""
+    from rbfm_sdk.bundle import load_text_table, read_manifest
+    from rbfm_sdk.runtime.runner import BundleModels
+    from rbfm_sdk.text import MiniLMTextEncoder
+
+    planner, tracker = tiny_models(3)
+    run = tmp_path / "run"
+    run.mkdir()
+    save_checkpoint(run / "planner.pt", "planner", TINY_PLANNER, planner)
+    save_checkpoint(tmp_path / "t.ckpt", "tracker", TINY_TRACKER, tracker)
+    np.savez(run / "text_embeddings.npz", texts=np.array(["walk forward", "turn left"]),
+             emb=np.zeros((2, 384), np.float32))  # a training table: only its texts are used
+    (tmp_path / "more.txt").write_text("wave right hand\n\n")
+    assert main(["export", "--planner", str(run / "planner.pt"), "--tracker",
+                 str(tmp_path / "t.ckpt"), "--texts", str(tmp_path / "more.txt"),
+                 "--out", str(tmp_path / "b")]) == 0
+    manifest = read_manifest(tmp_path / "b", robot)
+    assert manifest.text_embeddings == "text_embeddings.npz"
+    assert "text_embeddings.npz" in manifest.raw["files"]
+    table = load_text_table(manifest)
+    assert sorted(table) == ["turn left", "walk forward", "wave right hand"]
+    reference = MiniLMTextEncoder()
+    for text, emb in table.items():
+        np.testing.assert_array_equal(emb, reference.encode(text))  # what a run computes
+    _, encoder = BundleModels(path=str(tmp_path / "b"), engine="torchscript",
+                              preload_text=False).load_planner()
+    assert encoder is not None and encoder.known == 3
+    raw = json.loads((tmp_path / "b" / "manifest.json").read_text())
+    del raw["files"]["text_embeddings.npz"]
+    (tmp_path / "b" / "manifest.json").write_text(json.dumps(raw))
+    with pytest.raises(BundleError, match="text_encoder.embeddings = 'text_embeddings.npz': "
+                                          "not among the hashed files"):
+        read_manifest(tmp_path / "b", robot)
+
+
 def test_checkpoint_errors_name_the_file(tmp_path):
     torch.save({"format": "rbfm-tracker", "version": 1}, tmp_path / "t.ckpt")
     with pytest.raises(BundleError, match=r"t\.ckpt: format = 'rbfm-tracker', expected "

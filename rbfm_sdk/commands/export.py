@@ -26,6 +26,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--locomotion-expert", default=None, metavar="POLICY",
                         help="an RL policy spec (e.g. holosoma-loco) that takes over from the "
                              "tracker while the reference walks (rbfm_sdk.policies.blend)")
+    parser.add_argument("--texts", metavar="FILE", default=None,
+                        help="more commands to precompute embeddings for (one per line); the "
+                             "planner's training texts (its run directory's "
+                             "text_embeddings.npz, or the --planner bundle's) always are")
+
+
+def planner_texts(planner: str | None, extra: str | None) -> tuple[str, ...]:
+    """The texts whose embeddings the bundle ships: those the planner was trained on (the
+    ``text_embeddings.npz`` its training run wrote beside the checkpoint, or the table of a
+    bundle it comes from) and the lines of ``extra``."""
+    from pathlib import Path
+
+    import numpy as np
+
+    texts: list[str] = []
+    if planner:
+        p = Path(planner)
+        table = p / "text_embeddings.npz" if p.is_dir() else p.parent / "text_embeddings.npz"
+        if table.is_file():
+            with np.load(table, allow_pickle=False) as z:
+                texts += [str(t) for t in z["texts"]]
+    if extra:
+        texts += [line.strip() for line in Path(extra).read_text().splitlines()]
+    return tuple(t for t in texts if t)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         robot=robot, out_dir=args.out, formats=tuple(args.formats or ("torchscript",)),
         overwrite=args.force, kp_nm_per_rad=None if gains is None else np.asarray(gains[0]),
         kd_nm_s_per_rad=None if gains is None else np.asarray(gains[1]),
-        locomotion_expert=args.locomotion_expert,
+        locomotion_expert=args.locomotion_expert, texts=planner_texts(args.planner, args.texts),
     )
     print(f"wrote {result.path}")
     for name, entry in result.manifest["files"].items():

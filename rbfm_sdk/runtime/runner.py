@@ -107,7 +107,7 @@ class BundleModels:
 
     def load_planner(self) -> tuple[Planner, TextEncoder | None]:
         """In the planner's process: the planner only (no tracker, no feed-forward model)."""
-        from rbfm_sdk.bundle import load_planner
+        from rbfm_sdk.bundle import load_planner, load_text_table
         from rbfm_sdk.text import MODEL_NAME, MiniLMTextEncoder
 
         planner, manifest = load_planner(self.path, load_robot_config(self.robot), self.engine)
@@ -115,8 +115,10 @@ class BundleModels:
         if name != MODEL_NAME:
             raise BundleError(f"bundle {self.path}: text encoder {name!r} is not available "
                               f"here (this SDK ships {MODEL_NAME})")
-        encoder = MiniLMTextEncoder()
-        if self.preload_text:
+        encoder = MiniLMTextEncoder(known=load_text_table(manifest))
+        if self.preload_text and encoder.known:
+            encoder.load_in_background()  # the table answers the trained texts meanwhile
+        elif self.preload_text:
             encoder.encode("stand still")  # load it now, not on the first command
         return planner, encoder
 
