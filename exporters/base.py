@@ -12,14 +12,16 @@ from __future__ import annotations
 import importlib
 from abc import ABC, abstractmethod
 from pathlib import Path
-from typing import ClassVar
-
-from torch import nn
+from typing import TYPE_CHECKING, ClassVar
 
 from rbfm_sdk.errors import BundleError
-from rbfm_sdk.models.adapters import SampleFn, StepFn
-from rbfm_sdk.models.observation import ObsSpec
-from rbfm_sdk.models.planner import PlannerConfig, PlannerSampler
+
+if TYPE_CHECKING:  # annotations only: loading an ONNX bundle must not import torch (~3 s)
+    from torch import nn
+
+    from rbfm_sdk.models.adapters import SampleFn, StepFn
+    from rbfm_sdk.models.observation import ObsSpec
+    from rbfm_sdk.models.planner import PlannerConfig, PlannerSampler
 
 FORMATS: dict[str, str] = {
     "torchscript": "rbfm_sdk.exporters.torchscript:TorchScriptFormat",

@@ -17,18 +17,19 @@ import os
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
-from torch import nn
 
 from rbfm_sdk.errors import BundleError
 from rbfm_sdk.exporters.base import ModelFormat
-from rbfm_sdk.models.adapters import SampleFn, StepFn
-from rbfm_sdk.models.diffusion import seeded_normal_np
-from rbfm_sdk.models.observation import ObsSpec
-from rbfm_sdk.models.planner import PlannerConfig, PlannerSampler, StaticPlannerSampler
+
+if TYPE_CHECKING:  # torch is imported where a model is written, never to run one (~3 s)
+    from torch import nn
+
+    from rbfm_sdk.models.adapters import SampleFn, StepFn
+    from rbfm_sdk.models.observation import ObsSpec
+    from rbfm_sdk.models.planner import PlannerConfig, PlannerSampler
 
 OPSET = 18
 PLANNER_INPUTS = ("prefix", "text", "target", "has_text", "has_target", "noise", "w_text",
@@ -55,6 +56,8 @@ def _quiet_export() -> Iterator[None]:
 
 
 def _export(module: nn.Module, args: tuple, names: tuple[str, ...], path: Path) -> None:
+    import torch
+
     with _quiet_export(), torch.no_grad():
         program = torch.onnx.export(module.eval(), args, dynamo=True, input_names=list(names),
                                     output_names=["out"], opset_version=OPSET, verbose=False,
@@ -87,6 +90,10 @@ class OnnxFormat(ModelFormat):
         return f"pip install {' '.join(missing)}" if missing else None
 
     def save_planner(self, sampler: PlannerSampler, cfg: PlannerConfig, path: Path) -> None:
+        import torch
+
+        from rbfm_sdk.models.planner import StaticPlannerSampler
+
         f32 = torch.float32
         args = (torch.zeros(cfg.prefix_len, cfg.frame_dim), torch.zeros(cfg.text_dim),
                 torch.zeros(3), torch.tensor(1.0), torch.tensor(1.0),
@@ -95,12 +102,16 @@ class OnnxFormat(ModelFormat):
         _export(StaticPlannerSampler(sampler), args, PLANNER_INPUTS, path)
 
     def save_tracker(self, net: nn.Module, obs: ObsSpec, path: Path) -> None:
+        import torch
+
         args = (torch.zeros(1, obs.history_len, obs.proprio_dim),
                 torch.zeros(1, obs.history_len - 1, obs.n_joints),
                 torch.zeros(1, obs.n_goals, obs.goal_dim))
         _export(net, args, TRACKER_INPUTS, path)
 
     def load_planner(self, path: Path, cfg: PlannerConfig) -> SampleFn:
+        from rbfm_sdk.models.diffusion import seeded_normal_np
+
         session = _session(path)
         n = cfg.chunk_len * cfg.frame_dim
         shape = (cfg.chunk_len, cfg.frame_dim)

@@ -201,10 +201,15 @@ def config_path(name: str = DEFAULT_ROBOT) -> Path:
     return path
 
 
+# libyaml's safe loader where PyYAML was built with it (same documents, ~10x faster: the
+# G1 body table took 0.46 s a parse in pure Python, twice on the tracker's start-up path)
+YAML_LOADER: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
 def read_yaml(path: Path) -> Any:
     """Parse a YAML file; an unreadable or malformed file is a :class:`ConfigError` naming it."""
     try:
-        return yaml.safe_load(path.read_text())
+        return yaml.load(path.read_text(), Loader=YAML_LOADER)
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc}") from exc
     except yaml.YAMLError as exc:

@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import yaml
 
-from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.config import YAML_LOADER, RobotConfig
 from rbfm_sdk.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -110,7 +110,7 @@ def load_body_table(name_or_path: str | Path = DEFAULT_BODIES) -> BodyTable:
     if path.suffix not in (".yaml", ".yml"):
         path = Path(str(resources.files("rbfm_sdk.firmware_configs") / f"{name_or_path}.yaml"))
     try:
-        raw = yaml.safe_load(path.read_text())
+        raw = yaml.load(path.read_text(), Loader=YAML_LOADER)
     except (OSError, yaml.YAMLError) as exc:
         raise ConfigError(f"{path}: cannot read the body table: {exc}") from exc
     return parse_body_table(raw, source=path.name)

@@ -130,3 +130,22 @@ def test_run_reference_loads_a_motion_without_training(tmp_path):
         assert load_reference({str(tmp_path / "m.npz")!r}).shape == (10, 36)
     """)
     _ok(proc)
+
+
+def test_the_onnx_tracker_loads_without_torch():
+    """The control loop's side of an ONNX bundle (tracker, gait blend with its RL expert,
+    feed-forward) never imports torch: the import took 6.9 s of a 9.1 s tracker load on the
+    loaded 2-core machine, on the path to the first tick."""
+    code = """
+    import sys
+    from rbfm_sdk.runtime.runner import resolve_bundle
+
+    tracker = resolve_bundle(None, engine="onnx").load_tracker()
+    assert type(tracker).__name__ == "GaitBlendTracker", type(tracker)
+    torch = sorted(m for m in sys.modules if m == "torch" or m.startswith("torch."))
+    print("torch modules:", torch[:5])
+    assert not torch
+    """
+    done = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stdout + done.stderr
