@@ -40,7 +40,6 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.localization.so3 import qconj, qmul, qnormalize, quat_exp, quat_log
@@ -152,6 +151,10 @@ class TrackerFilter:
         self.reseed = reseed or ReseedConfig()
         self._run: list[tuple[float, np.ndarray, np.ndarray]] = []  # the rejected run
         c = self.config
+        # imported here: filterpy's package import pulls scipy.stats (2.7 s of a text-only
+        # run's start on the 2-core machine, which never builds a filter)
+        from filterpy.kalman import KalmanFilter
+
         self._kf = KalmanFilter(dim_x=12, dim_z=6)
         self._kf.H = _H.copy()
         self._kf.R = np.diag([c.pos_noise_m**2] * 3 + [c.rot_noise_rad**2] * 3)
