@@ -3,7 +3,7 @@
 
 The planner is exported as :class:`~rbfm_sdk.models.planner.StaticPlannerSampler` (static
 shapes, DDIM loop unrolled); its initial noise is computed here with
-:func:`~rbfm_sdk.models.diffusion.seeded_normal_np`, bit-identical to the torch sampler's,
+:func:`~rbfm_sdk.models.noise.seeded_normal_np`, bit-identical to the torch sampler's,
 so ``seed`` means the same on every engine. Sessions use one intra-op thread by default
 (``RBFM_ORT_THREADS`` overrides), which is what the 50 Hz tracker wants.
 """
@@ -110,7 +110,7 @@ class OnnxFormat(ModelFormat):
         _export(net, args, TRACKER_INPUTS, path)
 
     def load_planner(self, path: Path, cfg: PlannerConfig) -> SampleFn:
-        from rbfm_sdk.models.diffusion import seeded_normal_np
+        from rbfm_sdk.models.noise import seeded_normal_np
 
         session = _session(path)
         n = cfg.chunk_len * cfg.frame_dim

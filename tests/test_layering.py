@@ -132,16 +132,24 @@ def test_run_reference_loads_a_motion_without_training(tmp_path):
     _ok(proc)
 
 
-def test_the_onnx_tracker_loads_without_torch():
-    """The control loop's side of an ONNX bundle (tracker, gait blend with its RL expert,
-    feed-forward) never imports torch: the import took 6.9 s of a 9.1 s tracker load on the
-    loaded 2-core machine, on the path to the first tick."""
+def test_an_onnx_bundle_loads_and_plans_without_torch():
+    """Both sides of an ONNX bundle — the control loop's (tracker, gait blend with its RL
+    expert, feed-forward) and the planner's (a plan for a text in the bundle's table) — never
+    import torch: the import took 6.9 s of a 9.1 s tracker load on the loaded 2-core
+    machine, on the path to the first tick."""
     code = """
     import sys
+
+    import numpy as np
+
     from rbfm_sdk.runtime.runner import resolve_bundle
 
-    tracker = resolve_bundle(None, engine="onnx").load_tracker()
+    models = resolve_bundle(None, engine="onnx", preload_text=False)
+    tracker = models.load_tracker()
     assert type(tracker).__name__ == "GaitBlendTracker", type(tracker)
+    planner, encoder = models.load_planner()
+    chunk = planner.plan(np.zeros((20, 36)), encoder.encode("walk forward"), None, seed=0)
+    assert chunk.shape == (40, 36), chunk.shape
     torch = sorted(m for m in sys.modules if m == "torch" or m.startswith("torch."))
     print("torch modules:", torch[:5])
     assert not torch

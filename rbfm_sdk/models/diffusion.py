@@ -6,16 +6,21 @@ deterministic DDIM steps (Song et al. 2021, η = 0).
 
 Noise for sampling comes from :func:`seeded_normal`, a counter-based generator built from
 integer tensor ops, so that eager, TorchScript (and any other engine) draw exactly the same
-numbers for a given ``seed`` — the export parity check relies on it.
+numbers for a given ``seed`` — the export parity check relies on it. Its numpy twin lives
+in :mod:`rbfm_sdk.models.noise`, so that an engine without torch never imports it.
 """
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 from torch import Tensor
+
+from rbfm_sdk.models.noise import seeded_normal_np
+
+__all__ = ["cosine_alphas_cumprod", "ddim_timesteps", "q_sample", "seeded_normal",
+           "seeded_normal_np"]
 
 
 def cosine_alphas_cumprod(n_steps: int, s: float = 0.008) -> Tensor:
@@ -69,22 +74,3 @@ def seeded_normal(n: int, seed: int) -> Tensor:
     u2 = u[1::2]
     z = torch.sqrt(-2.0 * torch.log(u1)) * torch.cos(2.0 * math.pi * u2)
     return z.float()
-
-
-def _hash32_np(x: np.ndarray) -> np.ndarray:
-    x = x & 0xFFFFFFFF
-    x = x ^ (x >> 16)
-    x = (x * 0x7FEB352D) & 0xFFFFFFFF  # uint64 products of 32-bit values wrap harmlessly
-    x = x ^ (x >> 15)
-    x = (x * 0x846CA68B) & 0xFFFFFFFF
-    return x ^ (x >> 16)
-
-
-def seeded_normal_np(n: int, seed: int) -> np.ndarray:
-    """Numpy twin of :func:`seeded_normal` (same numbers), for engines without torch."""
-    s = np.array([seed & 0xFFFFFFFF], dtype=np.uint64)
-    key = _hash32_np(_hash32_np(s) ^ np.uint64((seed >> 32) & 0xFFFFFFFF))
-    counter = np.arange(2 * n, dtype=np.uint64)
-    u = (_hash32_np(_hash32_np(counter) ^ key).astype(np.float64) + 0.5) / 4294967296.0
-    z = np.sqrt(-2.0 * np.log(u[0::2])) * np.cos(2.0 * math.pi * u[1::2])
-    return z.astype(np.float32)

@@ -239,7 +239,7 @@ class StaticPlannerSampler(nn.Module):
     """:class:`PlannerSampler` with static shapes and no Python control flow, for formats
     that trace (ONNX): always three guidance branches ``[∅, text?, text? + target?]`` with
     the presence flags as float tensors, the DDIM loop unrolled, the initial noise an input
-    (from :func:`~rbfm_sdk.models.diffusion.seeded_normal_np`). Branches a flag switches
+    (from :func:`~rbfm_sdk.models.noise.seeded_normal_np`). Branches a flag switches
     off equal the branch before them and get weight 0, so the result equals the dynamic
     sampler's for every flag combination.
 
