@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     )
     print(f"wrote {result.path}")
     for name, entry in result.manifest["files"].items():
-        print(f"  {name:<14} {entry['bytes'] / 1e6:8.2f} MB  sha256 {entry['sha256'][:16]}")
+        print(f"  {name:<20} {entry['bytes'] / 1e6:8.2f} MB  sha256 {entry['sha256'][:16]}")
     for key, err in result.parity.items():
         print(f"  parity {key:<26} max relative error {err:.2e} (tolerance "
               f"{result.manifest['parity']['tolerance']:.0e})")
