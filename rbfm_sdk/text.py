@@ -68,6 +68,7 @@ class MiniLMTextEncoder:
         self._load_lock = threading.Lock()
         self._model: Any = None
         self.load_s: float | None = None  # seconds the model took to load (None: not yet)
+        self.loads_in_background = False  # load_in_background() was called
         self.hits = 0
         self.misses = 0
 
@@ -89,6 +90,7 @@ class MiniLMTextEncoder:
             except TextEncoderError:  # raised again, to the caller, on the first miss
                 pass
 
+        self.loads_in_background = True
         thread = threading.Thread(target=load, name="rbfm-text-encoder-load", daemon=True)
         thread.start()
         return thread

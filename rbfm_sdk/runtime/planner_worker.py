@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import abc
 import multiprocessing as mp
+import os
 import queue
+import sys
 import threading
 import time
 import traceback
@@ -171,20 +173,23 @@ class PlannerWorker(abc.ABC):
 
 def _load(source: PlannerSource, torch_threads: int) -> tuple[_Server, dict[str, float]]:
     """The server of ``source`` and the seconds of its start-up stages: ``torch_import``
-    (with the thread setting), ``planner_load`` (the source's load: bundle check, engine,
-    warm-up) and, where the text encoder says, ``text_encoder_load`` (taken out of
-    ``planner_load``, which preloads it)."""
+    (with the thread setting; skipped for a source whose ``engine`` is ``onnx``, which needs
+    no torch: 3.7 s of a 5.4 s planner wait on the loaded 2-core machine), ``planner_load``
+    (the source's load: bundle check, engine, warm-up) and, where the text encoder says,
+    ``text_encoder_load`` (taken out of ``planner_load``, which preloads it)."""
     t0 = time.perf_counter()
-    if torch_threads > 0:
+    if torch_threads > 0 and getattr(source, "engine", None) != "onnx":
         import torch
 
         torch.set_num_threads(torch_threads)
+    elif torch_threads > 0 and "torch" not in sys.modules:  # for a later import (the encoder)
+        os.environ["OMP_NUM_THREADS"] = str(torch_threads)
     t1 = time.perf_counter()
     planner, encoder = source.load_planner()
     t2 = time.perf_counter()
     text_s = getattr(encoder, "load_s", None)
     stages = {"torch_import": t1 - t0, "planner_load": t2 - t1}
-    if isinstance(text_s, float):
+    if isinstance(text_s, float) and not getattr(encoder, "loads_in_background", False):
         stages["planner_load"] -= text_s
         stages["text_encoder_load"] = text_s
     return _Server(planner, encoder), stages
