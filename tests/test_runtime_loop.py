@@ -164,8 +164,8 @@ def test_a_planner_timeout_is_a_failure(robot, models):
 def test_run_directory_is_written(robot, models, tmp_path):
     out = tmp_path / "run"
     rt, s = mock_run(robot, models, out_dir=str(out), text="walk forward")
-    assert sorted(p.name for p in out.iterdir()) == ["events.jsonl", "summary.json",
-                                                     "ticks.npz", "timing.png"]
+    assert sorted(p.name for p in out.iterdir()) == ["events.jsonl", "run.mcap",
+                                                     "summary.json", "ticks.npz", "timing.png"]
     summary = json.loads((out / "summary.json").read_text())
     for key in ("deadline_misses", "lateness_ms", "planner_latency_ms", "replans", "faults",
                 "falls", "frames_dropped"):

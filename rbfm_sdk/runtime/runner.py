@@ -45,6 +45,7 @@ from rbfm_sdk.runtime.commands import CommandServer, CommandState, parse_script
 from rbfm_sdk.runtime.loop import ControlLoop
 from rbfm_sdk.runtime.planner_worker import PlannerWorker, make_worker
 from rbfm_sdk.runtime.profile import StartupTimer, TickProfiler
+from rbfm_sdk.runtime.recording import bundle_hashes
 from rbfm_sdk.runtime.reference import ReferencePlayer, VelocityReference, load_reference
 from rbfm_sdk.runtime.replan import PlanSource, ReplanConfig, Replanner
 from rbfm_sdk.runtime.safety import Supervisor, SupervisorConfig, Watchdog
@@ -356,6 +357,9 @@ class Runtime:
         mark("hal_connect")
         self._warm_up_tracker(tracker)
         mark("tracker_warmup")
+        bundle = getattr(self.models, "path", None) if c.policy is None else None
+        self.recorder.start_recording({"config": dataclasses.asdict(c),
+                                       "bundle": bundle_hashes(bundle)}, bundle=bundle)
 
     def _warm_up_standing(self, tracker: Tracker) -> None:
         """Real time: first tracker calls on a made-up standing state, before connect. The
@@ -584,6 +588,7 @@ class Runtime:
             self.backend.close()
         if self.summary is None and self.loop is not None:
             self.summary = self._finish()
+        self.recorder.close()  # run.mcap of a run that never started its loop
 
 
 def _chain(hooks: list[Any]) -> Any:

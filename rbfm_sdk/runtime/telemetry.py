@@ -1,5 +1,15 @@
 """Run recording: every run writes a run directory.
 
+* ``run.mcap`` — the run as it happens (:mod:`rbfm_sdk.runtime.recording`): the per-tick
+  record, events, planner replies, commands and the run's configuration with the bundle's
+  hashes, JSON messages that Foxglove plots without a plug-in. Written incrementally by a
+  writer thread (a chunk at least every 0.5 s, off the tick's path: a tick only enqueues
+  its row's index; a writer that falls behind drops rows from the recording, never delays
+  a tick, and ``summary.json`` ``recording`` counts what it dropped), closed cleanly in the
+  runtime's ``finally``; a file cut short by a SIGKILL reads up to its last flushed chunk.
+  ``rbfm-sdk report RUN_DIR`` (:func:`rebuild_run_dir`) rebuilds ``ticks.npz``,
+  ``events.jsonl``, ``summary.json`` and ``timing.png`` from it (through the same
+  :meth:`RunRecorder.finish`), also from a recording cut short.
 * ``ticks.npz`` — per-tick arrays (index = executed tick, in order): ``tick``,
   ``t_wall_s`` (monotonic at tick start), ``mode`` (:class:`~rbfm_sdk.runtime.safety.Mode`),
   ``lateness_s``, ``compute_s`` (tick start → its work done: command written, request
@@ -11,19 +21,23 @@
 * ``summary.json`` — deadline misses, lateness p50/p99/max, planner latency p50/p99 (the
   first, warm-up reply excluded; request → reply seen by the loop, so in real time it
   includes up to one tick of polling; ``planner_compute_ms`` is the time inside the
-  worker), replans, frames dropped, faults, falls, final mode.
+  worker), replans, frames dropped, faults, falls, final mode; ``recording``: the rows and
+  events written to and dropped from ``run.mcap`` (rebuilt by the report: also what it read,
+  whether the file was complete, rows missing).
 * ``timing.png`` — lateness, tick compute time, buffer level and planner latency.
 * ``profile.npz`` — with ``--profile`` only: every tick's stage times in ns
   (:mod:`rbfm_sdk.runtime.profile`, written by the runtime); ``summary.json`` then has their
   percentiles under ``profile``, and always the start-up stages under ``startup_s``.
 
 The per-tick path only copies into preallocated arrays (grown by doubling when a run
-outlives them); events are kept in memory and everything is written by :meth:`finish`,
-which the runtime calls in a ``finally`` (also on Ctrl-C / SIGTERM).
+outlives them) and enqueues the row for ``run.mcap``; events are kept in memory; the end-of-run
+files are written (and ``run.mcap`` closed) by :meth:`RunRecorder.finish`, which the runtime
+calls in a ``finally`` (also on Ctrl-C / SIGTERM).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -31,7 +45,9 @@ from typing import Any
 
 import numpy as np
 
+from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.motion import FRAME_DIM
+from rbfm_sdk.runtime.recording import McapRecording, Recording, read_recording
 
 _FIELDS: dict[str, tuple[tuple[int, ...], Any]] = {
     "tick": ((), np.int64), "t_wall_s": ((), np.float64), "mode": ((), np.int8),
@@ -64,13 +80,36 @@ class RunRecorder:
                         in _FIELDS.items()}
         if n_joints != 29:
             self._arrays["command_q"] = np.zeros((capacity, n_joints))
+        self.recording: McapRecording | None = None  # run.mcap, from start_recording()
+
+    def start_recording(self, run_meta: dict[str, Any] | None = None, *,
+                        bundle: str | Path | None = None, **options: Any) -> None:
+        """Start writing ``run.mcap`` in the run directory (no-op in memory only or when
+        started): ``run_meta`` goes into its ``run`` metadata record (with ``dt_s`` and
+        :attr:`meta`), ``bundle``'s manifest is attached; ``options`` go to
+        :class:`~rbfm_sdk.runtime.recording.McapRecording` (``queue_size``, ``flush_s``).
+        The events emitted so far are recorded first."""
+        if self.out_dir is None or self.recording is not None:
+            return
+        fields = {k: (v.shape[1:], v.dtype.type) for k, v in self._arrays.items()}
+        self.recording = McapRecording(
+            self.out_dir / "run.mcap", lambda: self._arrays, fields, t0_s=self._t0,
+            run_meta={"dt_s": self.dt_s, **(run_meta or {}), "meta": self.meta},
+            bundle=bundle, **options)
+        for e in list(self.events):
+            self.recording.event(e)
+        for i in range(self.n):
+            self.recording.tick(i)
 
     # ------------------------------------------------------------------ recording
 
     def emit(self, kind: str, tick: int, **fields: Any) -> None:
         """One event (rare things only: transitions, faults, replans, commands)."""
-        self.events.append({"kind": kind, "tick": int(tick),
-                            "t_s": round(time.monotonic() - self._t0, 6), **fields})
+        e = {"kind": kind, "tick": int(tick), "t_s": round(time.monotonic() - self._t0, 6),
+             **fields}
+        self.events.append(e)
+        if self.recording is not None:
+            self.recording.event(e)
 
     def record(self, *, tick: int, t_wall_s: float, mode: int, lateness_s: float,
                compute_s: float, tracker_s: float, measured: np.ndarray,
@@ -96,6 +135,8 @@ class RunRecorder:
         a["n_predictions"][i] = n_predictions
         a["clamped"][i] = clamped
         self.n += 1
+        if self.recording is not None:
+            self.recording.tick(i)
 
     def _grow(self) -> None:
         self._arrays = {k: np.concatenate([v, np.zeros_like(v)]) for k, v in self._arrays.items()}
@@ -154,6 +195,9 @@ class RunRecorder:
         if self.summary is not None:
             return self.summary
         self.summary = self.summarize(extra)
+        if self.recording is not None:
+            stats = self.recording.close({"extra": extra or {}, "meta": self.meta})
+            self.summary["recording"] = dataclasses.asdict(stats)
         if self.out_dir is None:
             return self.summary
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -167,6 +211,34 @@ class RunRecorder:
         if plot and self.n:
             self._plot(self.out_dir / "timing.png")
         return self.summary
+
+    def close(self) -> None:
+        """Close ``run.mcap`` if :meth:`finish` did not (a run that never started)."""
+        if self.recording is not None:
+            self.recording.close({"meta": self.meta})
+
+    @classmethod
+    def from_recording(cls, recording: Recording, out_dir: str | Path | None = None
+                       ) -> RunRecorder:
+        """A recorder holding what ``recording`` kept (per-tick rows, events, ``meta``),
+        writing to ``out_dir``; it records nothing itself."""
+        run = recording.metadata.get("run", {})
+        end = recording.metadata.get("run_end", {})
+        ticks = recording.ticks
+        n_joints = len(ticks[0]["command_q"]) if ticks else 29
+        rec = cls(out_dir, dt_s=float(run.get("dt_s", 0.02)), capacity=max(1, len(ticks)),
+                  n_joints=n_joints)
+        for k, v in rec._arrays.items():
+            width = v.shape[1:]
+            if not ticks:
+                continue
+            values = [t[k] if t[k] is not None else np.full(width, np.nan) for t in ticks]
+            v[: len(ticks)] = np.array(values, dtype=np.float64 if v.dtype.kind == "f"
+                                       else v.dtype)
+        rec.n = len(ticks)
+        rec.events = list(recording.events)
+        rec.meta = dict(end.get("meta", run.get("meta", {})))
+        return rec
 
     def _plot(self, path: Path) -> None:
         import matplotlib
@@ -198,6 +270,34 @@ class RunRecorder:
         fig.tight_layout()
         fig.savefig(path, dpi=90)
         plt.close(fig)
+
+
+def rebuild_run_dir(run_dir: str | Path, out_dir: str | Path | None = None, *,
+                    plot: bool = True) -> dict[str, Any]:
+    """``rbfm-sdk report``: rebuild ``ticks.npz``, ``events.jsonl``, ``summary.json`` and
+    ``timing.png`` in ``out_dir`` (default ``run_dir``) from ``run_dir/run.mcap``, whole or
+    cut short, through :meth:`RunRecorder.finish`. A clean recording gives back the run's
+    summary (its end-of-run sections come from the ``run_end`` record); one cut short, what
+    its ticks and events show. ``recording`` in the summary says which."""
+    run_dir = Path(run_dir)
+    path = run_dir / "run.mcap"
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such recording (a run directory has run.mcap)")
+    recording = read_recording(path)
+    if "run" not in recording.metadata:
+        raise ConfigError(f"{path}: not a run recording (no 'run' metadata record): "
+                          f"{recording.truncated or 'empty'}")
+    rec = RunRecorder.from_recording(recording, out_dir if out_dir is not None else run_dir)
+    end = recording.metadata.get("run_end", {})
+    rows = [t["row"] for t in recording.ticks]
+    written = end.get("recording", {})
+    read = {"file": path.name, "complete": recording.complete,
+            "truncated": recording.truncated, "ticks_read": len(rows),
+            "rows_missing": (rows[-1] + 1 - len(rows)) if rows else 0,
+            "events_read": len(recording.events), "attachments": recording.attachments,
+            "rebuilt_by": "rbfm-sdk report"}
+    extra = {**end.get("extra", {}), "recording": {**written, **read}}
+    return rec.finish(extra, plot=plot)
 
 
 def _scaled(v: float | None, s: float) -> float | None:
