@@ -7,6 +7,7 @@ given ``seed`` and must not keep references to the arrays they are given.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Generator
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -84,3 +85,43 @@ class TrackerLaps(Protocol):
     def lap_infer(self) -> None: ...
 
     def lap_feedforward(self) -> None: ...
+
+
+class Infer:
+    """One network call that a staged tracker (:meth:`StagedTracker.act_staged`) waits on.
+
+    ``fn(*args)`` computes it for this one caller. ``key`` names the network: calls with
+    equal keys run the same weights, so a batched engine
+    (:class:`rbfm_sdk.bench.engine.BatchedEngine`) may stack their ``args`` on a new first
+    axis and make one ``batch(*stacked)`` call (row ``i`` of its result for caller ``i``);
+    ``batch`` is ``None`` for a network that takes one row only (e.g. an ONNX file exported
+    with a fixed batch of 1)."""
+
+    __slots__ = ("key", "fn", "args", "batch")
+
+    def __init__(self, key: object, fn: Callable[..., np.ndarray], args: tuple[np.ndarray, ...],
+                 batch: Callable[..., np.ndarray] | None = None) -> None:
+        self.key, self.fn, self.args, self.batch = key, fn, args, batch
+
+
+Staged = Generator[Infer, np.ndarray, np.ndarray]
+
+
+@runtime_checkable
+class StagedTracker(Protocol):
+    """A :class:`Tracker` whose :meth:`act` is split at its network calls: ``act_staged``
+    is a generator that yields an :class:`Infer` for each network call, is sent that call's
+    output and returns what :meth:`act` returns. ``act`` is :func:`run_staged` of it, so
+    the one-at-a-time loop and a batched engine run the same code."""
+
+    def act_staged(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> Staged: ...
+
+
+def run_staged(steps: Staged) -> np.ndarray:
+    """Drive a staged act to its result, making each network call as it is asked for."""
+    try:
+        call = next(steps)
+        while True:
+            call = steps.send(call.fn(*call.args))
+    except StopIteration as done:
+        return done.value

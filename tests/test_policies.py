@@ -393,13 +393,13 @@ def test_with_arms_from_the_tracker_the_expert_walks_and_the_skill_holds_the_arm
         state = hal.read_state()
     blend.reset(state, state.root)
     seen = []
-    step = blend.expert.policy.step
+    step = blend.expert.policy.step_staged  # the blend's act runs the policy's staged step
 
     def spy(st, root, cmd):
         seen.append(st.q_rad.copy())
-        return step(st, root, cmd)
+        return (yield from step(st, root, cmd))
 
-    blend.expert.policy.step = spy
+    blend.expert.policy.step_staged = spy
     reaching = replace(state, q_rad=state.q_rad + np.where(np.isin(
         np.arange(robot.n_joints), arms), 0.7, 0.0))
     for k in range(80):  # a walk at 0.4 m/s, the measured arms far from the expert's

@@ -21,7 +21,7 @@ import numpy as np
 
 from rbfm_sdk.errors import PlannerError
 from rbfm_sdk.hal.types import RobotState, RootPose
-from rbfm_sdk.interfaces import TrackerLaps
+from rbfm_sdk.interfaces import Infer, Staged, TrackerLaps, run_staged
 from rbfm_sdk.models.observation import FEEDFORWARD_OFFSETS, ObservationBuilder
 from rbfm_sdk.motion import FRAME_DIM
 
@@ -127,6 +127,11 @@ class ModelTracker:
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
         """Joint targets ``(n,)`` rad for reference frames ``goals_w`` ``(N, 36)`` (world)
         at :attr:`goal_offsets`."""
+        return run_staged(self.act_staged(state, root, goals_w))
+
+    def act_staged(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> Staged:
+        """:meth:`act` split at its network call (:class:`~rbfm_sdk.interfaces.Infer`; the
+        call's ``batch`` is the step's own, where the engine's step takes a batch)."""
         obs, laps = self._obs, self._laps
         if laps is not None:
             laps.lap_other()
@@ -138,7 +143,8 @@ class ModelTracker:
             obs.observe(state, root, self._goals)
         if laps is not None:
             laps.lap_observe()
-        action = self._step(obs.proprio, obs.actions, obs.goals)
+        action = yield Infer(self._step, self._step, (obs.proprio, obs.actions, obs.goals),
+                             getattr(self._step, "batch", None))
         obs.record_action(action)
         q = obs.default_q + obs.action_scale * obs.last_action
         if laps is not None:
@@ -174,15 +180,37 @@ def torch_sample_fn(module: Callable) -> SampleFn:
     return sample
 
 
-def torch_step_fn(module: Callable) -> StepFn:
-    """A :data:`StepFn` calling a torch tracker (eager or TorchScript)."""
-    import torch
+class TorchStep:
+    """A :data:`StepFn` calling a torch tracker (eager or TorchScript); :meth:`batch` runs
+    ``B`` rows in one call (``(B, L, P)``, ``(B, L−1, n)``, ``(B, N, G)`` → ``(B, n)``)."""
 
-    def step(proprio, actions, goals):
+    def __init__(self, module: Callable) -> None:
+        import torch
+
+        self.module = module
+        self._torch = torch
+
+    def __deepcopy__(self, memo: dict) -> TorchStep:
+        return self  # stateless: copies of a tracker share its network
+
+    def __call__(self, proprio: np.ndarray, actions: np.ndarray,
+                 goals: np.ndarray) -> np.ndarray:
+        torch = self._torch
         with torch.inference_mode():
-            out = module(torch.from_numpy(proprio).unsqueeze(0),
-                         torch.from_numpy(actions).unsqueeze(0),
-                         torch.from_numpy(goals).unsqueeze(0))
+            out = self.module(torch.from_numpy(proprio).unsqueeze(0),
+                              torch.from_numpy(actions).unsqueeze(0),
+                              torch.from_numpy(goals).unsqueeze(0))
         return out[0].numpy()
 
-    return step
+    def batch(self, proprio: np.ndarray, actions: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        torch = self._torch
+        with torch.inference_mode():
+            out = self.module(torch.from_numpy(proprio), torch.from_numpy(actions),
+                              torch.from_numpy(goals))
+        return out.numpy()
+
+
+def torch_step_fn(module: Callable) -> StepFn:
+    """A :data:`StepFn` calling a torch tracker (eager or TorchScript); it takes a batch
+    (:class:`TorchStep`)."""
+    return TorchStep(module)

@@ -58,7 +58,7 @@ from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.dynamics import ReferenceDynamics
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.hal.types import RobotState, RootPose
-from rbfm_sdk.interfaces import Tracker, TrackerLaps
+from rbfm_sdk.interfaces import Staged, StagedTracker, Tracker, TrackerLaps, run_staged
 from rbfm_sdk.motion import FPS, FRAME_DIM
 from rbfm_sdk.policies.tracker import PolicyTracker
 
@@ -226,15 +226,25 @@ class GaitBlendTracker:
         return replace(state, q_rad=q, dq_rad_s=dq)
 
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
+        return run_staged(self.act_staged(state, root, goals_w))
+
+    def act_staged(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> Staged:
+        """:meth:`act` split at its network calls: the expert's, then the skills
+        tracker's (where it is staged; else its plain ``act``)."""
         np.take(goals_w, self._expert_rows, axis=0, out=self._expert_goals)
         np.take(goals_w, self._skills_rows, axis=0, out=self._skills_goals)
         stepping = self._steps(goals_w)
         self.expert.reference_steps = stepping
-        q_e = self.expert.act(self._expert_view(state), root, self._expert_goals)
+        q_e = yield from self.expert.act_staged(self._expert_view(state), root,
+                                                self._expert_goals)
         if self.config.arms == "tracker":
             np.take(q_e, self._arm_joints, out=self._arm_seen)
             self._seen_valid = True
-        q_t = np.asarray(self.skills.act(state, root, self._skills_goals))
+        if isinstance(self.skills, StagedTracker):
+            q_t = np.asarray((yield from self.skills.act_staged(state, root,
+                                                                self._skills_goals)))
+        else:
+            q_t = np.asarray(self.skills.act(state, root, self._skills_goals))
         self._update_alpha(root, stepping)
         a, b = np.multiply(self.alpha, self._expert_share, out=self._a), self._b
         np.subtract(1.0, a, out=b)

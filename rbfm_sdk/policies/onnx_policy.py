@@ -14,6 +14,7 @@ buffers are preallocated; the step allocates only ONNX Runtime's output.
 
 from __future__ import annotations
 
+import copy
 import csv
 import io
 import json
@@ -28,6 +29,7 @@ from rbfm_sdk.bundle import sha256_file
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.hal.types import RobotState, RootPose
+from rbfm_sdk.interfaces import Infer, Staged, run_staged
 from rbfm_sdk.policies.spec import TERM_DIMS, PolicySpec
 
 GRAVITY_W = np.array([0.0, 0.0, -1.0])
@@ -124,6 +126,7 @@ class OnnxPolicy:
         self._cmd_lo = np.array([r[0] for r in spec.command_ranges])
         self._cmd_hi = np.array([r[1] for r in spec.command_ranges])
         self._standing = False
+        self._batches = self.batches
         self.reset()
 
     # ------------------------------------------------------------------ load-time checks
@@ -249,13 +252,44 @@ class OnnxPolicy:
             col += n
         return self._obs
 
+    def infer(self, obs: np.ndarray) -> np.ndarray:
+        """The bare network call: observation rows ``(1, obs_dim)`` → raw actions."""
+        return self._session.run([self.spec.output_name], {self.spec.input_name: obs})[0]
+
+    def infer_batch(self, obs: np.ndarray) -> np.ndarray:
+        """``B`` observation rows ``(B, 1, obs_dim)`` in one call → ``(B, 1, n)``; only for
+        a model whose input takes a batch (:attr:`batches`)."""
+        raw = self.infer(obs.reshape(obs.shape[0], -1))
+        return np.asarray(raw).reshape(obs.shape[0], 1, -1)
+
+    @property
+    def batches(self) -> bool:
+        """Whether the model's input takes more than one row (holosoma's is fixed at 1)."""
+        first = next(i for i in self._session.get_inputs() if i.name == self.spec.input_name)
+        return not (first.shape and first.shape[0] == 1)
+
+    def __deepcopy__(self, memo: dict) -> OnnxPolicy:
+        """A copy with its own history, phase and buffers that shares the ONNX session
+        (and the spec and robot config): a batched engine runs one policy per episode."""
+        clone = object.__new__(type(self))
+        memo[id(self)] = clone
+        for name, value in self.__dict__.items():
+            clone.__dict__[name] = value if name in ("_session", "spec", "robot") \
+                else copy.deepcopy(value, memo)
+        return clone
+
     def step(self, state: RobotState, root: RootPose | None, cmd: np.ndarray) -> np.ndarray:
         """Joint targets ``(n_joints,)`` in SDK order for the velocity command ``cmd``
         ``[vx, vy, wz]`` (clipped into the spec's command ranges)."""
+        return run_staged(self.step_staged(state, root, cmd))
+
+    def step_staged(self, state: RobotState, root: RootPose | None, cmd: np.ndarray) -> Staged:
+        """:meth:`step` split at its network call (:class:`~rbfm_sdk.interfaces.Infer`)."""
         c = np.clip(cmd, self._cmd_lo, self._cmd_hi)
         self._advance_phase(c)
         obs = self.observe(state, root, c)
-        raw = self._session.run([self.spec.output_name], {self.spec.input_name: obs})[0]
+        raw = yield Infer(self._session, self.infer, (obs,),
+                          self.infer_batch if self._batches else None)
         a = np.clip(np.asarray(raw, dtype=np.float64).reshape(-1), -self.spec.action_clip,
                     self.spec.action_clip)
         scaled = a * self.spec.action_scale

@@ -16,6 +16,7 @@ import numpy as np
 
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.hal.types import RobotState, RootPose
+from rbfm_sdk.interfaces import Staged, run_staged
 from rbfm_sdk.motion import FPS
 from rbfm_sdk.policies.onnx_policy import OnnxPolicy
 from rbfm_sdk.policies.spec import PolicySpec, load_spec
@@ -92,6 +93,10 @@ class PolicyTracker:
         self._below = self._stand_hold  # a reset robot stands until the reference moves
 
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
+        return run_staged(self.act_staged(state, root, goals_w))
+
+    def act_staged(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> Staged:
+        """:meth:`act` split at the policy's network call (a batched engine's round)."""
         self.last_twist = twist_from_frames(goals_w[0], goals_w[-1], TWIST_WINDOW / FPS)
         ring = self._readings
         if len(ring):
@@ -111,6 +116,6 @@ class PolicyTracker:
         self._below = self._below + 1 if below else 0
         if below and (not self.reference_steps or self._below >= self._stand_hold):
             self._sent[:] = 0.0
-            return self.policy.step(state, root, self._zero)
-        return self.policy.step(state, root, np.multiply(self.twist, self._follow,
-                                                         out=self._sent))
+            return (yield from self.policy.step_staged(state, root, self._zero))
+        return (yield from self.policy.step_staged(
+            state, root, np.multiply(self.twist, self._follow, out=self._sent)))

@@ -168,6 +168,15 @@ class ControlLoop:
         self._root_held = False
         self.tick = -1
         self.done = False
+        # this tick, between the phases of step() (begin_tick / finish_track / end_tick)
+        self.track_inputs: tuple[RobotState, RootPose, np.ndarray] | None = None
+        self._tick_state: RobotState | None = None
+        self._fresh = False
+        self._have_ref = False
+        self._q_track: np.ndarray | None = None
+        self._tracker_s = 0.0
+        self._t_wall = 0.0
+        self._t0 = 0.0
         self.on_tick: Callable[[int], None] | None = None  # e.g. a video recorder
 
     # ------------------------------------------------------------------ control
@@ -216,11 +225,23 @@ class ControlLoop:
     # ------------------------------------------------------------------ one tick
 
     def step(self, duration_s: float | None = None) -> None:
+        """One tick: :meth:`begin_tick`, the tracker (:meth:`track_now`), :meth:`end_tick`.
+        A batched engine (:mod:`rbfm_sdk.bench.engine`) runs the same three phases for many
+        loops, with one network call for all of them in the middle."""
+        if self.begin_tick(duration_s):
+            self.track_now()
+        self.end_tick()
+
+    def begin_tick(self, duration_s: float | None = None) -> bool:
+        """The tick up to the tracker: wait for the tick (lockstep: physics advances),
+        housekeeping, read, measure, planner replies, this tick's reference and the
+        tracker's goal window. Returns whether the tracker is to run this tick; then its
+        inputs are :attr:`track_inputs` and its result goes to :meth:`finish_track`."""
         k = self.clock.wait()
         prof = self.profiler
         prof.begin(k)
-        t_wall = time.monotonic()
-        t0 = time.perf_counter()
+        self._t_wall = time.monotonic()
+        self._t0 = time.perf_counter()
         self.tick = k
         sup = self.sup
         sup.begin_tick(k)
@@ -243,14 +264,41 @@ class ControlLoop:
         prof.lap(MEASURE)
         self._receive(k, state)
         prof.lap(RECEIVE)
-        have_ref = self.buffer.take(k, self._ref)
-        sup.update_reference(have_ref, state)
+        self._have_ref = self.buffer.take(k, self._ref)
+        sup.update_reference(self._have_ref, state)
         prof.lap(REFERENCE)
-        q_track, tracker_s = None, 0.0
+        self._tick_state, self._fresh = state, fresh
+        self._q_track, self._tracker_s = None, 0.0
+        self.track_inputs = None
         if fresh and state is not None and (sup.mode is Mode.ACTIVE or sup.tracks_ramp):
-            q_track, tracker_s = self._track(state, ramp=sup.mode is not Mode.ACTIVE)
-            prof.lap(TRACKER_OTHER)
-        cmd = sup.command(state, fresh, q_track, self.tracker.kp_nm_per_rad,
+            self.track_inputs = self._track_inputs(state, ramp=sup.mode is not Mode.ACTIVE)
+            return True
+        return False
+
+    def track_now(self) -> None:
+        """The tracker on :attr:`track_inputs`, one call (the one-at-a-time loop)."""
+        assert self.track_inputs is not None
+        state, root, goals = self.track_inputs
+        t = time.perf_counter()
+        try:
+            q = self.tracker.act(state, root, goals)
+        except Exception as exc:  # a tracker failure must not crash the loop
+            self.finish_track(None, time.perf_counter() - t, exc)
+            return
+        self.finish_track(q, time.perf_counter() - t)
+
+    def finish_track(self, q: object, elapsed_s: float,
+                     error: BaseException | None = None) -> None:
+        """Take the tracker's output ``q`` (or the ``error`` it raised) for this tick."""
+        self._q_track, self._tracker_s = self._checked_q(q, error), elapsed_s
+        self.profiler.lap(TRACKER_OTHER)
+
+    def end_tick(self) -> None:
+        """The tick after the tracker: safety filter, HAL write, a replan request if due,
+        telemetry, hooks, the end check and the watchdog's beat."""
+        k, prof, sup = self.tick, self.profiler, self.sup
+        state, fresh, have_ref = self._tick_state, self._fresh, self._have_ref
+        cmd = sup.command(state, fresh, self._q_track, self.tracker.kp_nm_per_rad,
                           self.tracker.kd_nm_s_per_rad)
         prof.lap(SAFETY)
         self._write(cmd, state)
@@ -264,9 +312,9 @@ class ControlLoop:
                 self.replanner.submit(k, self.history.snapshot(), self.commands.text, target,
                                       self.commands.seq)
         prof.lap(REPLAN)
-        self.rec.record(tick=k, t_wall_s=t_wall, mode=int(sup.mode),
+        self.rec.record(tick=k, t_wall_s=self._t_wall, mode=int(sup.mode),
                         lateness_s=self.clock.lateness_s,
-                        compute_s=time.perf_counter() - t0, tracker_s=tracker_s,
+                        compute_s=time.perf_counter() - self._t0, tracker_s=self._tracker_s,
                         measured=self._frame, reference=self._ref if have_ref else None,
                         command_q=cmd.q_rad, remaining=self.buffer.remaining_after(k),
                         cmd_seq=self.buffer.used_tag, n_predictions=self.buffer.used_n,
@@ -276,6 +324,7 @@ class ControlLoop:
             self.on_tick(k)
         prof.lap(HOOKS)
         self._check_done(k)
+        wd = self.watchdog
         if wd is not None:
             wd.beat(k)
         prof.end(HOUSEKEEPING)
@@ -349,9 +398,11 @@ class ControlLoop:
                       encode_s=r.encode_s, dropped=res.dropped_late, used=res.used,
                       overlapped=res.overlapped, warmup=r.seq == 1, cmd_seq=r.cmd_seq)
 
-    def _track(self, state: RobotState, ramp: bool = False) -> tuple[np.ndarray | None, float]:
-        """The tracker on this tick's goal window: the planned reference, or with ``ramp``
-        a stand-in-place reference (measured xy and heading, upright, the ramp's joints)."""
+    def _track_inputs(self, state: RobotState,
+                      ramp: bool = False) -> tuple[RobotState, RootPose, np.ndarray]:
+        """The tracker's inputs on this tick's goal window: the planned reference, or with
+        ``ramp`` a stand-in-place reference (measured xy and heading, upright, the ramp's
+        joints); the tracker is reset first on the tick ACTIVE begins."""
         root = self._root(state)
         if self.sup.entered_active:
             self.tracker.reset(state, root)
@@ -360,16 +411,24 @@ class ControlLoop:
         else:
             self.buffer.window(self.tick, self._offsets, self._goals)
         self.profiler.lap(REFERENCE)
-        t = time.perf_counter()
-        try:
-            q = np.asarray(self.tracker.act(state, root, self._goals), dtype=np.float64)
-        except Exception as exc:  # a tracker failure must not crash the loop
-            self.sup.tracker_failed(f"{type(exc).__name__}: {exc}")
-            return None, time.perf_counter() - t
+        return state, root, self._goals
+
+    def _checked_q(self, q: object, error: BaseException | None) -> np.ndarray | None:
+        """The tracker's targets as ``(n_joints,)`` float64, or ``None`` after telling the
+        supervisor why not (an exception, a wrong shape)."""
+        if error is None:
+            try:
+                q = np.asarray(q, dtype=np.float64)
+            except Exception as exc:
+                error = exc
+        if error is not None:
+            self.sup.tracker_failed(f"{type(error).__name__}: {error}")
+            return None
+        assert isinstance(q, np.ndarray)
         if q.shape != (self.robot.n_joints,):
             self.sup.tracker_failed(f"tracker returned shape {q.shape}")
-            return None, time.perf_counter() - t
-        return q, time.perf_counter() - t
+            return None
+        return q
 
     def _ramp_goals(self, root: RootPose) -> None:
         """Goals while the tracker balances HOLD / STOPPING: stand where you are, heading

@@ -220,18 +220,21 @@ class RunConfig:
 
 class Runtime:
     """Builds the parts of a run from a :class:`RunConfig` (``models`` defaults to the
-    demo bundle; ``backend`` to ``create_backend(config.hal, ...)``). ``startup``: the
+    demo bundle; ``backend`` to ``create_backend(config.hal, ...)``; ``worker`` to
+    ``make_worker(config.worker, models)``, the planner's). ``startup``: the
     timer of the start-up stages, started now unless given (the CLI passes one that counts
     from process start)."""
 
     def __init__(self, config: RunConfig, models: ModelSource | None = None, *,
                  backend: RobotBackend | None = None, robot: RobotConfig | None = None,
-                 startup: StartupTimer | None = None) -> None:
+                 startup: StartupTimer | None = None,
+                 worker: PlannerWorker | None = None) -> None:
         self.startup = startup if startup is not None else StartupTimer()
         self.config = config
         self.robot = robot if robot is not None else load_robot_config(config.robot)
         self.models = models if models is not None else resolve_bundle(None)
         self._backend_given = backend
+        self._worker_given = worker  # a batched engine's planner handle (rbfm_sdk.bench)
         self.backend: RobotBackend | None = None
         self.worker: PlannerWorker | None = None
         self.server: CommandServer | None = None
@@ -270,7 +273,8 @@ class Runtime:
             policy = PolicyTracker.load(c.policy, r)  # checked (hash, shapes, joints) first
             mark("policy_load")
         elif reference is None:
-            self.worker = make_worker(c.worker, self.models, torch_threads=c.torch_threads)
+            self.worker = self._worker_given or make_worker(c.worker, self.models,
+                                                            torch_threads=c.torch_threads)
             self.worker.start()  # the planner loads in parallel with everything below
             mark("planner_start")
         else:
