@@ -1,16 +1,21 @@
 """``run.mcap``: the run recorded as it happens, readable after a crash or a SIGKILL.
 
-:class:`McapRecording` writes an `MCAP <https://mcap.dev>`_ file from a writer thread fed
-by a bounded queue. The tick path only enqueues (``put_nowait``) the index of the row it has
-just written into the :class:`~rbfm_sdk.runtime.telemetry.RunRecorder`'s preallocated
-arrays (rows are written once and never changed) or an event's dict; serialisation,
-compression and file writes happen in the writer thread, which wakes every ``poll_s``,
-drains the queue (giving up the interpreter lock after every message) and finishes a chunk
-(written and flushed to the OS) at least every ``flush_s``. A writer that falls behind
-never blocks a tick: when the queue is full the tick's row or the event is dropped from the
-recording (it stays in memory and in ``ticks.npz``) and counted (``summary.json``
-``recording``). :meth:`McapRecording.close` writes the ``run_end`` metadata and the file's
-summary section; a file cut short (SIGKILL, power loss) ends at its last flushed chunk.
+:class:`McapRecording` writes an `MCAP <https://mcap.dev>`_ file from a writer thread fed by
+a bounded queue. The tick path only enqueues (a deque append) the index of the row it has
+just written into the :class:`~rbfm_sdk.runtime.telemetry.RunRecorder`'s preallocated arrays
+(rows are written once and never changed) or an event's dict; serialisation, compression and
+file writes happen in the writer thread. It writes while the loop sleeps: the newest row's
+start and compute time say when the tick's work ended and when the next deadline comes, and
+the writer takes the interpreter lock only in between (from 1 ms after the work to 3 ms
+before the deadline), giving it back for 0.2 ms after every message (a ``sleep(0)`` does not
+make a waiting thread take it). With no such gap (lockstep: ticks back to back) it writes
+once its queue is half full. A chunk is finished (written and flushed to the OS) every
+``flush_s`` in such a gap, at the latest 2 × ``flush_s`` after the previous one. A writer
+that falls behind never blocks a tick: when the queue is full the tick's row or the event is
+dropped from the recording (it stays in memory and in ``ticks.npz``) and counted
+(``summary.json`` ``recording``). :meth:`McapRecording.close` writes the ``run_end``
+metadata and the file's summary section; a file cut short (SIGKILL, power loss) ends at its
+last flushed chunk.
 
 Channels (JSON messages, ``jsonschema`` schemas, so Foxglove plots them without a plug-in;
 ``log_time`` is Unix time in ns):
@@ -38,11 +43,11 @@ file first: on a file cut short it raises ``EndOfFile`` before yielding a single
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import hashlib
 import json
 import logging
-import queue
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -61,6 +66,8 @@ COMMANDS_TOPIC = "/commands"
 EVENT_TOPICS = {"replan": PLANNER_TOPIC, "command": COMMANDS_TOPIC}  # else EVENTS_TOPIC
 
 _TICK, _EVENT = 0, 1
+_AFTER_TICK_S = 1e-3  # a tick's telemetry, hooks and watchdog beat after its compute time
+_BEFORE_TICK_S = 3e-3  # leave the lock free this long before the loop's next deadline
 _NUMBER_OR_NULL = {"type": ["number", "null"]}
 
 _EVENT_FIELDS: dict[str, Any] = {
@@ -123,7 +130,8 @@ class McapRecording:
     def __init__(self, path: str | Path, rows: Callable[[], dict[str, np.ndarray]],
                  fields: dict[str, tuple[tuple[int, ...], Any]], *, t0_s: float,
                  run_meta: dict[str, Any] | None = None, bundle: str | Path | None = None,
-                 queue_size: int = 1024, flush_s: float = 0.5, poll_s: float = 0.1) -> None:
+                 dt_s: float = 0.02, queue_size: int = 1024, flush_s: float = 0.5,
+                 poll_s: float = 0.02, yield_s: float = 2e-4) -> None:
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
@@ -131,9 +139,14 @@ class McapRecording:
         self._fields = fields
         self._unix_minus_mono = time.time() - time.monotonic()
         self._t0_s = t0_s
-        self.flush_s, self.poll_s = flush_s, poll_s
+        self.flush_s, self.poll_s, self.yield_s = flush_s, poll_s, yield_s
+        self.dt_s = dt_s
+        self._last_row = -1  # the newest row enqueued (its timings place the loop's idle time)
         self.stats = RecordingStats(file=self.path.name, queue_size=queue_size, flush_s=flush_s)
-        self._q: queue.Queue[tuple[int, Any]] = queue.Queue(maxsize=queue_size)
+        # a deque bounded by hand: append/popleft are atomic, so the tick takes no lock and
+        # wakes no thread (a queue.Queue takes its mutex and notifies the writer)
+        self._q: collections.deque[tuple[int, Any]] = collections.deque()
+        self._queue_size = queue_size
         self._stop = threading.Event()
         self._abandon = threading.Event()
         self._closed = False
@@ -168,48 +181,75 @@ class McapRecording:
     # ------------------------------------------------------------------ producer side
 
     def tick(self, row: int) -> None:
-        """Row ``row`` of the per-tick arrays is complete (the tick path: one put_nowait)."""
+        """Row ``row`` of the per-tick arrays is complete (the tick path: one append)."""
         if self._closed:
             return
-        try:
-            self._q.put_nowait((_TICK, row))
-        except queue.Full:
+        if len(self._q) < self._queue_size:
+            self._q.append((_TICK, row))
+            self._last_row = row
+        else:
             self.stats.ticks_dropped += 1
 
     def event(self, event: dict[str, Any]) -> None:
         """An event (any thread); the dict is not changed afterwards."""
         if self._closed:
             return
-        try:
-            self._q.put_nowait((_EVENT, event))
-        except queue.Full:
+        if len(self._q) < self._queue_size:
+            self._q.append((_EVENT, event))
+        else:
             self.stats.events_dropped += 1
 
     # ------------------------------------------------------------------ writer thread
 
     def _main(self) -> None:
         next_flush = time.monotonic() + self.flush_s
+        q, abandon = self._q, self._abandon
         try:
             while True:
                 stopping = self._stop.is_set()  # read first: what is queued now gets written
-                while not self._abandon.is_set():
-                    try:
-                        item = self._q.get_nowait()
-                    except queue.Empty:
+                wait = self.poll_s
+                while q and not abandon.is_set():
+                    idle_for = self._loop_idle_for()
+                    if idle_for <= 0.0 and not stopping and len(q) < self._queue_size // 2:
+                        wait = -idle_for  # until the loop's next idle time
                         break
-                    self._write(item)
-                    time.sleep(0)  # give the interpreter lock back after every message
+                    self._write(q.popleft())
+                    # give the interpreter lock back after every message, for long enough
+                    # that a waiting loop thread takes it (after a sleep(0) this thread may
+                    # take it straight back)
+                    time.sleep(self.yield_s)
                 now = time.monotonic()
-                if now >= next_flush or stopping:
+                if stopping or (now >= next_flush and self._loop_idle_for() > 0.0) or \
+                        now >= next_flush + self.flush_s:
                     self._writer.flush()
                     self.stats.chunks_flushed += 1
                     next_flush = now + self.flush_s
-                if stopping or self._abandon.is_set():
+                if stopping or abandon.is_set():
                     return
-                self._stop.wait(min(self.poll_s, max(0.0, next_flush - now)))
+                self._stop.wait(min(max(wait, 5e-4), self.poll_s))
         except Exception as exc:  # disk full, ...: the run goes on, the queue fills and drops
             self.stats.error = f"{type(exc).__name__}: {exc}"
             log.error("run recording %s stopped: %s", self.path, self.stats.error)
+
+    def _loop_idle_for(self) -> float:
+        """How long the loop still sleeps before its next tick (s, > 0), judged from the newest
+        row's start and compute time: the writer works then, not while a tick runs. <= 0:
+        minus the time until the loop's next idle time. In lockstep (ticks back to back) the
+        loop is never idle: the writer works when half its queue is full."""
+        i = self._last_row
+        if i < 0:
+            return self.poll_s
+        a = self._rows()
+        start = float(a["t_wall_s"][i])
+        busy_until = start + float(a["compute_s"][i]) + _AFTER_TICK_S
+        next_tick = start + self.dt_s - _BEFORE_TICK_S
+        now = time.monotonic()
+        if now < busy_until:
+            return now - busy_until
+        if now < next_tick:
+            return next_tick - now
+        following = busy_until + self.dt_s  # the next tick's work done (if it is like this one)
+        return now - following if now < following else -5e-4
 
     def _write(self, item: tuple[int, Any]) -> None:
         kind, payload = item
@@ -259,11 +299,8 @@ class McapRecording:
         if self._thread.is_alive():
             self._abandon.set()  # behind by more than timeout_s: stop after this message
             self._thread.join(2.0)
-        while True:
-            try:
-                kind, _ = self._q.get_nowait()
-            except queue.Empty:
-                break
+        while self._q:
+            kind, _ = self._q.popleft()
             if kind == _TICK:
                 self.stats.ticks_dropped += 1
             else:

@@ -3,10 +3,11 @@
 * ``run.mcap`` — the run as it happens (:mod:`rbfm_sdk.runtime.recording`): the per-tick
   record, events, planner replies, commands and the run's configuration with the bundle's
   hashes, JSON messages that Foxglove plots without a plug-in. Written incrementally by a
-  writer thread (a chunk at least every 0.5 s, off the tick's path: a tick only enqueues
-  its row's index; a writer that falls behind drops rows from the recording, never delays
-  a tick, and ``summary.json`` ``recording`` counts what it dropped), closed cleanly in the
-  runtime's ``finally``; a file cut short by a SIGKILL reads up to its last flushed chunk.
+  writer thread, a chunk every 0.5 s (at the latest 1 s), off the tick's path: a tick only
+  enqueues its row's index and the writer works while the loop sleeps; a writer that falls
+  behind drops rows from the recording, never delays a tick, and ``summary.json``
+  ``recording`` counts what it dropped. Closed cleanly in the runtime's ``finally``; a file
+  cut short by a SIGKILL reads up to its last flushed chunk.
   ``rbfm-sdk report RUN_DIR`` (:func:`rebuild_run_dir`) rebuilds ``ticks.npz``,
   ``events.jsonl``, ``summary.json`` and ``timing.png`` from it (through the same
   :meth:`RunRecorder.finish`), also from a recording cut short.
@@ -95,7 +96,7 @@ class RunRecorder:
         self.recording = McapRecording(
             self.out_dir / "run.mcap", lambda: self._arrays, fields, t0_s=self._t0,
             run_meta={"dt_s": self.dt_s, **(run_meta or {}), "meta": self.meta},
-            bundle=bundle, **options)
+            bundle=bundle, **{"dt_s": self.dt_s, **options})
         for e in list(self.events):
             self.recording.event(e)
         for i in range(self.n):
