@@ -1,0 +1,186 @@
+"""``rbfm-sdk bench``'s episodes, systems and metrics, on the batched engine.
+
+Systems (each episode of one system pairs with the same episode of the others: same
+command, seed and push):
+
+* ``closed`` — the closed loop: replans from the measured state (``rbfm-sdk run``);
+* ``open`` — the paper's open-loop baseline: the same planner rolls the whole episode out
+  up front from the standing pose, on its own predictions (chunk after chunk, each
+  prefix the previous chunks' last frames), and the tracker follows that fixed motion
+  (:class:`~rbfm_sdk.runtime.reference.ReferencePlayer`, ``rbfm-sdk run --reference``).
+
+Metrics per episode, from its telemetry: ``fell`` (a fall fault), ``survival`` (share of
+the episode before the fall; 1 without one), ``mpjpe_mm`` (mean root-relative MPJPE of the
+tracked bodies against the executed reference, while tracking), ``max_mpjpe_mm``,
+``jerk_rad_s3`` (mean absolute third difference of the measured joints while tracking: the
+smoothness) and ``success`` (no fall and every frame's MPJPE < 100 mm, the tracker
+benchmark's criteria without its drift check: a closed-loop reference moves with the robot).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.motion import FPS, JOINTS, PREFIX_LEN
+from rbfm_sdk.runtime.egocentric import plan_world
+from rbfm_sdk.runtime.replan import ReplanConfig
+from rbfm_sdk.runtime.runner import Push, RunConfig
+
+SYSTEMS = ("closed", "open")
+TEXTS = ("wave right hand", "walk forward", "raise both arms", "turn left", "bow",
+         "walk backward", "squat down", "punch forward")
+TRACKED_BODIES = (  # BeyondMimic's tracked G1 bodies (as the tracker benchmark)
+    "pelvis", "left_hip_roll_link", "right_hip_roll_link", "left_knee_link", "right_knee_link",
+    "left_ankle_roll_link", "right_ankle_roll_link", "torso_link", "left_shoulder_roll_link",
+    "right_shoulder_roll_link", "left_elbow_link", "right_elbow_link", "left_wrist_yaw_link",
+    "right_wrist_yaw_link")
+MPJPE_FAIL_MM = 100.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class Case:
+    """One episode: command, seed and optional push (the same for every system)."""
+
+    index: int
+    text: str
+    seed: int
+    push: Push | None
+
+
+def cases(n: int, seed: int, *, pushes: bool, duration_s: float) -> list[Case]:
+    """``n`` episodes cycling through :data:`TEXTS`; with ``pushes`` each gets a 100 N,
+    0.1 s push on the torso or pelvis in a random horizontal direction at a random time in
+    the middle of the episode (drawn from ``seed``)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        push = None
+        if pushes:
+            ang = float(rng.uniform(-math.pi, math.pi))
+            push = Push(t_s=round(float(rng.uniform(0.3, 0.7) * duration_s), 2),
+                        body=("torso_link", "pelvis")[int(rng.integers(2))],
+                        force_n=(100.0 * math.cos(ang), 100.0 * math.sin(ang), 0.0))
+        out.append(Case(index=i, text=TEXTS[i % len(TEXTS)], seed=seed + i, push=push))
+    return out
+
+
+def open_loop_reference(planner: Any, encoder: Any, robot: RobotConfig, text: str, seed: int,
+                        duration_s: float) -> np.ndarray:
+    """The planner's own rollout from the standing pose: ``(T, 36)`` world frames, 50 fps,
+    at least ``duration_s`` long (chunk ``i`` planned with seed ``seed + i``)."""
+    stand = np.concatenate([robot.initial_root_pos_m, robot.initial_root_quat_wxyz,
+                            robot.default_q])
+    motion = np.tile(stand, (PREFIX_LEN, 1))
+    emb = None if not text else np.asarray(encoder.encode(text), dtype=np.float32)
+    n = PREFIX_LEN + int(math.ceil(duration_s * FPS))
+    i = 0
+    while len(motion) < n:
+        chunk = plan_world(planner, motion[-PREFIX_LEN:], emb, None, seed + i)
+        motion = np.concatenate([motion, chunk])
+        i += 1
+    return motion[PREFIX_LEN:]
+
+
+def run_config(system: str, case: Case, duration_s: float, reference: str | None,
+               engine_threads: int = 1) -> RunConfig:
+    """The episode's :class:`RunConfig` (lockstep, emulated G1)."""
+    common: dict[str, Any] = {"hal": "mujoco", "lockstep": True, "duration_s": duration_s,
+                              "pushes": () if case.push is None else (case.push,),
+                              "replan": ReplanConfig(seed=case.seed),
+                              "torch_threads": engine_threads}
+    if system == "closed":
+        return RunConfig(text=case.text, **common)
+    assert reference is not None
+    return RunConfig(reference=reference, **common)
+
+
+class BodyFK:
+    """Root-relative positions of :data:`TRACKED_BODIES` for a 36-dim frame (heading
+    frame of the pelvis, so a slow yaw drift is not counted)."""
+
+    def __init__(self, robot: RobotConfig) -> None:
+        import mujoco
+
+        from rbfm_sdk.g1_model import build_model
+
+        self._mj = mujoco
+        self.model = build_model(robot)
+        self.data = mujoco.MjData(self.model)
+        self.ids = np.array([self.model.body(b).id for b in TRACKED_BODIES])
+
+    def local(self, frame: np.ndarray) -> np.ndarray:
+        self.data.qpos[:] = frame
+        self._mj.mj_kinematics(self.model, self.data)
+        w, x, y, z = frame[3:7]
+        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        c, s = math.cos(yaw), math.sin(yaw)
+        d = self.data.xpos[self.ids] - frame[:3]
+        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], -1)
+
+
+def episode_metrics(arrays: dict[str, np.ndarray], events: list[dict], fk: BodyFK,
+                    duration_s: float, dt_s: float) -> dict[str, Any]:
+    """The metrics of the module docstring for one episode's telemetry."""
+    ticks = arrays["tick"]
+    falls = [e for e in events if e.get("kind") == "fault" and e.get("fault") == "fall"]
+    t0 = int(ticks[0]) if len(ticks) else 0
+    t_fall = (falls[0]["tick"] - t0) * dt_s if falls else None
+    tracking = (arrays["tracker_s"] > 0) & np.all(np.isfinite(arrays["reference"]), axis=1)
+    if falls:
+        tracking &= ticks < falls[0]["tick"]
+    idx = np.flatnonzero(tracking)
+    errs = [float(np.linalg.norm(fk.local(arrays["measured"][i]) - fk.local(
+        arrays["reference"][i]), axis=-1).mean()) * 1e3 for i in idx]
+    q = arrays["measured"][idx][:, JOINTS]
+    jerk = float(np.abs(np.diff(q, n=3, axis=0)).mean()) / dt_s ** 3 if len(q) > 3 else None
+    mpjpe = float(np.mean(errs)) if errs else None
+    worst = float(np.max(errs)) if errs else None
+    return {"fell": bool(falls), "t_fall_s": t_fall,
+            "survival": 1.0 if t_fall is None else min(1.0, t_fall / duration_s),
+            "mpjpe_mm": mpjpe, "max_mpjpe_mm": worst, "jerk_rad_s3": jerk,
+            "tracked_ticks": int(len(idx)),
+            "success": bool(not falls and worst is not None and worst < MPJPE_FAIL_MM)}
+
+
+def aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """Rates and means over a system's episodes (``None`` where no episode has the value)."""
+    def mean(key: str) -> float | None:
+        vals = [e[key] for e in episodes if e[key] is not None]
+        return float(np.mean(vals)) if vals else None
+
+    n = len(episodes)
+    return {"episodes": n, "success_rate": sum(e["success"] for e in episodes) / n,
+            "fall_rate": sum(e["fell"] for e in episodes) / n, "survival": mean("survival"),
+            "mpjpe_mm": mean("mpjpe_mm"), "jerk_rad_s3": mean("jerk_rad_s3")}
+
+
+def table(results: dict[str, Any]) -> str:
+    """``table.md``: one row per system."""
+    def f(v: float | None, fmt: str) -> str:
+        return "-" if v is None else format(v, fmt)
+
+    lines = ["| system | episodes | success | falls | survival | MPJPE mm | jerk rad/s³ |",
+             "|---|---|---|---|---|---|---|"]
+    for name, sysres in results["systems"].items():
+        a = sysres["aggregate"]
+        lines.append(f"| {name} | {a['episodes']} | {a['success_rate']:.0%} | "
+                     f"{a['fall_rate']:.0%} | {f(a['survival'], '.2f')} | "
+                     f"{f(a['mpjpe_mm'], '.1f')} | {f(a['jerk_rad_s3'], '.0f')} |")
+    c = results["config"]
+    lines += ["", f"{c['episodes']} episodes of {c['duration_s']:g} s per system, seed "
+              f"{c['seed']}, pushes {'on' if c['pushes'] else 'off'}, bundle {c['bundle']} "
+              f"({c['engine']}); wall {results['wall_s']:.0f} s."]
+    return "\n".join(lines) + "\n"
+
+
+def write_reference(directory: Path, name: str, frames: np.ndarray) -> str:
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / f"{name}.npz"
+    np.savez(path, frames=frames)
+    return str(path)
