@@ -22,13 +22,14 @@ def test_bench_writes_results_and_a_table_for_each_system(tmp_path, capsys):
         assert [e["seed"] for e in eps] == [4, 5]
         assert [e["text"] for e in eps] == ["wave right hand", "walk forward"]
         for e in eps:
-            assert 0.0 <= e["survival"] <= 1.0 and (e["fell"] or e["survival"] == 1.0)
-            if not e["fell"]:
+            assert 0.0 <= e["survival"] <= 1.0 and (e["fault"] or e["survival"] == 1.0)
+            assert e["fault"] == "fall" if e["fell"] else e["fault"] != "fall"
+            if not e["fault"]:
                 assert e["tracked_ticks"] > 50, (name, e)
                 assert 0.0 < e["mpjpe_mm"] <= e["max_mpjpe_mm"] < 1e4
                 assert e["jerk_rad_s3"] > 0.0
             assert abs(np.hypot(*e["push"]["force_n"][:2]) - 100.0) < 1e-9
-            assert e["success"] == (not e["fell"] and e["max_mpjpe_mm"] < 100.0)
+            assert e["success"] == (not e["fault"] and e["max_mpjpe_mm"] < 100.0)
         agg = sysres["aggregate"]
         assert agg["episodes"] == 2
         assert agg["success_rate"] == sum(e["success"] for e in eps) / 2

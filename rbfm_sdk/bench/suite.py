@@ -9,12 +9,14 @@ command, seed and push):
   prefix the previous chunks' last frames), and the tracker follows that fixed motion
   (:class:`~rbfm_sdk.runtime.reference.ReferencePlayer`, ``rbfm-sdk run --reference``).
 
-Metrics per episode, from its telemetry: ``fell`` (a fall fault), ``survival`` (share of
-the episode before the fall; 1 without one), ``mpjpe_mm`` (mean root-relative MPJPE of the
-tracked bodies against the executed reference, while tracking), ``max_mpjpe_mm``,
-``jerk_rad_s3`` (mean absolute third difference of the measured joints while tracking: the
-smoothness) and ``success`` (no fall and every frame's MPJPE < 100 mm, the tracker
-benchmark's criteria without its drift check: a closed-loop reference moves with the robot).
+Metrics per episode, from its telemetry: ``fell`` (a fall fault), ``fault`` (the first
+fault of any kind: a fall, a joint over its velocity limit...; the supervisor damps on it),
+``survival`` (share of the episode before that fault; 1 without one), ``mpjpe_mm`` (mean
+root-relative MPJPE of the tracked bodies against the executed reference, while tracking
+and before a fault), ``max_mpjpe_mm``, ``jerk_rad_s3`` (mean absolute third difference of
+the measured joints over those ticks: the smoothness) and ``success`` (no fault and every
+frame's MPJPE < 100 mm, the tracker benchmark's criteria without its drift check: a
+closed-loop reference moves with the robot).
 """
 
 from __future__ import annotations
@@ -128,12 +130,13 @@ def episode_metrics(arrays: dict[str, np.ndarray], events: list[dict], fk: BodyF
                     duration_s: float, dt_s: float) -> dict[str, Any]:
     """The metrics of the module docstring for one episode's telemetry."""
     ticks = arrays["tick"]
-    falls = [e for e in events if e.get("kind") == "fault" and e.get("fault") == "fall"]
+    faults = [e for e in events if e.get("kind") == "fault"]
+    falls = [e for e in faults if e.get("fault") == "fall"]
     t0 = int(ticks[0]) if len(ticks) else 0
-    t_fall = (falls[0]["tick"] - t0) * dt_s if falls else None
+    t_fault = (faults[0]["tick"] - t0) * dt_s if faults else None
     tracking = (arrays["tracker_s"] > 0) & np.all(np.isfinite(arrays["reference"]), axis=1)
-    if falls:
-        tracking &= ticks < falls[0]["tick"]
+    if faults:
+        tracking &= ticks < faults[0]["tick"]
     idx = np.flatnonzero(tracking)
     errs = [float(np.linalg.norm(fk.local(arrays["measured"][i]) - fk.local(
         arrays["reference"][i]), axis=-1).mean()) * 1e3 for i in idx]
@@ -141,11 +144,12 @@ def episode_metrics(arrays: dict[str, np.ndarray], events: list[dict], fk: BodyF
     jerk = float(np.abs(np.diff(q, n=3, axis=0)).mean()) / dt_s ** 3 if len(q) > 3 else None
     mpjpe = float(np.mean(errs)) if errs else None
     worst = float(np.max(errs)) if errs else None
-    return {"fell": bool(falls), "t_fall_s": t_fall,
-            "survival": 1.0 if t_fall is None else min(1.0, t_fall / duration_s),
+    return {"fell": bool(falls), "fault": faults[0].get("fault") if faults else None,
+            "t_fault_s": t_fault,
+            "survival": 1.0 if t_fault is None else min(1.0, t_fault / duration_s),
             "mpjpe_mm": mpjpe, "max_mpjpe_mm": worst, "jerk_rad_s3": jerk,
             "tracked_ticks": int(len(idx)),
-            "success": bool(not falls and worst is not None and worst < MPJPE_FAIL_MM)}
+            "success": bool(not faults and worst is not None and worst < MPJPE_FAIL_MM)}
 
 
 def aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
