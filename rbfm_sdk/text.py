@@ -18,7 +18,7 @@ whitespace normalisation). ``sentence_transformers`` is imported on first use on
 A bundle may ship a table of precomputed embeddings (``text_embeddings.npz``: the texts its
 planner was trained on, encoded by this very encoder at export). Those texts are answered
 from the table, so a run whose command is in it needs no model at start; the model then
-loads in the background at the lowest CPU priority (:meth:`MiniLMTextEncoder.load_in_background`),
+loads in a child process at the lowest CPU priority (:meth:`MiniLMTextEncoder.serve_from_process`)
 for the first command that is not. Importing ``sentence_transformers`` alone took 11.9 s of
 the 15.9 s encoder load measured on the 2-core machine under load.
 """
@@ -26,6 +26,8 @@ the 15.9 s encoder load measured on the 2-core machine under load.
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import threading
 import time
 from collections import OrderedDict
@@ -68,7 +70,7 @@ class MiniLMTextEncoder:
         self._load_lock = threading.Lock()
         self._model: Any = None
         self.load_s: float | None = None  # seconds the model took to load (None: not yet)
-        self.loads_in_background = False  # load_in_background() was called
+        self._server: _EncoderProcess | None = None  # serve_from_process()
         self.hits = 0
         self.misses = 0
 
@@ -77,23 +79,15 @@ class MiniLMTextEncoder:
         """How many texts the precomputed table answers without the model."""
         return len(self._known)
 
-    def load_in_background(self) -> threading.Thread:
-        """Load the model on a daemon thread at the lowest CPU priority (it then takes only
-        what the planner leaves); :meth:`encode` of an unknown text meanwhile waits for it."""
-        def load() -> None:
-            try:
-                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
-            except (AttributeError, OSError):  # not Linux: the thread keeps its priority
-                pass
-            try:
-                self._load()
-            except TextEncoderError:  # raised again, to the caller, on the first miss
-                pass
-
-        self.loads_in_background = True
-        thread = threading.Thread(target=load, name="rbfm-text-encoder-load", daemon=True)
-        thread.start()
-        return thread
+    def serve_from_process(self) -> None:
+        """Load the model in a child process at the lowest CPU priority and answer every
+        text the table does not know from there. A child, not a thread: loading the model in
+        the planner's process (imports that hold the interpreter lock for seconds) took the
+        planner's p99 latency from 155 to 711 ms and starved the loop twice in a 12 s run.
+        :meth:`encode` of an unknown text waits for the child's load; the child exits when
+        this process closes its pipe (also when this process dies)."""
+        if self._server is None:
+            self._server = _EncoderProcess()
 
     def encode(self, text: str) -> np.ndarray:
         """Unit-norm float32 embedding ``(384,)`` of ``text`` (any non-empty string).
@@ -120,11 +114,22 @@ class MiniLMTextEncoder:
                 self._cache.popitem(last=False)
             return vec
 
+    def close(self) -> None:
+        """End the encoder process, if any (idempotent)."""
+        server, self._server = self._server, None
+        if server is not None:
+            server.close()
+
+    @property
+    def loads_elsewhere(self) -> bool:
+        """Whether the model loads in a child process (:meth:`serve_from_process`)."""
+        return self._server is not None
+
     def _encode_uncached(self, text: str) -> np.ndarray:
-        model = self._load()
-        vec = model.encode([text], normalize_embeddings=True, convert_to_numpy=True,
-                           show_progress_bar=False)[0]
-        out = np.array(vec, dtype=np.float32)
+        if self._server is not None:
+            out = self._server.encode(text)
+        else:
+            out = _embed(self._load(), text)
         out.flags.writeable = False
         return out
 
@@ -135,6 +140,83 @@ class MiniLMTextEncoder:
                 self._model = load_minilm(self.device)
                 self.load_s = time.perf_counter() - t0
             return self._model
+
+
+def _embed(model: Any, text: str) -> np.ndarray:
+    vec = model.encode([text], normalize_embeddings=True, convert_to_numpy=True,
+                       show_progress_bar=False)[0]
+    return np.array(vec, dtype=np.float32)
+
+
+class _EncoderProcess:
+    """A ``python -c 'from rbfm_sdk.text import serve; serve()'`` child at nice 19. Protocol
+    over its pipes: a whitespace-normalised text and a newline in; ``b"O"`` and the ``DIM``
+    float32 embedding, or ``b"E"``, a 4-byte length and the error message, out."""
+
+    def __init__(self) -> None:
+        env = dict(os.environ, OMP_NUM_THREADS="1")
+        self._proc = subprocess.Popen(  # noqa: S603 - our own interpreter and module
+            [sys.executable, "-c", "from rbfm_sdk.text import serve; serve()"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
+            preexec_fn=_lowest_priority if hasattr(os, "nice") else None)  # noqa: PLW1509
+
+    def encode(self, text: str) -> np.ndarray:
+        proc = self._proc
+        assert proc.stdin is not None and proc.stdout is not None
+        try:
+            proc.stdin.write(text.encode() + b"\n")
+            proc.stdin.flush()
+            tag = proc.stdout.read(1)
+            if tag == b"O":
+                return np.frombuffer(proc.stdout.read(4 * DIM), dtype=np.float32).copy()
+            if tag == b"E":
+                n = int.from_bytes(proc.stdout.read(4), "little")
+                raise TextEncoderError(proc.stdout.read(n).decode(errors="replace"))
+        except (BrokenPipeError, OSError) as exc:
+            raise TextEncoderError(f"the text encoder process died ({exc})") from exc
+        raise TextEncoderError(f"the text encoder process died (exit code {proc.poll()})")
+
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        proc = self._proc
+        for pipe in (proc.stdin, proc.stdout):
+            if pipe is not None:
+                pipe.close()  # EOF on its stdin: the child returns from serve()
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:  # still loading: its load is no use any more
+            proc.kill()
+            proc.wait()
+
+
+def _lowest_priority() -> None:
+    os.nice(19)
+
+
+def serve() -> None:
+    """The text encoder process (:meth:`MiniLMTextEncoder.serve_from_process`): load the
+    model now, then answer texts from stdin until it closes."""
+    # the replies get fd 1 to themselves: anything a library prints goes to stderr
+    out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
+    inp = sys.stdin.buffer
+    try:
+        model: Any = load_minilm()
+        error = None
+    except TextEncoderError as exc:
+        model, error = None, str(exc)
+    for line in inp:
+        text = line.decode(errors="replace").strip()
+        try:
+            if error is not None:
+                raise TextEncoderError(error)
+            out.write(b"O" + _embed(model, text).tobytes())
+        except Exception as exc:  # any failure goes back to the caller, named
+            msg = (str(exc) if isinstance(exc, TextEncoderError)
+                   else f"{PACKAGE}: encoding failed: {type(exc).__name__}: {exc}").encode()
+            out.write(b"E" + len(msg).to_bytes(4, "little") + msg)
+        out.flush()
 
 
 def encode_table(encoder: MiniLMTextEncoder, texts: list[str]) -> dict[str, np.ndarray]:

@@ -139,14 +139,20 @@ def test_a_precomputed_table_answers_without_loading_the_model(monkeypatch, tmp_
         enc.encode("do a cartwheel")
 
 
-def test_the_background_load_serves_unknown_texts_and_matches_a_plain_load(encoder):
-    """load_in_background then an unknown text: the same embedding as the plain encoder."""
+def test_the_encoder_process_serves_unknown_texts_and_matches_a_plain_load(encoder):
+    """serve_from_process then unknown texts: answered by the child process (this process
+    never loads the model), the same embeddings as the plain encoder; the child exits when
+    its pipe closes."""
     enc = MiniLMTextEncoder(known={"stand still": encoder.encode("stand still")})
-    thread = enc.load_in_background()
-    got = enc.encode("raise both arms")  # waits for the load if it is still running
-    thread.join(timeout=60)
-    assert not thread.is_alive() and enc.load_s is not None
-    np.testing.assert_allclose(got, encoder.encode("raise both arms"), atol=1e-6)
+    enc.serve_from_process()
+    for text in ("raise both arms", "do a little dance"):
+        got = enc.encode(text)
+        assert not got.flags.writeable and got.shape == (384,)
+        np.testing.assert_allclose(got, encoder.encode(text), atol=1e-6)
+    assert enc._model is None and enc.loads_elsewhere
+    proc = enc._server._proc
+    enc.close()
+    assert proc.returncode == 0 and not enc.loads_elsewhere
 
 
 @pytest.mark.parametrize(("texts", "emb", "match"), [

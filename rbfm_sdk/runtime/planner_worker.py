@@ -92,6 +92,12 @@ class _Server:
             self.cache[text] = emb
         return emb
 
+    def close(self) -> None:
+        """Release what the encoder holds (its process, when it serves from one)."""
+        close = getattr(self.encoder, "close", None)
+        if callable(close):
+            close()
+
     def serve(self, req: PlanRequest) -> PlanReply:
         t0 = time.perf_counter()
         try:
@@ -189,7 +195,7 @@ def _load(source: PlannerSource, torch_threads: int) -> tuple[_Server, dict[str,
     t2 = time.perf_counter()
     text_s = getattr(encoder, "load_s", None)
     stages = {"torch_import": t1 - t0, "planner_load": t2 - t1}
-    if isinstance(text_s, float) and not getattr(encoder, "loads_in_background", False):
+    if isinstance(text_s, float) and not getattr(encoder, "loads_elsewhere", False):
         stages["planner_load"] -= text_s
         stages["text_encoder_load"] = text_s
     return _Server(planner, encoder), stages
@@ -203,14 +209,17 @@ def _process_main(conn: Connection, source: PlannerSource, torch_threads: int) -
         conn.send(("load_error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
         return
     conn.send(("ready", stages))
-    while True:
-        try:
-            req = conn.recv()
-        except (EOFError, OSError):
-            return
-        if req is None:
-            return
-        conn.send(("reply", server.serve(req)))
+    try:
+        while True:
+            try:
+                req = conn.recv()
+            except (EOFError, OSError):
+                return
+            if req is None:
+                return
+            conn.send(("reply", server.serve(req)))
+    finally:
+        server.close()
 
 
 class ProcessPlannerWorker(PlannerWorker):
@@ -309,8 +318,11 @@ class ThreadPlannerWorker(PlannerWorker):
             self._outbox.put(("load_error", f"{type(exc).__name__}: {exc}"))
             return
         self._outbox.put(("ready", stages))
-        while (req := self._inbox.get()) is not None:
-            self._outbox.put(("reply", server.serve(req)))
+        try:
+            while (req := self._inbox.get()) is not None:
+                self._outbox.put(("reply", server.serve(req)))
+        finally:
+            server.close()
 
     def submit(self, req: PlanRequest) -> None:
         self._inbox.put(req)

@@ -118,7 +118,7 @@ class BundleModels:
                               f"here (this SDK ships {MODEL_NAME})")
         encoder = MiniLMTextEncoder(known=load_text_table(manifest))
         if self.preload_text and encoder.known:
-            encoder.load_in_background()  # the table answers the trained texts meanwhile
+            encoder.serve_from_process()  # the table answers the trained texts meanwhile
         elif self.preload_text:
             encoder.encode("stand still")  # load it now, not on the first command
         return planner, encoder
