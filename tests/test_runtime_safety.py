@@ -429,17 +429,35 @@ def test_watchdog_gives_a_stalled_process_one_more_poll_before_it_judges_the_loo
         assert not wd2.check(0.51) and wd2.tripped is None
 
 
+def test_watchdog_judges_a_hang_older_than_the_stall_even_when_every_poll_is_late(robot):
+    """Every poll 50 ms late (a loaded process): a blocked loop whose beat was already
+    older than the bound at the previous poll is damped at the blocked bound, not left to
+    the busy bound; a single late poll right after a beat (a frozen process) is not."""
+    from rbfm_sdk.runtime.safety import Watchdog
+
+    blocked = lambda need_state: (0.0, False)  # noqa: E731  # idle and not runnable
+    with MockBackend(robot) as mock:
+        mock.write_command(JointCommand.position(robot, robot.default_q))
+        wd = Watchdog(mock, 0.06, poll_s=0.01, busy_bound_s=0.6, probe=blocked,
+                      monotonic=lambda: 0.0)
+        wd.beat(4)
+        assert not wd.check(0.05)  # late poll; the beat is young
+        assert not wd.check(0.10) and wd.tripped is None  # late: 50 ms old at the last poll
+        assert wd.check(0.15) and "the loop's thread blocked" in wd.tripped  # 100 ms old
+        assert "busy" not in wd.tripped and np.all(mock.commands[-1].kp_nm_per_rad == 0)
+
+
 def test_watchdog_judges_the_busy_bound_even_when_every_poll_is_late(robot):
     """On a machine so loaded that the watchdog's own polls all come late (CI measured 1.87 s
-    without a damp when late polls judged nothing), the busy bound still damps; the blocked
-    bound, which needs the loop's CPU history, waits for a regular poll."""
+    without a damp when late polls judged nothing), a runnable loop thread that finishes no
+    tick is still damped at the busy bound."""
     from rbfm_sdk.runtime.safety import Watchdog
 
     asked = []
 
     def busy(need_state: bool) -> tuple[float, bool]:
         asked.append(need_state)
-        return 0.0, False  # idle and blocked: the blocked bound would trip on a regular poll
+        return 0.0, need_state  # runnable whenever asked (spinning): only the busy bound
 
     with MockBackend(robot) as mock:
         mock.write_command(JointCommand.position(robot, robot.default_q))

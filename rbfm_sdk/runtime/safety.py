@@ -472,10 +472,12 @@ class Watchdog:
     the loop thread's CPU time and, when ``need_state`` (only once a beat is ``bound_s``
     late: the ``/proc`` read costs ~56 µs a poll), whether it is runnable (default: the
     thread that beat first, from its CPU clock and ``/proc``; where unavailable, every thread
-    counts as blocked). A poll that comes more than 3 polls late (this thread was stalled too,
-    so the loop's CPU history says nothing) does not judge the blocked bound; the busy bound
-    it judges always — on a machine so loaded that every poll is late, the busy bound is the
-    one that still damps. Armed by the first beat; :meth:`stop` ends the thread."""
+    counts as blocked). A poll that comes more than 3 polls late (this thread was stalled,
+    perhaps with the whole process: a loop frozen with it used no CPU and looks blocked)
+    judges the blocked bound only if the beat was already ``bound_s`` old at the poll before
+    — a hang that began before the stall; on a machine so loaded that every poll is late the
+    blocked bound then trips one poll later, not at the busy bound. The busy bound it judges
+    always. Armed by the first beat; :meth:`stop` ends the thread."""
 
     def __init__(self, backend: RobotBackend, bound_s: float, *, emit: Emit | None = None,
                  poll_s: float | None = None, busy_bound_s: float | None = None,
@@ -526,7 +528,8 @@ class Watchdog:
     def check(self, now_s: float) -> bool:
         """One poll at ``now_s`` (the thread's, exposed for tests); returns whether the
         watchdog is done (damping sent)."""
-        overslept = now_s - self._polled_s > 3 * self._poll_s
+        previous_s = self._polled_s
+        overslept = now_s - previous_s > 3 * self._poll_s
         self._polled_s = now_s
         if self.damp_sent:
             return True
@@ -540,8 +543,8 @@ class Watchdog:
             why = None
             if late > self.busy_bound_s:
                 why = f"busy bound {self.busy_bound_s * 1e3:.0f} ms"
-            elif (late > self.bound_s and not overslept and not runnable
-                  and self._idle(now_s, cpu_s)):
+            elif (late > self.bound_s and not runnable and self._idle(now_s, cpu_s)
+                  and (not overslept or previous_s - beat > self.bound_s)):
                 why = f"bound {self.bound_s * 1e3:.0f} ms, the loop's thread blocked"
             if why is not None:
                 self.tripped = (f"no control tick finished for {late * 1e3:.0f} ms after tick "
