@@ -30,6 +30,7 @@ import subprocess
 import sys
 import threading
 import time
+import weakref
 from collections import OrderedDict
 from typing import Any
 
@@ -71,6 +72,7 @@ class MiniLMTextEncoder:
         self._model: Any = None
         self.load_s: float | None = None  # seconds the model took to load (None: not yet)
         self._server: _EncoderProcess | None = None  # serve_from_process()
+        self._finalizer: weakref.finalize | None = None
         self.hits = 0
         self.misses = 0
 
@@ -88,6 +90,8 @@ class MiniLMTextEncoder:
         this process closes its pipe (also when this process dies)."""
         if self._server is None:
             self._server = _EncoderProcess()
+            # ended with this encoder, however it goes (close(), garbage, interpreter exit)
+            self._finalizer = weakref.finalize(self, self._server.close)
 
     def encode(self, text: str) -> np.ndarray:
         """Unit-norm float32 embedding ``(384,)`` of ``text`` (any non-empty string).
@@ -116,9 +120,9 @@ class MiniLMTextEncoder:
 
     def close(self) -> None:
         """End the encoder process, if any (idempotent)."""
-        server, self._server = self._server, None
-        if server is not None:
-            server.close()
+        finalizer, self._finalizer, self._server = self._finalizer, None, None
+        if finalizer is not None:
+            finalizer()
 
     @property
     def loads_elsewhere(self) -> bool:
@@ -177,7 +181,7 @@ class _EncoderProcess:
         raise TextEncoderError(f"the text encoder process died (exit code {proc.poll()})")
 
 
-    def close(self, timeout_s: float = 5.0) -> None:
+    def close(self, timeout_s: float = 0.5) -> None:
         proc = self._proc
         for pipe in (proc.stdin, proc.stdout):
             if pipe is not None:
@@ -217,6 +221,7 @@ def serve() -> None:
                    else f"{PACKAGE}: encoding failed: {type(exc).__name__}: {exc}").encode()
             out.write(b"E" + len(msg).to_bytes(4, "little") + msg)
         out.flush()
+    os._exit(0)  # nothing to tear down: torch's interpreter teardown takes seconds
 
 
 def encode_table(encoder: MiniLMTextEncoder, texts: list[str]) -> dict[str, np.ndarray]:

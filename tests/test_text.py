@@ -168,3 +168,16 @@ def test_a_malformed_table_names_the_field(tmp_path, texts, emb, match):
     np.savez(tmp_path / "t.npz", texts=texts, emb=emb)
     with pytest.raises(ValueError, match=match):
         read_table(tmp_path / "t.npz")
+
+
+def test_an_encoder_dropped_without_close_ends_its_process():
+    """The child goes with its encoder (garbage, or interpreter exit), loaded or not: no
+    process outlives the run that started it."""
+    import gc
+
+    enc = MiniLMTextEncoder()
+    enc.serve_from_process()
+    proc = enc._server._proc
+    del enc
+    gc.collect()
+    assert proc.poll() is not None  # ended (killed mid-load, or exited at EOF)
