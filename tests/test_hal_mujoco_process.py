@@ -286,3 +286,21 @@ def test_both_real_time_paths_pace_physics_to_the_wall_clock(robot, process):
         t1 = backend.read_state().timestamp_s
         stats = backend.realtime_stats()
     assert 0.15 < t1 - t0 < 0.35 and stats.steps > 50
+
+
+def test_the_planner_placement_finds_a_process_children():
+    """_place_cpus pins the planner's children with it (its text encoder's process, which
+    otherwise ran on the loop's core while loading: lateness p99 0.03 -> 0.67 / 2.8 ms):
+    the children of a process are read from /proc."""
+    import subprocess
+    import sys
+
+    from rbfm_sdk.runtime.runner import _children
+
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        assert child.pid in _children(os.getpid())
+        assert _children(2 ** 22 + 7) == []  # no such process: none, no error
+    finally:
+        child.kill()
+        child.wait()

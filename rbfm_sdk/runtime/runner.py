@@ -515,6 +515,9 @@ class Runtime:
         pid = getattr(planner, "pid", None)
         if isinstance(pid, int):
             placed["planner"] = _set_affinity(pid, other, all_threads=True)
+            for child in _children(pid):  # its text encoder's process, loading at nice 19
+                placed.setdefault("planner_children", {})[child] = _set_affinity(
+                    child, other, all_threads=True)
         self.placement = placed
         return before
 
@@ -636,6 +639,19 @@ def _set_affinity(pid: int, cpus: set[int], *, all_threads: bool = False) -> lis
     except (OSError, AttributeError) as exc:
         return f"refused: {exc}"
     return sorted(cpus)
+
+
+def _children(pid: int) -> list[int]:
+    """The child processes of ``pid`` (Linux ``/proc/PID/task/TID/children``; ``[]`` where
+    unreadable)."""
+    found: list[int] = []
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{tid}/children") as f:
+                found += [int(c) for c in f.read().split()]
+    except (OSError, ValueError):
+        pass
+    return found
 
 
 def _set_fifo(priority: int) -> str:
