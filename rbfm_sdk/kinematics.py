@@ -18,6 +18,40 @@ from rbfm_sdk.config import RobotConfig
 FEET = ("left_ankle_roll_link", "right_ankle_roll_link")
 HANDS = ("left_wrist_yaw_link", "right_wrist_yaw_link")
 HAND_POINT_M = np.array([0.08, 0.0, 0.0])  # palm, in the wrist-yaw link frame
+# BeyondMimic's tracked bodies for the G1 (flat_env_cfg.py), by name: the tracking metrics'
+TRACKED_BODIES = (
+    "pelvis", "left_hip_roll_link", "right_hip_roll_link", "left_knee_link", "right_knee_link",
+    "left_ankle_roll_link", "right_ankle_roll_link", "torso_link", "left_shoulder_roll_link",
+    "right_shoulder_roll_link", "left_elbow_link", "right_elbow_link", "left_wrist_yaw_link",
+    "right_wrist_yaw_link",
+)
+
+
+def heading_local(xpos: np.ndarray, root_pos: np.ndarray, root_quat: np.ndarray) -> np.ndarray:
+    """World points ``(k, 3)`` relative to the root, in its heading frame (yaw only, so a
+    slow yaw drift is not an error)."""
+    w, x, y, z = root_quat
+    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    c, s = np.cos(yaw), np.sin(yaw)
+    d = xpos - root_pos
+    return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=-1)
+
+
+class TrackedBodies:
+    """Root-relative positions of :data:`TRACKED_BODIES` for a 36-dim frame, by FK on
+    ``model`` (the emulator's, or :func:`rbfm_sdk.g1_model.build_model`'s); own MjData."""
+
+    def __init__(self, model) -> None:  # noqa: ANN001 - a mujoco.MjModel
+        import mujoco
+
+        self._mj, self.model = mujoco, model
+        self.data = mujoco.MjData(model)
+        self.ids = np.array([model.body(b).id for b in TRACKED_BODIES])
+
+    def local(self, frame: np.ndarray) -> np.ndarray:
+        self.data.qpos[:] = frame
+        self._mj.mj_kinematics(self.model, self.data)
+        return heading_local(self.data.xpos[self.ids], self.data.qpos[:3], self.data.qpos[3:7])
 
 
 class G1ForwardKinematics:

@@ -141,10 +141,10 @@ def test_training_checkpoints_and_resumes(robot, tmp_path):
 
 def test_root_relative_mpjpe_ignores_where_the_robot_stands_and_faces(robot):
     from rbfm_sdk import math3d
-    from rbfm_sdk.training.tracker_eval import _BodyFK
+    from rbfm_sdk.kinematics import TrackedBodies
 
     with MujocoBackend(robot) as backend:
-        fk = _BodyFK(backend.model)
+        fk = TrackedBodies(backend.model)
         ref = standing(robot, 1)[0]
         moved = ref.copy()
         moved[0:3] += [1.5, -2.0, 0.0]

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.kinematics import TrackedBodies
 from rbfm_sdk.motion import FPS, JOINTS, PREFIX_LEN
 from rbfm_sdk.runtime.egocentric import plan_world
 from rbfm_sdk.runtime.replan import ReplanConfig
@@ -37,11 +38,6 @@ from rbfm_sdk.runtime.runner import Push, RunConfig
 SYSTEMS = ("closed", "open")
 TEXTS = ("wave right hand", "walk forward", "raise both arms", "turn left", "bow",
          "walk backward", "squat down", "punch forward")
-TRACKED_BODIES = (  # BeyondMimic's tracked G1 bodies (as the tracker benchmark)
-    "pelvis", "left_hip_roll_link", "right_hip_roll_link", "left_knee_link", "right_knee_link",
-    "left_ankle_roll_link", "right_ankle_roll_link", "torso_link", "left_shoulder_roll_link",
-    "right_shoulder_roll_link", "left_elbow_link", "right_elbow_link", "left_wrist_yaw_link",
-    "right_wrist_yaw_link")
 MPJPE_FAIL_MM = 100.0
 
 
@@ -102,31 +98,7 @@ def run_config(system: str, case: Case, duration_s: float, reference: str | None
     return RunConfig(reference=reference, **common)
 
 
-class BodyFK:
-    """Root-relative positions of :data:`TRACKED_BODIES` for a 36-dim frame (heading
-    frame of the pelvis, so a slow yaw drift is not counted)."""
-
-    def __init__(self, robot: RobotConfig) -> None:
-        import mujoco
-
-        from rbfm_sdk.g1_model import build_model
-
-        self._mj = mujoco
-        self.model = build_model(robot)
-        self.data = mujoco.MjData(self.model)
-        self.ids = np.array([self.model.body(b).id for b in TRACKED_BODIES])
-
-    def local(self, frame: np.ndarray) -> np.ndarray:
-        self.data.qpos[:] = frame
-        self._mj.mj_kinematics(self.model, self.data)
-        w, x, y, z = frame[3:7]
-        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        c, s = math.cos(yaw), math.sin(yaw)
-        d = self.data.xpos[self.ids] - frame[:3]
-        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], -1)
-
-
-def episode_metrics(arrays: dict[str, np.ndarray], events: list[dict], fk: BodyFK,
+def episode_metrics(arrays: dict[str, np.ndarray], events: list[dict], fk: TrackedBodies,
                     duration_s: float, dt_s: float) -> dict[str, Any]:
     """The metrics of the module docstring for one episode's telemetry."""
     ticks = arrays["tick"]

@@ -43,7 +43,6 @@ def run(args: argparse.Namespace) -> int:
     from rbfm_sdk.bench.engine import BatchedEngine
     from rbfm_sdk.bench.suite import (
         SYSTEMS,
-        BodyFK,
         aggregate,
         cases,
         episode_metrics,
@@ -69,7 +68,10 @@ def run(args: argparse.Namespace) -> int:
     engine = BatchedEngine(models)
     engine._load(1)
     assert engine._pool is not None
-    fk = BodyFK(engine.robot)
+    from rbfm_sdk.g1_model import build_model
+    from rbfm_sdk.kinematics import TrackedBodies
+
+    fk = TrackedBodies(build_model(engine.robot))
     todo = cases(args.episodes, args.seed, pushes=not args.no_pushes,
                  duration_s=args.duration)
     results: dict = {"config": {"episodes": args.episodes, "systems": systems,

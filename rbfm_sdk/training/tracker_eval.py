@@ -16,16 +16,10 @@ import numpy as np
 
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.hal.types import JointCommand
+from rbfm_sdk.kinematics import TrackedBodies, heading_local
 from rbfm_sdk.motion import JOINTS
 from rbfm_sdk.training.tracker_bc import PUSH_BODIES, reference_window, start_at_reference
 
-# BeyondMimic's tracked bodies for the G1 (flat_env_cfg.py), by name
-TRACKED_BODIES = (
-    "pelvis", "left_hip_roll_link", "right_hip_roll_link", "left_knee_link", "right_knee_link",
-    "left_ankle_roll_link", "right_ankle_roll_link", "torso_link", "left_shoulder_roll_link",
-    "right_shoulder_roll_link", "left_elbow_link", "right_elbow_link", "left_wrist_yaw_link",
-    "right_wrist_yaw_link",
-)
 MPJPE_FAIL_M = 0.1
 DRIFT_FAIL_M = 3.0
 
@@ -39,36 +33,12 @@ class TrackResult:
     ticks: int
 
 
-class _BodyFK:
-    """Root-relative tracked-body positions of a 36-dim frame, through the emulator model."""
-
-    def __init__(self, model) -> None:
-        import mujoco
-
-        self._mj, self.model = mujoco, model
-        self.data = mujoco.MjData(model)
-        self.ids = np.array([model.body(b).id for b in TRACKED_BODIES])
-
-    def local(self, frame_or_qpos: np.ndarray) -> np.ndarray:
-        self.data.qpos[:] = frame_or_qpos
-        self._mj.mj_kinematics(self.model, self.data)
-        return _to_local(self.data.xpos[self.ids], self.data.qpos[:3], self.data.qpos[3:7])
-
-
-def _to_local(xpos: np.ndarray, root_pos: np.ndarray, root_quat: np.ndarray) -> np.ndarray:
-    w, x, y, z = root_quat
-    yaw_ = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    c, s = math.cos(yaw_), math.sin(yaw_)
-    d = xpos - root_pos
-    return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=-1)
-
-
 def track_reference(robot: RobotConfig, backend, tracker, ref: np.ndarray, *,
                     push: tuple[int, str, np.ndarray] | None = None) -> TrackResult:
     """Track ``ref`` ``(T, 36)`` with ``tracker`` (a :class:`~rbfm_sdk.interfaces.Tracker`) on
     a connected lockstep emulator, from the reference's first frame and velocity.
     ``push``: (tick, body, force_n) for a 0.1 s push."""
-    fk = _BodyFK(backend.model)
+    fk = TrackedBodies(backend.model)
     start_at_reference(backend, ref)
     state = backend.read_state()
     tracker.reset(state, state.root)
@@ -84,7 +54,7 @@ def track_reference(robot: RobotConfig, backend, tracker, ref: np.ndarray, *,
         backend.advance(dt)
         state = backend.read_state()
         root = state.root
-        actual = _to_local(backend.data.xpos[fk.ids], root.pos_m, root.quat_wxyz)
+        actual = heading_local(backend.data.xpos[fk.ids], root.pos_m, root.quat_wxyz)
         err = float(np.linalg.norm(actual - fk.local(ref[k + 1]), axis=-1).mean())
         errs.append(err)
         reason = ""
