@@ -164,36 +164,41 @@ def _locomotion(action: str, bases: tuple[str, ...], cmd: tuple[float, float, fl
     return fn
 
 
+LOCOMOTION_TEXTS: dict[str, tuple[str, ...]] = {
+    "walk_forward": ("walk forward", "walk ahead", "move forward", "go straight"),
+    "walk_backward": ("walk backward", "step back", "walk backwards", "back up"),
+    **{f"walk_{s}": (f"walk to the {s}", f"walk sideways to the {s}", f"sidestep to the {s}",
+                     f"shuffle {s}") for s in ("left", "right")},
+    **{f"turn_{s}": (f"turn {s}", f"turn around to the {s}", f"rotate to the {s} in place")
+       for s in ("left", "right")},
+    **{f"walk_arc_{s}": (f"walk in a circle to the {s}", f"walk forward while turning {s}",
+                         f"curve {s} while walking") for s in ("left", "right")},
+}
+"""The text bases of each locomotion action, shared by the synthetic and the expert-recorded
+corpora (the synthetic one had no "walk to the left": the planner trained on it planned that
+text as a turn)."""
+
+
 def locomotion(action: str, rng: np.random.Generator) -> PlanFn:
     """A locomotion action with its speed drawn from ``rng``."""
+    bases = LOCOMOTION_TEXTS[action]
     if action == "walk_forward":
         v = rng.uniform(0.2, 0.7)
-        return _locomotion(action, ("walk forward", "walk ahead", "move forward",
-                                    "go straight"), (v, 0, 0), v, 0.35, 0.55)
+        return _locomotion(action, bases, (v, 0, 0), v, 0.35, 0.55)
     if action == "walk_backward":
         v = rng.uniform(0.15, 0.4)
-        return _locomotion(action, ("walk backward", "step back", "walk backwards",
-                                    "back up"), (-v, 0, 0), v, 0.22, 0.33)
+        return _locomotion(action, bases, (-v, 0, 0), v, 0.22, 0.33)
     if action in ("walk_left", "walk_right"):
         v = rng.uniform(0.1, 0.28)
-        side = "left" if action == "walk_left" else "right"
-        return _locomotion(action, (f"walk sideways to the {side}", f"sidestep to the {side}",
-                                    f"shuffle {side}"), (0, v if side == "left" else -v, 0),
+        return _locomotion(action, bases, (0, v if action == "walk_left" else -v, 0),
                            v, 0.15, 0.23)
     if action in ("turn_left", "turn_right"):
         w = rng.uniform(0.4, 0.9)
-        side = "left" if action == "turn_left" else "right"
-        return _locomotion(action, (f"turn {side}", f"turn around to the {side}",
-                                    f"rotate to the {side} in place"),
-                           (0, 0, w if side == "left" else -w), w, 0.55, 0.75)
-    if action in ("walk_arc_left", "walk_arc_right"):
-        v, w = rng.uniform(0.3, 0.6), rng.uniform(0.3, 0.55)
-        side = "left" if action == "walk_arc_left" else "right"
-        return _locomotion(action, (f"walk in a circle to the {side}",
-                                    f"walk forward while turning {side}",
-                                    f"curve {side} while walking"),
-                           (v, 0, w if side == "left" else -w), v, 0.4, 0.55)
-    raise KeyError(action)
+        return _locomotion(action, bases, (0, 0, w if action == "turn_left" else -w),
+                           w, 0.55, 0.75)
+    v, w = rng.uniform(0.3, 0.6), rng.uniform(0.3, 0.55)
+    return _locomotion(action, bases, (v, 0, w if action == "walk_arc_left" else -w),
+                       v, 0.4, 0.55)
 
 
 def wave(side: int) -> PlanFn:

@@ -35,7 +35,7 @@ from rbfm_sdk import math3d
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.hal.types import JointCommand
 from rbfm_sdk.motion import FPS, FRAME_DIM
-from rbfm_sdk.training.actions import _speed_words, _texts, reach_texts
+from rbfm_sdk.training.actions import LOCOMOTION_TEXTS, _speed_words, _texts, reach_texts
 from rbfm_sdk.training.corpus import Motion, Segment, write_corpus
 from rbfm_sdk.training.tracker_bc import cached_emulator
 
@@ -46,28 +46,18 @@ PREROLL_TICKS = 75  # 1.5 s standing under the expert before a clip is recorded
 # action -> (text bases, command sampler (rng -> [vx, vy, wz]), slow, fast thresholds)
 PROGRAMS: dict[str, tuple[tuple[str, ...], Callable[[np.random.Generator], np.ndarray],
                           float, float]] = {
-    "walk_forward": (("walk forward", "walk ahead", "move forward", "go straight"),
-                     lambda r: np.array([r.uniform(0.2, 0.7), 0.0, 0.0]), 0.35, 0.55),
-    "walk_backward": (("walk backward", "step back", "walk backwards", "back up"),
-                      lambda r: np.array([-r.uniform(0.15, 0.45), 0.0, 0.0]), 0.22, 0.33),
-    "walk_left": (("walk to the left", "walk sideways to the left", "sidestep to the left",
-                   "shuffle left"), lambda r: np.array([0.0, r.uniform(0.15, 0.4), 0.0]),
-                  0.2, 0.3),
-    "walk_right": (("walk to the right", "walk sideways to the right",
-                    "sidestep to the right", "shuffle right"),
-                   lambda r: np.array([0.0, -r.uniform(0.15, 0.4), 0.0]), 0.2, 0.3),
-    "turn_left": (("turn left", "turn around to the left", "rotate to the left in place"),
-                  lambda r: np.array([0.0, 0.0, r.uniform(0.4, 1.0)]), 0.55, 0.75),
-    "turn_right": (("turn right", "turn around to the right", "rotate to the right in place"),
-                   lambda r: np.array([0.0, 0.0, -r.uniform(0.4, 1.0)]), 0.55, 0.75),
-    "walk_arc_left": (("walk in a circle to the left", "walk forward while turning left",
-                       "curve left while walking"),
-                      lambda r: np.array([r.uniform(0.3, 0.6), 0.0, r.uniform(0.3, 0.6)]),
-                      0.4, 0.55),
-    "walk_arc_right": (("walk in a circle to the right", "walk forward while turning right",
-                        "curve right while walking"),
-                       lambda r: np.array([r.uniform(0.3, 0.6), 0.0, -r.uniform(0.3, 0.6)]),
-                       0.4, 0.55),
+    a: (LOCOMOTION_TEXTS[a], sample, slow, fast) for a, (sample, slow, fast) in {
+        "walk_forward": (lambda r: np.array([r.uniform(0.2, 0.7), 0.0, 0.0]), 0.35, 0.55),
+        "walk_backward": (lambda r: np.array([-r.uniform(0.15, 0.45), 0.0, 0.0]), 0.22, 0.33),
+        "walk_left": (lambda r: np.array([0.0, r.uniform(0.15, 0.4), 0.0]), 0.2, 0.3),
+        "walk_right": (lambda r: np.array([0.0, -r.uniform(0.15, 0.4), 0.0]), 0.2, 0.3),
+        "turn_left": (lambda r: np.array([0.0, 0.0, r.uniform(0.4, 1.0)]), 0.55, 0.75),
+        "turn_right": (lambda r: np.array([0.0, 0.0, -r.uniform(0.4, 1.0)]), 0.55, 0.75),
+        "walk_arc_left": (lambda r: np.array([r.uniform(0.3, 0.6), 0.0, r.uniform(0.3, 0.6)]),
+                          0.4, 0.55),
+        "walk_arc_right": (lambda r: np.array([r.uniform(0.3, 0.6), 0.0,
+                                               -r.uniform(0.3, 0.6)]), 0.4, 0.55),
+    }.items()
 }
 TARGET_TEXTS = ("walk to the target", "go to the target", "approach the target",
                 "walk over to the goal")
