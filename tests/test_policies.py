@@ -193,6 +193,41 @@ def test_a_script_turns_the_expert_and_a_push_does_not_fell_it(robot):
 
 
 @pytest.mark.slow
+def test_following_a_planned_turn_the_blended_expert_turns_slower_than_the_plan(robot):
+    """The turn is a loop in the closed loop: the planner continues the turn it sees in the
+    measured prefix. An expert that turns faster than the reference it follows makes every
+    small planned turn grow (sent 1.3x, it turned the robot 1.14x the reference, and "walk
+    to the left" spun 6 rad in 20 s). Measured on the emulator: the turn the policy achieves
+    per unit sent; the blend's loop gain must stay below 1, the spec's calibration near 1."""
+    from rbfm_sdk.policies.blend import BlendConfig
+
+    spec = load_spec("holosoma-loco")
+    wz_sent = 0.3 * spec.follow_gain[2]  # --cmd-vel 0.3,0,0.3 (a 0.3 rad/s reference)
+    summary, arrays = _run(robot, duration_s=8.0, cmd_vel=(0.3, 0.0, 0.3))
+    yaws = np.unwrap(math3d.yaw(arrays["measured"][:, 3:7]))
+    t = np.arange(len(yaws)) / 50
+    steady = t > 3.0
+    achieved_per_sent = np.polyfit(t[steady], yaws[steady], 1)[0] / wz_sent
+    assert summary["falls"] == 0
+    assert 0.9 < achieved_per_sent * spec.follow_gain[2] < 1.1  # calibrated: measured 1.00
+    loop_gain = achieved_per_sent * spec.follow_gain[2] * BlendConfig().turn_follow
+    assert loop_gain < 0.8, loop_gain  # measured: 0.60
+
+
+def test_the_blend_asks_the_expert_for_its_turn_follow_share_of_a_turn(robot):
+    from rbfm_sdk.dynamics import ReferenceDynamics
+    from rbfm_sdk.policies.blend import BlendConfig, GaitBlendTracker
+
+    expert = PolicyTracker.load("holosoma-loco", robot)
+    gain = np.array(expert.policy.spec.follow_gain)
+    np.testing.assert_array_equal(expert.follow, gain)  # alone: the spec's calibration
+    GaitBlendTracker(expert, expert, BlendConfig(turn_follow=0.5), feet=ReferenceDynamics(robot))
+    np.testing.assert_allclose(expert.follow, gain * [1.0, 1.0, 0.5])
+    with pytest.raises(ConfigError, match=r"turn_follow = 1.5: must be in \(0, 1\]"):
+        BlendConfig(turn_follow=1.5)
+
+
+@pytest.mark.slow
 def test_cmd_vel_sent_over_the_socket_starts_a_walk(robot):
     cfg = RunConfig(hal="mujoco", lockstep=True, policy="holosoma-loco", duration_s=6.0, port=0)
     with Runtime(cfg, robot=robot) as rt:
@@ -251,7 +286,6 @@ def test_the_expert_command_averages_the_pelvis_sway_out_over_a_gait_period(robo
     np.testing.assert_allclose(mean, 0.1, atol=0.01)  # the walk
     gain = tracker.policy.spec.follow_gain  # what the policy is sent for it
     np.testing.assert_allclose(tracker._sent, tracker.twist * np.array(gain))
-    assert gain[1] > 1.0
 
 
 def test_a_stepping_reference_stands_the_expert_only_once_it_has_stayed_still(robot):

@@ -84,6 +84,13 @@ class BlendConfig:
     step_on_m: float = 0.03  # the demo planner's standing chunks keep the soles within 1 cm
     step_hold_s: float = 0.5  # a step's double support is still a walk
     arms: str = "expert"  # who holds the arms while the expert walks: "expert" or "tracker"
+    # The share of the reference's turn the expert is asked for, on top of the spec's
+    # calibrated follow_gain. The planner continues the turn it sees in the measured prefix,
+    # so the turn is a loop: sent the whole of it, the robot's small planned turns grew
+    # ("walk to the left" turned 2.3-3.2 rad in 20 s, "walk forward" curved out of its
+    # ±60° cone in 1 of 3 runs). Measured, `benchmarks/bench_closed_loop.py`: 0.6 turns the
+    # robot at ~0.6 of the reference and every walk and turn moved as asked (15/15).
+    turn_follow: float = 0.6
 
     def __post_init__(self) -> None:
         for name in ("walk_on_m_s", "turn_on_rad_s", "fade_s", "engage_s", "settle_s",
@@ -94,6 +101,9 @@ class BlendConfig:
                 raise ConfigError(f"locomotion_expert.{name} = {v!r}: must be a number > 0")
         if not 0 < self.off < 1:
             raise ConfigError(f"locomotion_expert.off = {self.off!r}: must be in (0, 1)")
+        if not (isinstance(self.turn_follow, int | float) and 0 < self.turn_follow <= 1):
+            raise ConfigError(f"locomotion_expert.turn_follow = {self.turn_follow!r}: must be "
+                              "in (0, 1]")
         if self.arms not in ("expert", "tracker"):
             raise ConfigError(f"locomotion_expert.arms = {self.arms!r}: must be 'expert' or "
                               "'tracker'")
@@ -137,6 +147,7 @@ class GaitBlendTracker:
         self._still = 0  # consecutive ticks with reference and robot still
         c = self.config
         expert.stand_below = (c.off * c.walk_on_m_s, c.off * c.turn_on_rad_s)
+        expert.follow = np.array(expert.policy.spec.follow_gain) * [1.0, 1.0, c.turn_follow]
         # the expert's share per joint: the arms stay with the tracker when configured so
         names = expert.policy.robot.joint_names
         self._arm_joints = np.array([i for i, n in enumerate(names)

@@ -44,9 +44,10 @@ class PolicyTracker:
     held for 0.5 s too, the 0.04–0.06 m/s that a "stop" chunk drifts kept the expert stepping,
     the planner saw the robot move and planned on, and the robot never stopped (the sidestep
     lifts a foot in 99 % of its ticks, the stop in 3 %).
-    The policy is sent ``twist`` times the
-    spec's ``command.follow_gain``: the reference says how the robot should move, the gain
-    how much to ask of this policy for that.
+    The policy is sent ``twist`` times ``follow``, by default the spec's
+    ``command.follow_gain``: the reference says how the robot should move, the gain how much
+    to ask of this policy for that (the gait blend lowers the turn's share: its
+    ``turn_follow``).
 
     For a policy with a phase clock, ``twist`` is instead the mean of one gait period of
     readings (a boxcar of ``period_s``): a walking pelvis sways
@@ -73,8 +74,8 @@ class PolicyTracker:
         self._fresh = True
         self.stand_below: tuple[float, float] | None = None
         self._zero = np.zeros(3)
-        self._follow = np.array(policy.spec.follow_gain, dtype=np.float64)
-        self._sent = np.zeros(3)  # the command sent: twist × the spec's follow_gain
+        self.follow = np.array(policy.spec.follow_gain, dtype=np.float64)
+        self._sent = np.zeros(3)  # the command sent: twist × follow
         period_s = policy.spec.phase.period_s if policy.spec.phase is not None else 0.0
         self._readings = np.zeros((round(period_s * FPS), 3))  # a ring of the last twists
         self._n_read = 0  # readings since the last reset
@@ -118,4 +119,4 @@ class PolicyTracker:
             self._sent[:] = 0.0
             return (yield from self.policy.step_staged(state, root, self._zero))
         return (yield from self.policy.step_staged(
-            state, root, np.multiply(self.twist, self._follow, out=self._sent)))
+            state, root, np.multiply(self.twist, self.follow, out=self._sent)))
