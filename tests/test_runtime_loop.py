@@ -156,7 +156,7 @@ def test_a_planner_timeout_is_a_failure(robot, models):
 
     slow = replace(models, fault="sleep", fault_after=1, sleep_s=1.0)
     rt, s = mock_run(robot, slow, duration_s=2.0,
-                     replan=ReplanConfig(timeout_s=0.2, lockstep_latency_ticks=2))
+                     replan=ReplanConfig(lockstep_timeout_s=0.2, lockstep_latency_ticks=2))
     assert any("no reply within 0.2 s" in e["detail"] for e in events(rt, "planner_failure"))
     assert s["final_mode"] == "DAMPING"
 

@@ -79,6 +79,25 @@ class Command:
     source: str = "cli"
 
 
+def command_fields(cmd: Command, *, live: bool) -> dict[str, Any]:
+    """``cmd`` as the ``applied`` entry of a ``command`` event (JSON): what it set, cleared or
+    asked, and whether it came live (socket, replay) or from the script."""
+    return {"live": live, "text": cmd.text,
+            "target": None if cmd.target_w is None else list(cmd.target_w),
+            "cmd_vel": None if cmd.cmd_vel is None else list(cmd.cmd_vel),
+            "clear": list(cmd.clear), "stop": cmd.stop}
+
+
+def command_from_fields(d: dict[str, Any]) -> Command:
+    """The inverse of :func:`command_fields` (``rbfm-sdk replay``)."""
+    target, vel = d.get("target"), d.get("cmd_vel")
+    return Command(text=d.get("text"),
+                   target_w=None if target is None else (target[0], target[1], target[2]),
+                   cmd_vel=None if vel is None else (vel[0], vel[1], vel[2]),
+                   clear=tuple(d.get("clear") or ()), stop=bool(d.get("stop", False)),
+                   source="replay")
+
+
 def parse_script(script: str) -> list[tuple[float, Command]]:
     """``"T:text;T:cmd_vel=VX,VY,WZ"`` → sorted ``[(t_s, Command)]``; errors name the bad
     entry."""
@@ -279,6 +298,10 @@ class CommandState:
         self._lock = threading.Lock()
         # (live seq or 0 for the schedule, command seq, tick applied, received monotonic)
         self.applied: list[tuple[int, int, int, float]] = []
+        # the commands the latest poll applied, (live seq or 0, command), stop-only ones
+        # included: the loop's ``command`` event lists them, so a replay can re-apply them
+        self.polled: list[tuple[int, Command]] = []
+        self._at_tick: list[tuple[int, Command]] = []  # inject(): (tick, command), by tick
 
     def push(self, command: Command) -> int:
         """Queue a command (any thread); returns the seq it will get."""
@@ -288,12 +311,23 @@ class CommandState:
         self._live.put((seq, command))
         return seq
 
+    def inject(self, tick: int, command: Command) -> None:
+        """Queue ``command`` as a live one that the poll of tick ``tick`` applies (``rbfm-sdk
+        replay``: a recorded live command re-applied at the tick it was applied at; commands
+        injected for one tick keep their order)."""
+        self._at_tick.append((tick, command))
+        self._at_tick.sort(key=lambda e: e[0])
+
     def poll(self, now_s: float, tick: int) -> bool:
         """Apply due scheduled and queued commands; True if the command changed."""
         changed = False
+        if self.polled:
+            self.polled = []
         while self._schedule and self._schedule[0][0] <= now_s:
             _, cmd = self._schedule.pop(0)
             changed |= self._apply(dataclasses.replace(cmd, received_s=time.monotonic()), tick, 0)
+        while self._at_tick and self._at_tick[0][0] <= tick:
+            self.push(dataclasses.replace(self._at_tick.pop(0)[1], received_s=time.monotonic()))
         while not self._live.empty():  # cheap check first: nothing queued on most ticks
             try:
                 live_seq, cmd = self._live.get_nowait()
@@ -303,6 +337,7 @@ class CommandState:
         return changed
 
     def _apply(self, cmd: Command, tick: int, live_seq: int) -> bool:
+        self.polled.append((live_seq, cmd))
         if cmd.stop:
             self.stop_requested = True
         if cmd.text is not None:

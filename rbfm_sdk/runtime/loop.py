@@ -35,7 +35,7 @@ from rbfm_sdk.math3d import from_yaw, yaw
 from rbfm_sdk.motion import FRAME_DIM, JOINTS, PREFIX_LEN, ROOT_POS, ROOT_QUAT
 from rbfm_sdk.runtime.chunks import ChunkBuffer
 from rbfm_sdk.runtime.clock import Clock
-from rbfm_sdk.runtime.commands import CommandState
+from rbfm_sdk.runtime.commands import CommandState, command_fields
 from rbfm_sdk.runtime.profile import (
     HOOKS,
     HOUSEKEEPING,
@@ -334,11 +334,13 @@ class ControlLoop:
             _, action = self._pushes.pop(0)
             action()
             self.rec.emit("push", k)
-        if self.commands.poll(now_s, k):
+        if self.commands.poll(now_s, k) or self.commands.polled:  # polled: also a lone stop
             self.rec.emit("command", k, seq=self.commands.seq, text=self.commands.text,
                           target=None if self.commands.target_w is None
                           else self.commands.target_w.tolist(),
-                          received_s=self.commands.last_received_s)
+                          received_s=self.commands.last_received_s,
+                          applied=[command_fields(c, live=live > 0)
+                                   for live, c in self.commands.polled])
         if self.commands.stop_requested:
             self.stop("stop command")
         if duration_s is not None and now_s >= duration_s:

@@ -27,10 +27,16 @@ Channels (JSON messages, ``jsonschema`` schemas, so Foxglove plots them without 
 * ``/events`` — state changes, faults and every other event of ``events.jsonl`` except
 * ``/planner/replies`` — the ``replan`` events (a planner reply inserted: latency, compute,
   dropped frames; requests are not emitted by the runtime), and
-* ``/commands`` — the ``command`` events (a new text / target command applied).
+* ``/commands`` — the ``command`` events (a new text / target command applied, at the
+  event's ``tick``); ``applied`` lists the commands of that tick in the order they were
+  applied, each with ``live`` (socket or replay; else the script) and what it set, cleared
+  or asked (``text``, ``target``, ``cmd_vel``, ``clear``, ``stop``): ``rbfm-sdk replay``
+  re-applies the live ones at that tick (:mod:`rbfm_sdk.runtime.replay`).
 
 Metadata records: ``run`` at the start (the :class:`~rbfm_sdk.runtime.runner.RunConfig`,
-the bundle's manifest hash and file hashes, the summary's ``meta``, ``dt_s``) and ``run_end``
+the bundle's manifest hash and file hashes, ``models``: the
+:class:`~rbfm_sdk.runtime.runner.BundleModels` loaded (path, robot, engine, preload_text),
+the summary's ``meta``, ``dt_s``) and ``run_end``
 at a clean close (the summary's extra sections, final ``meta``, the writer's counts); the
 bundle's ``manifest.json`` is attached.
 
@@ -87,7 +93,13 @@ _COMMAND_SCHEMA = {"type": "object", "properties": {
     **_EVENT_FIELDS, "seq": {"type": "integer"},
     "text": {"type": ["string", "null"]},
     "target": {"type": ["array", "null"], "items": {"type": "number"}},
-    "received_s": _NUMBER_OR_NULL}, "required": ["kind", "tick", "t_s"],
+    "received_s": _NUMBER_OR_NULL,
+    "applied": {"type": "array", "items": {"type": "object", "properties": {
+        "live": {"type": "boolean"}, "text": {"type": ["string", "null"]},
+        "target": {"type": ["array", "null"], "items": {"type": "number"}},
+        "cmd_vel": {"type": ["array", "null"], "items": {"type": "number"}},
+        "clear": {"type": "array", "items": {"type": "string"}},
+        "stop": {"type": "boolean"}}}}}, "required": ["kind", "tick", "t_s"],
     "additionalProperties": True}
 
 

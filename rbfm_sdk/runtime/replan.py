@@ -8,8 +8,9 @@ Replanning"): the loop-side half of the planner worker.
   delivered at tick ``k0 + d`` with ``d`` fixed, or measured from the reply's compute
   time (``ceil(compute_s / dt)``); the loop blocks on the worker at that tick if needed
   (simulated time does not move meanwhile).
-* Failures — an error reply, no reply within ``timeout_s``, a worker that failed to load
-  or died — are returned as a failure string for the supervisor; the loop goes on.
+* Failures — an error reply, no reply within ``timeout_s`` (lockstep: within
+  ``lockstep_timeout_s`` at the arrival tick), a worker that failed to load or died — are
+  returned as a failure string for the supervisor; the loop goes on.
 """
 
 from __future__ import annotations
@@ -27,10 +28,18 @@ from rbfm_sdk.runtime.planner_worker import PlannerWorker, PlanReply, PlanReques
 @dataclass(frozen=True, kw_only=True)
 class ReplanConfig:
     """``lockstep_latency_ticks``: fixed modelled latency ``d`` (≥ 1), or ``None`` to use
-    the measured compute time. ``retry_ticks``: wait after a failure before asking again."""
+    the measured compute time. ``retry_ticks``: wait after a failure before asking again.
+    ``timeout_s``: real time, no reply this long after the request is a failure.
+    ``lockstep_timeout_s``: lockstep, how long the loop waits (wall time) for a reply at its
+    arrival tick before it is a failure — only a hung planner, so that a lockstep run does
+    not depend on how fast the machine is: with the 1 s of ``timeout_s``, a lockstep demo
+    run on this project's loaded 2-core machine (replies after 1.5-1.9 s of wall time) had
+    two planner failures, and its replay (``rbfm-sdk replay``) differed from the first one
+    on."""
 
     n_buf: int = 10
     timeout_s: float = 1.0
+    lockstep_timeout_s: float = 30.0
     startup_timeout_s: float = 120.0
     lockstep_latency_ticks: int | None = 3
     replan_on_command: bool = True
@@ -45,6 +54,9 @@ class ReplanConfig:
                              f"{self.lockstep_latency_ticks}: must be >= 1 (or None: measured)")
         if not self.timeout_s > 0:
             raise ValueError(f"ReplanConfig.timeout_s = {self.timeout_s}: must be > 0")
+        if not self.lockstep_timeout_s > 0:
+            raise ValueError(f"ReplanConfig.lockstep_timeout_s = {self.lockstep_timeout_s}: "
+                             f"must be > 0")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -168,11 +180,12 @@ class Replanner:
             fixed = self.config.lockstep_latency_ticks
             if fixed is not None and k < k0 + fixed:
                 return None, None
-            reply = self._receive(seq, self.config.timeout_s)
+            wait_s = self.config.lockstep_timeout_s
+            reply = self._receive(seq, wait_s)
             if reply is None:
                 self._in_flight = None
                 dead = self._check_worker()
-                return None, dead or self._fail(k, f"no reply within {self.config.timeout_s} s")
+                return None, dead or self._fail(k, f"no reply within {wait_s} s")
             d = fixed if fixed is not None else max(1, math.ceil(reply.compute_s / self.dt_s))
             self._held = (reply, k0 + d)
         reply, deliver_at = self._held

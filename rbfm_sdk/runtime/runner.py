@@ -363,7 +363,11 @@ class Runtime:
         mark("tracker_warmup")
         bundle = getattr(self.models, "path", None) if c.policy is None else None
         self.recorder.start_recording({"config": dataclasses.asdict(c),
-                                       "bundle": bundle_hashes(bundle)}, bundle=bundle)
+                                       "bundle": bundle_hashes(bundle),
+                                       # with the config, what `rbfm-sdk replay` reloads
+                                       "models": dataclasses.asdict(self.models)
+                                       if isinstance(self.models, BundleModels) else None},
+                                      bundle=bundle)
 
     def _warm_up_standing(self, tracker: Tracker) -> None:
         """Real time: first tracker calls on a made-up standing state, before connect. The
