@@ -96,7 +96,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n-buf", type=int, default=10, help="replan below this many frames")
     parser.add_argument("--latency-ticks", default="3", metavar="N|measured",
                         help="lockstep: modelled planner latency in ticks (default 3)")
-    parser.add_argument("--planner-timeout", type=float, default=1.0, help="seconds")
+    parser.add_argument("--planner-timeout", type=float, default=1.0,
+                        help="real time: seconds without a reply before it is a failure "
+                             "(lockstep waits up to 30 s)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the planner")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT,
                         help=f"live command port on 127.0.0.1 (default {DEFAULT_PORT}; 0: any)")
