@@ -82,6 +82,7 @@ class ReferenceDynamics:
         self._jac_com = np.zeros((3, m.nv))
         self._v01, self._v12 = np.zeros(m.nv), np.zeros(m.nv)  # per-call buffers (50 Hz)
         self._wrench_scale = np.tile([1.0, 1.0, 1.0, MOMENT_ARM_M, MOMENT_ARM_M, MOMENT_ARM_M], 2)
+        self._chol = np.zeros((6, 6))  # _spd_solve's factor (6×6 normal equations)
 
     def sole_lift_m(self, frame: np.ndarray) -> float:
         """How far the higher foot's lowest sole point is above the other's in ``frame``
@@ -94,6 +95,31 @@ class ReferenceDynamics:
 
     def frame(self, frames: np.ndarray) -> FrameDynamics:
         """Inverse dynamics at the middle of three consecutive 50 fps frames ``(3, 36)``."""
+        stance, height, qvel = self._inverse_dynamics(frames)
+        mj, m, d = self._mj, self.model, self.data
+        mj.mj_jacSubtreeCom(m, d, self._jac_com, 1)
+        return FrameDynamics(tau_nm=self._support_torques(height), stance=stance,
+                             com_m=d.subtree_com[1].copy(), com_vel_m_s=self._jac_com @ qvel,
+                             feet_m=d.xpos[self.feet].copy())
+
+    def torques(self, frames: np.ndarray) -> np.ndarray:
+        """:meth:`frame`'s ``tau_nm`` alone (the tracker's feed-forward, every tick)."""
+        _, height, _ = self._inverse_dynamics(frames)
+        return self._support_torques(height)
+
+    def _spd_solve(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``a⁻¹ b`` for a symmetric positive definite 6×6 ``a`` (MuJoCo's Cholesky: 5 µs
+        here, against 21 µs for ``np.linalg.solve``)."""
+        mj, chol, out = self._mj, self._chol, np.empty(6)
+        chol[:] = a
+        mj.mju_cholFactor(chol, 0.0)
+        mj.mju_cholSolve(out, chol, b)
+        return out
+
+    def _inverse_dynamics(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                             np.ndarray]:
+        """``mj_inverse`` at the middle frame (see the module doc): ``(stance, sole height
+        above the lower sole (2,), qvel)``; ``data`` holds its state."""
         mj, m, d = self._mj, self.model, self.data
         dt = 1.0 / FPS
         v01, v12 = self._v01, self._v12
@@ -110,16 +136,13 @@ class ReferenceDynamics:
         jac_c = np.concatenate([self._body_jac(s) for s in feet])
         base, rest = jac_c[:, :6], jac_c[:, 6:]
         normal = base.T @ base  # least squares by the normal equations (6×6, full rank)
-        qvel[:6] = np.linalg.solve(normal, base.T @ (-rest @ qvel[6:]))
+        qvel[:6] = self._spd_solve(normal, base.T @ (-rest @ qvel[6:]))
         d.qvel[:] = qvel
         mj.mj_comVel(m, d)
         jdot_v = np.concatenate([self._body_jac_dot(s) for s in feet]) @ qvel
-        qacc[:6] = np.linalg.solve(normal, base.T @ (-rest @ qacc[6:] - jdot_v))
+        qacc[:6] = self._spd_solve(normal, base.T @ (-rest @ qacc[6:] - jdot_v))
         self.inverse(qvel, qacc)
-        mj.mj_jacSubtreeCom(m, d, self._jac_com, 1)
-        return FrameDynamics(tau_nm=self._support_torques(height), stance=stance,
-                             com_m=d.subtree_com[1].copy(), com_vel_m_s=self._jac_com @ qvel,
-                             feet_m=d.xpos[self.feet].copy())
+        return stance, height, qvel
 
     def inverse(self, qvel: np.ndarray, qacc: np.ndarray) -> None:
         """``mj_inverse`` at ``data.qpos`` without contacts: ``data.qfrc_inverse`` is the
@@ -160,7 +183,7 @@ class ReferenceDynamics:
         jac = np.concatenate(blocks)  # (6k, nv)
         scale = self._wrench_scale[:6 * len(feet)]
         a = jac[:, :6].T * scale  # (6, 6k): least-norm solution of a·x = qfrc[:6]
-        lam = scale * (a.T @ np.linalg.solve(a @ a.T, qfrc[:6]))
+        lam = scale * (a.T @ self._spd_solve(a @ a.T, qfrc[:6]))
         return Reaction(lam.reshape(-1, 6), np.array(points),
                         qfrc[6:] - jac[:, 6:].T @ lam)
 

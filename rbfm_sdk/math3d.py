@@ -7,6 +7,7 @@ Conversion to other conventions (xyzw files) happens only at I/O edges via
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 
 FloatArray = np.ndarray
@@ -47,13 +48,27 @@ def mul(a: FloatArray, b: FloatArray) -> FloatArray:
 
 
 def rotate(q: FloatArray, v: FloatArray) -> FloatArray:
-    """Rotate vector(s) ``v`` by unit quaternion(s) ``q``."""
+    """Rotate vector(s) ``v`` by unit quaternion(s) ``q``. One vector by one quaternion (the
+    control tick's case: gravity and velocity into the body frame) goes through MuJoCo's
+    ``mju_rotVecQuat`` (6 µs here, against 170 µs for two ``np.cross`` calls)."""
     q = np.asarray(q, dtype=np.float64)
     v = np.asarray(v, dtype=np.float64)
+    if q.shape == (4,) and v.shape == (3,):
+        out = np.empty(3)
+        mujoco.mju_rotVecQuat(out, v, q)
+        return out
     w = q[..., :1]
     u = q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * _cross(u, v)
+    return v + w * t + _cross(u, t)
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``np.cross`` over the last axis, written out (np.cross spends ~80 µs a call in axis
+    bookkeeping here)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def from_axis_angle(axis: FloatArray, angle_rad: ScalarOrArray) -> FloatArray:

@@ -122,7 +122,7 @@ class ModelTracker:
             return np.zeros_like(self.kp_nm_per_rad)
         np.take(np.asarray(goals_w, dtype=np.float64), self._ff_rows, axis=0,
                 out=self._ff_frames)
-        return self._dynamics.frame(self._ff_frames).tau_nm / self.kp_nm_per_rad
+        return self._dynamics.torques(self._ff_frames) / self.kp_nm_per_rad
 
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
         """Joint targets ``(n,)`` rad for reference frames ``goals_w`` ``(N, 36)`` (world)
