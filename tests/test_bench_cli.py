@@ -4,10 +4,14 @@ batched engine, written to results.json and table.md."""
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
+import pytest
 
+from rbfm_sdk.bench.suite import SYSTEMS, cases, run_config
 from rbfm_sdk.cli import main
+from rbfm_sdk.runtime.chunks import EnsembleMode
 
 
 def test_bench_writes_results_and_a_table_for_each_system(tmp_path, capsys):
@@ -52,5 +56,94 @@ def test_bench_writes_results_and_a_table_for_each_system(tmp_path, capsys):
 def test_bench_refuses_an_unknown_system(tmp_path, capsys):
     rc = main(["bench", "--systems", "closed,teleport", "--out", str(tmp_path)])
     assert rc != 0
-    assert "teleport" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "teleport" in err
+    for name in SYSTEMS:  # the error lists every valid name
+        assert name in err
     assert not (tmp_path / "results.json").exists()
+
+
+def test_each_ablation_is_the_closed_loop_with_one_setting_changed():
+    case = cases(1, 7, pushes=True, duration_s=3.0)[0]
+    closed = run_config("closed", case, 3.0, None)
+    assert set(SYSTEMS) == {"closed", "open", "latest", "act", "crossfade", "n-buf=5",
+                            "n-buf=20"}
+    for mode in EnsembleMode:
+        c = run_config(mode.value, case, 3.0, None)
+        assert c.ensemble.mode is mode
+        assert c.replan == closed.replan and c.text == closed.text
+        assert c.pushes == closed.pushes and c.duration_s == closed.duration_s
+    for n in (5, 20):
+        c = run_config(f"n-buf={n}", case, 3.0, None)
+        assert c.replan.n_buf == n and c.replan.seed == closed.replan.seed == 7
+        assert c.ensemble == closed.ensemble
+    assert closed.replan.n_buf == 10 and closed.ensemble.mode is EnsembleMode.CROSSFADE
+
+
+EXACT = ["--episodes", "2", "--systems", "closed,crossfade,latest", "--seed", "2",
+         "--duration", "2", "--exact"]
+
+
+def _outcome(res):
+    """What must not depend on how the episodes were split: every row and aggregate."""
+    return {s: (r["episodes"], r["aggregate"]) for s, r in res["systems"].items()}
+
+
+@pytest.fixture(scope="module")
+def exact_run(tmp_path_factory):
+    """One uninterrupted ``--exact --workers 1`` bench: the reference of the tests below."""
+    out = tmp_path_factory.mktemp("exact") / "bench"
+    assert main(["bench", *EXACT, "--out", str(out)]) == 0
+    return out
+
+
+def test_ablations_run_on_the_same_episodes_with_intervals(exact_run):
+    res = json.loads((exact_run / "results.json").read_text())
+    closed, cross, latest = (res["systems"][s] for s in ("closed", "crossfade", "latest"))
+    # crossfade is the runtime's default: the ablation path changes nothing else
+    assert cross["episodes"] == closed["episodes"]
+    assert [e["push"] for e in latest["episodes"]] == [e["push"] for e in closed["episodes"]]
+    assert [e["mpjpe_mm"] for e in latest["episodes"]] != \
+        [e["mpjpe_mm"] for e in closed["episodes"]]
+    for sysres in res["systems"].values():
+        a = sysres["aggregate"]
+        assert sysres["ran"] == 2
+        for key in ("success_rate", "fall_rate"):
+            lo, hi = a[key + "_ci"]
+            assert 0.0 <= lo <= a[key] <= hi <= 1.0
+        for key in ("survival", "mpjpe_mm", "jerk_rad_s3"):
+            lo, hi = a[key + "_ci"]
+            assert lo <= a[key] <= hi
+    md = (exact_run / "table.md").read_text()
+    assert "Wilson" in md and "Student's t" in md
+    assert "| latest | 2 |" in md and " [" in md.splitlines()[2]
+
+
+def test_a_resumed_bench_reruns_only_the_missing_episodes(exact_run, tmp_path):
+    out = tmp_path / "bench"
+    shutil.copytree(exact_run, out)
+    first = json.loads((out / "results.json").read_text())
+    (out / "episodes" / "latest" / "001.json").unlink()  # killed before it was written
+    stale = out / "episodes" / "closed" / "000.json"  # recorded under another config
+    rec = json.loads(stale.read_text())
+    rec["key"]["duration_s"] = 5.0
+    stale.write_text(json.dumps(rec))
+    kept = out / "episodes" / "crossfade" / "000.json"
+    kept_text = kept.read_text()
+    assert main(["bench", *EXACT, "--out", str(out)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert {s: r["ran"] for s, r in res["systems"].items()} == \
+        {"closed": 1, "crossfade": 0, "latest": 1}
+    assert kept.read_text() == kept_text
+    assert json.loads(stale.read_text())["key"]["duration_s"] == 2.0
+    assert _outcome(res) == _outcome(first)
+
+
+def test_two_workers_give_what_one_gives(exact_run, tmp_path):
+    out = tmp_path / "bench"
+    assert main(["bench", *EXACT, "--workers", "2", "--out", str(out)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["config"]["workers"] == 2
+    assert {s: r["ran"] for s, r in res["systems"].items()} == \
+        {"closed": 2, "crossfade": 2, "latest": 2}
+    assert _outcome(res) == _outcome(json.loads((exact_run / "results.json").read_text()))

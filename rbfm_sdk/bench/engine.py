@@ -41,7 +41,7 @@ from __future__ import annotations
 import copy
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -188,11 +188,14 @@ class BatchedEngine:
         if self._proto is None:
             self._proto = self.models.load_tracker()
 
-    def run(self, configs: Sequence[RunConfig]) -> list[Episode]:
+    def run(self, configs: Sequence[RunConfig],
+            on_episode: Callable[[int, Episode], None] | None = None) -> list[Episode]:
         """Run one episode per config to its end, all in lockstep together; returns them in
-        the order given. Each config must be a lockstep run on a simulated backend with no
-        live command channel, video, real-time priority or policy (a ``reference`` motion
-        is tracked open loop: no planner, the episode's tracker as in the others)."""
+        the order given. ``on_episode(i, episode)``: called as soon as episode ``i`` has
+        ended (its runtime closed), so that a caller can save it before the others end.
+        Each config must be a lockstep run on a simulated backend with no live command
+        channel, video, real-time priority or policy (a ``reference`` motion is tracked
+        open loop: no planner, the episode's tracker as in the others)."""
         for i, c in enumerate(configs):
             bad = [name for name, on in (("lockstep=False", not c.lockstep),
                                          ("port", c.port is not None), ("video", c.video),
@@ -220,7 +223,7 @@ class BatchedEngine:
                 rt.startup.mark("first_tick")
             stats.setup_s = time.perf_counter() - t0
             t1 = time.perf_counter()
-            self._step_all(runtimes)
+            self._step_all(runtimes, on_episode)
             stats.step_s = time.perf_counter() - t1
         except BaseException as exc:
             for rt in runtimes:
@@ -237,7 +240,8 @@ class BatchedEngine:
         return [Episode(config=rt.config, summary=rt.summary or {}, recorder=rt.recorder)
                 for rt in runtimes]
 
-    def _step_all(self, runtimes: list[Runtime]) -> None:
+    def _step_all(self, runtimes: list[Runtime],
+                  on_episode: Callable[[int, Episode], None] | None = None) -> None:
         assert self._pool is not None
         live = [rt for rt in runtimes if rt.loop is not None]
         stats = self.stats
@@ -254,6 +258,12 @@ class BatchedEngine:
             self._pool.serve()
             stats.ticks += 1
             stats.episode_ticks += len(live)
+            if on_episode is not None:
+                for rt in live:
+                    if rt.loop is None or rt.loop.done:
+                        rt.close()  # idempotent: run's own close() later is a no-op
+                        on_episode(runtimes.index(rt), Episode(
+                            config=rt.config, summary=rt.summary or {}, recorder=rt.recorder))
             live = [rt for rt in live if rt.loop is not None and not rt.loop.done]
 
     # ------------------------------------------------------------------ the tracker phase

@@ -7,7 +7,20 @@ command, seed and push):
 * ``open`` — the paper's open-loop baseline: the same planner rolls the whole episode out
   up front from the standing pose, on its own predictions (chunk after chunk, each
   prefix the previous chunks' last frames), and the tracker follows that fixed motion
-  (:class:`~rbfm_sdk.runtime.reference.ReferencePlayer`, ``rbfm-sdk run --reference``).
+  (:class:`~rbfm_sdk.runtime.reference.ReferencePlayer`, ``rbfm-sdk run --reference``);
+* ablations of ``closed``, one setting changed each (:data:`ABLATIONS`), so that a
+  difference to ``closed`` is that setting's: ``latest`` / ``act`` / ``crossfade`` — the
+  chunk ensemble's modes (:class:`~rbfm_sdk.runtime.chunks.EnsembleMode`; ``crossfade`` is
+  the runtime's default, so it is ``closed`` again: the pair shows that the ablation path
+  changes nothing else) — and ``n-buf=5`` / ``n-buf=20``, the replan threshold
+  (``ReplanConfig.n_buf``, default 10). Each is a :class:`RunConfig` on the same
+  :class:`~rbfm_sdk.runtime.runner.Runtime` path as ``closed``.
+
+There is no ``no-ego-reset`` ablation: the planner always plans in the heading frame of the
+newest measured frame (:func:`~rbfm_sdk.runtime.egocentric.plan_world`, in the planner
+worker); planning in a fixed start frame needs that frame carried in every
+:class:`~rbfm_sdk.runtime.planner_worker.PlanRequest` and a second transform, a change to
+the runtime rather than a bench option.
 
 Metrics per episode, from its telemetry: ``fell`` (a fall fault), ``fault`` (the first
 fault of any kind: a fall, a joint over its velocity limit...; the supervisor damps on it),
@@ -16,26 +29,36 @@ root-relative MPJPE of the tracked bodies against the executed reference, while 
 and before a fault), ``max_mpjpe_mm``, ``jerk_rad_s3`` (mean absolute third difference of
 the measured joints over those ticks: the smoothness) and ``success`` (no fault and every
 frame's MPJPE < 100 mm, the tracker benchmark's criteria without its drift check: a
-closed-loop reference moves with the robot).
+closed-loop reference moves with the robot). Aggregates carry 95 % intervals
+(:mod:`rbfm_sdk.bench.stats`): Wilson for the rates, Student's t for the means.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from rbfm_sdk.bench.stats import t_interval, wilson
 from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.kinematics import TrackedBodies
 from rbfm_sdk.motion import FPS, JOINTS, PREFIX_LEN
+from rbfm_sdk.runtime.chunks import EnsembleConfig, EnsembleMode
 from rbfm_sdk.runtime.egocentric import plan_world
 from rbfm_sdk.runtime.replan import ReplanConfig
 from rbfm_sdk.runtime.runner import Push, RunConfig
 
-SYSTEMS = ("closed", "open")
+#: closed-loop ablations: system name -> the RunConfig fields it changes from ``closed``
+ABLATIONS: dict[str, dict[str, Any]] = {
+    **{m.value: {"ensemble": EnsembleConfig(mode=m)} for m in EnsembleMode},
+    "n-buf=5": {"n_buf": 5},
+    "n-buf=20": {"n_buf": 20},
+}
+SYSTEMS = ("closed", "open", *ABLATIONS)
 TEXTS = ("wave right hand", "walk forward", "raise both arms", "turn left", "bow",
          "walk backward", "squat down", "punch forward")
 MPJPE_FAIL_MM = 100.0
@@ -92,10 +115,15 @@ def run_config(system: str, case: Case, duration_s: float, reference: str | None
                               "pushes": () if case.push is None else (case.push,),
                               "replan": ReplanConfig(seed=case.seed),
                               "torch_threads": engine_threads}
-    if system == "closed":
-        return RunConfig(text=case.text, **common)
-    assert reference is not None
-    return RunConfig(reference=reference, **common)
+    if system == "open":
+        assert reference is not None
+        return RunConfig(reference=reference, **common)
+    if system not in SYSTEMS:
+        raise ConfigError(f"system {system!r}: valid: {', '.join(SYSTEMS)}")
+    change = dict(ABLATIONS.get(system, {}))
+    if "n_buf" in change:
+        common["replan"] = replace(common["replan"], n_buf=change.pop("n_buf"))
+    return RunConfig(text=case.text, **common, **change)
 
 
 def episode_metrics(arrays: dict[str, np.ndarray], events: list[dict], fk: TrackedBodies,
@@ -125,33 +153,46 @@ def episode_metrics(arrays: dict[str, np.ndarray], events: list[dict], fk: Track
 
 
 def aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
-    """Rates and means over a system's episodes (``None`` where no episode has the value)."""
-    def mean(key: str) -> float | None:
-        vals = [e[key] for e in episodes if e[key] is not None]
-        return float(np.mean(vals)) if vals else None
-
+    """Rates and means over a system's episodes (``None`` where no episode has the value),
+    each with its 95 % interval as ``KEY_ci = [low, high]`` (``None`` where there is none:
+    a mean of fewer than two values; a mean's clipped to the metric's range)."""
+    out: dict[str, Any] = {"episodes": len(episodes)}
     n = len(episodes)
-    return {"episodes": n, "success_rate": sum(e["success"] for e in episodes) / n,
-            "fall_rate": sum(e["fell"] for e in episodes) / n, "survival": mean("survival"),
-            "mpjpe_mm": mean("mpjpe_mm"), "jerk_rad_s3": mean("jerk_rad_s3")}
+    for key, field_ in (("success_rate", "success"), ("fall_rate", "fell")):
+        k = sum(bool(e[field_]) for e in episodes)
+        out[key] = k / n
+        ci = wilson(k, n)
+        out[key + "_ci"] = None if ci is None else list(ci)
+    for key, high in (("survival", 1.0), ("mpjpe_mm", None), ("jerk_rad_s3", None)):
+        vals = [float(e[key]) for e in episodes if e[key] is not None]
+        out[key] = float(np.mean(vals)) if vals else None
+        ci = t_interval(vals, low=0.0, high=high)
+        out[key + "_ci"] = None if ci is None else list(ci)
+    return out
 
 
 def table(results: dict[str, Any]) -> str:
     """``table.md``: one row per system."""
-    def f(v: float | None, fmt: str) -> str:
-        return "-" if v is None else format(v, fmt)
+    def f(a: dict[str, Any], key: str, fmt: str) -> str:
+        v, ci = a[key], a.get(key + "_ci")
+        if v is None:
+            return "-"
+        return format(v, fmt) + ("" if ci is None else
+                                 f" [{format(ci[0], fmt)}, {format(ci[1], fmt)}]")
 
     lines = ["| system | episodes | success | falls | survival | MPJPE mm | jerk rad/s³ |",
              "|---|---|---|---|---|---|---|"]
     for name, sysres in results["systems"].items():
         a = sysres["aggregate"]
-        lines.append(f"| {name} | {a['episodes']} | {a['success_rate']:.0%} | "
-                     f"{a['fall_rate']:.0%} | {f(a['survival'], '.2f')} | "
-                     f"{f(a['mpjpe_mm'], '.1f')} | {f(a['jerk_rad_s3'], '.0f')} |")
+        lines.append(f"| {name} | {a['episodes']} | {f(a, 'success_rate', '.0%')} | "
+                     f"{f(a, 'fall_rate', '.0%')} | {f(a, 'survival', '.2f')} | "
+                     f"{f(a, 'mpjpe_mm', '.1f')} | {f(a, 'jerk_rad_s3', '.0f')} |")
     c = results["config"]
     lines += ["", f"{c['episodes']} episodes of {c['duration_s']:g} s per system, seed "
               f"{c['seed']}, pushes {'on' if c['pushes'] else 'off'}, bundle {c['bundle']} "
-              f"({c['engine']}); wall {results['wall_s']:.0f} s."]
+              f"({c['engine']}); wall {results['wall_s']:.0f} s. Brackets: 95 % intervals, "
+              "Wilson score for success and falls, Student's t over the episodes for the "
+              "means (survival, MPJPE, jerk; clipped to the metric's range)."]
     return "\n".join(lines) + "\n"
 
 

@@ -1,14 +1,31 @@
-"""``rbfm-sdk bench``: many closed-loop (and baseline) episodes on the batched engine.
+"""``rbfm-sdk bench``: many closed-loop (and baseline, and ablation) episodes on the batched
+engine.
 
     rbfm-sdk bench --episodes 16 --systems closed,open --seed 0 --out runs/bench
+    rbfm-sdk bench --episodes 16 --systems all --workers 2 --exact --out runs/bench
 
-Writes ``DIR/results.json`` (every episode's metrics, the aggregates, the config) and
-``DIR/table.md``; systems and metrics: :mod:`rbfm_sdk.bench.suite`.
+Writes ``DIR/results.json`` (every episode's metrics, the aggregates with their 95 %
+intervals, the config) and ``DIR/table.md``; systems and metrics:
+:mod:`rbfm_sdk.bench.suite`, intervals: :mod:`rbfm_sdk.bench.stats`.
+
+Resumable: each episode's result is written to ``DIR/episodes/SYSTEM/NNN.json`` as soon as
+it ends, with the key it was run under (system, command, seed, push, duration, bundle,
+engine, batching, ensemble and replan settings); a later run into the same ``DIR`` skips
+every episode whose record has the same key, so a killed bench picks up where it stopped.
+
+Batching and equality: with the default batching an episode's float32 tracker calls are
+stacked with whichever episodes run beside it, and a batched matmul may round the last bit
+differently (:mod:`rbfm_sdk.bench.engine`); the closed loop carries that on. So an episode
+re-run alone (resume) or in another worker's batch is a valid run but not bit-identical to
+the first. ``--exact`` makes one call per episode (slower): then every episode is the
+``rbfm-sdk run --lockstep`` run of its config, and a resumed or ``--workers W`` bench gives
+exactly the results of one uninterrupted ``--workers 1`` run.
 """
 
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 HELP = "evaluate many episodes together (batched lockstep engine): success, falls, MPJPE"
 
@@ -17,13 +34,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, default=8, metavar="N",
                         help="episodes per system (default: 8)")
     parser.add_argument("--systems", default="closed,open",
-                        help="comma-separated: closed (the closed loop), open (the planner's "
-                             "own rollout tracked open loop); default: closed,open")
+                        help="comma-separated, or 'all': closed (the closed loop), open (the "
+                             "planner's own rollout tracked open loop), latest / act / "
+                             "crossfade (the closed loop with that chunk ensemble), n-buf=5 / "
+                             "n-buf=20 (with that replan threshold); default: closed,open")
     parser.add_argument("--seed", type=int, default=0, help="first seed (default: 0)")
     parser.add_argument("--duration", type=float, default=10.0, metavar="S",
                         help="seconds per episode (default: 10)")
     parser.add_argument("--out", required=True, metavar="DIR",
-                        help="where results.json and table.md go")
+                        help="where results.json, table.md and the per-episode records go; "
+                             "episodes already recorded there for the same config are skipped")
     parser.add_argument("--bundle", default=None,
                         help="model bundle directory (default: the shipped demo bundle)")
     parser.add_argument("--engine", default="torchscript",
@@ -31,81 +51,195 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="inference engine (default: torchscript, whose BFM tracker "
                              "takes a batch)")
     parser.add_argument("--no-pushes", action="store_true", help="no pushes")
+    parser.add_argument("--workers", type=int, default=1, metavar="W",
+                        help="local worker processes splitting the episodes (default: 1)")
+    parser.add_argument("--exact", action="store_true",
+                        help="one tracker call per episode (no batching): results independent "
+                             "of which episodes run together, so resumed and --workers runs "
+                             "equal a --workers 1 run bit for bit")
 
 
-def run(args: argparse.Namespace) -> int:
+def _key(job: dict[str, Any], system: str, case: Any) -> dict[str, Any]:
+    """What an episode's result depends on; a record is reused only if its key is equal."""
+    from pathlib import Path
+
+    from rbfm_sdk.bench.suite import run_config
+
+    ref = str(Path(job["out"]) / "references" / f"open_{case.index:03d}.npz")
+    cfg = run_config(system, case, job["duration_s"], ref if system == "open" else None)
+    return {"system": system, "index": case.index, "text": case.text, "seed": case.seed,
+            "push": _push(case), "duration_s": job["duration_s"], "bundle": job["bundle"],
+            "engine": job["engine"], "exact": job["exact"],
+            "ensemble": repr(cfg.ensemble), "replan": repr(cfg.replan)}
+
+
+def _push(case: Any) -> dict[str, Any] | None:
+    return None if case.push is None else {"t_s": case.push.t_s, "body": case.push.body,
+                                           "force_n": list(case.push.force_n)}
+
+
+def _record_path(job: dict[str, Any], system: str, index: int) -> Any:
+    from pathlib import Path
+
+    return Path(job["out"]) / "episodes" / system / f"{index:03d}.json"
+
+
+def _load_record(job: dict[str, Any], system: str, case: Any) -> dict[str, Any] | None:
+    """The recorded row of this episode, if one was written under the same key."""
+    import json
+
+    path = _record_path(job, system, case.index)
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if rec.get("key") != json.loads(json.dumps(_key(job, system, case))):
+        return None
+    row: dict[str, Any] = rec["row"]
+    return row
+
+
+def _run_share(job: dict[str, Any], tasks: list[tuple[str, int]]) -> dict[str, dict[str, Any]]:
+    """Run ``tasks`` (system, episode index), one engine batch per system, writing each
+    episode's record as it ends. Module-level so that a spawned worker can run it; returns
+    per-system counts (episodes run, wall seconds, tracker calls and rows)."""
     import json
     import os
     import time
     from pathlib import Path
 
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from rbfm_sdk.bench.engine import BatchedEngine
+    from rbfm_sdk.bench.engine import BatchedEngine, Episode
     from rbfm_sdk.bench.suite import (
-        SYSTEMS,
-        aggregate,
         cases,
         episode_metrics,
         open_loop_reference,
         run_config,
-        table,
         write_reference,
     )
-    from rbfm_sdk.errors import ConfigError
-    from rbfm_sdk.runtime.runner import resolve_bundle
-
-    systems = [s.strip() for s in args.systems.split(",") if s.strip()]
-    bad = [s for s in systems if s not in SYSTEMS]
-    if bad or not systems:
-        raise ConfigError(f"--systems {args.systems!r}: valid: {', '.join(SYSTEMS)}")
-    if args.episodes < 1:
-        raise ConfigError(f"--episodes {args.episodes}: must be >= 1")
-    if not args.duration > 0:
-        raise ConfigError(f"--duration {args.duration}: must be > 0")
-    t0 = time.perf_counter()
-    out = Path(args.out)
-    models = resolve_bundle(args.bundle, engine=args.engine)
-    engine = BatchedEngine(models)
-    engine._load(1)
-    assert engine._pool is not None
     from rbfm_sdk.g1_model import build_model
     from rbfm_sdk.kinematics import TrackedBodies
+    from rbfm_sdk.runtime.runner import resolve_bundle
 
+    out = Path(job["out"])
+    todo = cases(job["episodes"], job["seed"], pushes=job["pushes"],
+                 duration_s=job["duration_s"])
+    models = resolve_bundle(job["bundle"], engine=job["engine"])
+    engine = BatchedEngine(models, batch_models=not job["exact"])
+    engine._load(1)
+    assert engine._pool is not None
     fk = TrackedBodies(build_model(engine.robot))
-    todo = cases(args.episodes, args.seed, pushes=not args.no_pushes,
-                 duration_s=args.duration)
-    results: dict = {"config": {"episodes": args.episodes, "systems": systems,
-                                "seed": args.seed, "duration_s": args.duration,
-                                "pushes": not args.no_pushes, "bundle": models.path,
-                                "engine": models.engine},
-                     "systems": {}}
-    for system in systems:
+    stats: dict[str, dict[str, Any]] = {}
+    for system in dict.fromkeys(s for s, _ in tasks):
+        mine = [todo[i] for s, i in tasks if s == system]
         configs = []
-        for c in todo:
+        for c in mine:
             ref = None
             if system == "open":
                 server = engine._pool.server
                 frames = open_loop_reference(server.planner, server.encoder, engine.robot,
-                                             c.text, c.seed, args.duration)
+                                             c.text, c.seed, job["duration_s"])
                 ref = write_reference(out / "references", f"open_{c.index:03d}", frames)
-            configs.append(run_config(system, c, args.duration, ref))
+            configs.append(run_config(system, c, job["duration_s"], ref))
+
+        def save(i: int, ep: Episode, system: str = system, mine: list = mine) -> None:
+            c = mine[i]
+            m = episode_metrics(ep.recorder.arrays(), ep.recorder.events, fk,
+                                job["duration_s"], engine.robot.control_dt_s)
+            row = {"index": c.index, "text": c.text, "seed": c.seed, "push": _push(c),
+                   "final_mode": ep.summary.get("final_mode"), **m}
+            path = _record_path(job, system, c.index)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".tmp{os.getpid()}")
+            tmp.write_text(json.dumps({"key": _key(job, system, c), "row": row}) + "\n")
+            os.replace(tmp, path)  # a killed run leaves no half-written record
+
         ts = time.perf_counter()
-        episodes = engine.run(configs)
+        engine.run(configs, on_episode=save)
         wall = time.perf_counter() - ts
+        stats[system] = {"ran": len(mine), "wall_s": wall,
+                         "tracker_calls": dict(engine.stats.tracker_calls),
+                         "tracker_rows": dict(engine.stats.tracker_rows)}
+        print(f"{system}: {len(mine)} episodes in {wall:.1f} s", flush=True)
+    return stats
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import multiprocessing
+    import time
+    from concurrent.futures import ProcessPoolExecutor
+    from pathlib import Path
+
+    from rbfm_sdk.bench.suite import SYSTEMS, aggregate, cases, table
+    from rbfm_sdk.errors import ConfigError
+    from rbfm_sdk.runtime.runner import resolve_bundle
+
+    systems = [s.strip() for s in args.systems.split(",") if s.strip()]
+    if systems == ["all"]:
+        systems = list(SYSTEMS)
+    bad = [s for s in systems if s not in SYSTEMS]
+    if bad or not systems or len(set(systems)) != len(systems):
+        raise ConfigError(f"--systems {args.systems!r}: valid: {', '.join(SYSTEMS)}, or all "
+                          "(each at most once)")
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes {args.episodes}: must be >= 1")
+    if not args.duration > 0:
+        raise ConfigError(f"--duration {args.duration}: must be > 0")
+    if args.workers < 1:
+        raise ConfigError(f"--workers {args.workers}: must be >= 1")
+    t0 = time.perf_counter()
+    out = Path(args.out)
+    models = resolve_bundle(args.bundle, engine=args.engine)
+    job = {"out": str(out), "episodes": args.episodes, "seed": args.seed,
+           "pushes": not args.no_pushes, "duration_s": args.duration, "bundle": models.path,
+           "engine": models.engine, "exact": args.exact}
+    todo = cases(args.episodes, args.seed, pushes=job["pushes"], duration_s=args.duration)
+    pending = [(s, c.index) for s in systems for c in todo
+               if _load_record(job, s, c) is None]
+    skipped = len(systems) * len(todo) - len(pending)
+    if skipped:
+        print(f"{skipped} episodes already recorded in {out / 'episodes'}: skipped",
+              flush=True)
+    shares: list[dict[str, dict[str, Any]]] = []
+    if pending and args.workers == 1:
+        shares.append(_run_share(job, pending))
+    elif pending:
+        # round-robin per system, so that every worker gets a share of every system
+        split: list[list[tuple[str, int]]] = [[] for _ in range(args.workers)]
+        for i, task in enumerate(pending):
+            split[i % args.workers].append(task)
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(args.workers, mp_context=ctx) as pool:
+            futures = [pool.submit(_run_share, job, share) for share in split if share]
+            shares = [f.result() for f in futures]
+    results: dict = {"config": {"episodes": args.episodes, "systems": systems,
+                                "seed": args.seed, "duration_s": args.duration,
+                                "pushes": job["pushes"], "bundle": models.path,
+                                "engine": models.engine, "exact": args.exact,
+                                "workers": args.workers},
+                     "systems": {}}
+    for system in systems:
         rows = []
-        for c, ep in zip(todo, episodes, strict=True):
-            m = episode_metrics(ep.recorder.arrays(), ep.recorder.events, fk, args.duration,
-                                engine.robot.control_dt_s)
-            rows.append({"index": c.index, "text": c.text, "seed": c.seed,
-                         "push": None if c.push is None else {
-                             "t_s": c.push.t_s, "body": c.push.body,
-                             "force_n": list(c.push.force_n)},
-                         "final_mode": ep.summary.get("final_mode"), **m})
-        results["systems"][system] = {"aggregate": aggregate(rows), "episodes": rows,
-                                      "wall_s": round(wall, 2),
-                                      "tracker_calls": dict(engine.stats.tracker_calls),
-                                      "tracker_rows": dict(engine.stats.tracker_rows)}
-        print(f"{system}: {len(rows)} episodes in {wall:.1f} s", flush=True)
+        for c in todo:
+            row = _load_record(job, system, c)
+            if row is None:
+                raise ConfigError(f"bench: no record of {system} episode {c.index} after the "
+                                  f"run ({_record_path(job, system, c.index)})")
+            rows.append(row)
+        ran = [sh[system] for sh in shares if system in sh]
+        calls: dict[str, int] = {}
+        rows_n: dict[str, int] = {}
+        for st in ran:
+            for k, v in st["tracker_calls"].items():
+                calls[k] = calls.get(k, 0) + v
+            for k, v in st["tracker_rows"].items():
+                rows_n[k] = rows_n.get(k, 0) + v
+        results["systems"][system] = {
+            "aggregate": aggregate(rows), "episodes": rows,
+            "ran": sum(st["ran"] for st in ran),
+            "wall_s": round(sum(st["wall_s"] for st in ran), 2),
+            "tracker_calls": calls, "tracker_rows": rows_n}
     results["wall_s"] = time.perf_counter() - t0
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
