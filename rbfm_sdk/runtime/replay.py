@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from rbfm_sdk.bundle import sha256_file
 from rbfm_sdk.errors import BundleError, ConfigError
 from rbfm_sdk.runtime.commands import Command, command_from_fields
 from rbfm_sdk.runtime.recording import Recording, read_recording
@@ -147,7 +148,7 @@ def check_bundle(recorded: dict[str, Any], path: str | Path) -> Path:
         f = p / name
         if not f.is_file():
             missing.append(name)
-        elif _sha256(f) != sha:
+        elif sha256_file(f) != sha:
             changed.append(name)
     if missing or changed:
         what = "; ".join(s for s in (
@@ -156,14 +157,6 @@ def check_bundle(recorded: dict[str, Any], path: str | Path) -> Path:
         raise BundleError(f"bundle {p}: {what}. A replay runs the models the run ran: "
                           f"restore the bundle (or pass --bundle DIR to where it is)")
     return p
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 # ---------------------------------------------------------------------- plan
