@@ -84,10 +84,11 @@ command:
   # What the policy is sent per unit of the twist it should achieve. Achieved / sent on this
   # emulator, steady state, 12 s lockstep runs (`rbfm-sdk run --hal mujoco --lockstep --policy
   # holosoma-loco --cmd-vel VX,VY,WZ`, which sends VX,VY,WZ times these): forward 0.87 / 0.77 /
-  # 0.71 / 0.64 at 0.2-0.5 m/s, sideways 0.69 / 0.60 / 0.53 at 0.1-0.2 m/s, turning 0.86-0.88
-  # at 0.2-0.5 rad/s, walking or in place. Following a reference it is sent the reference
-  # twist times these (a planner trained on its walks plans what it achieved; sent unscaled,
-  # each replan saw a slower prefix and sideways walks faded out). The turn was sent 1.3,
-  # which turned the robot 1.14x the reference: a closed loop whose planner continues the turn
-  # it measured then turns ever faster (the gait blend sends less still: its turn_follow).
+  # 0.71 / 0.64 at 0.2-0.5 m/s, sideways 0.69 / 0.60 / 0.53 at 0.1-0.2 m/s, turning 0.86-0.91
+  # at 0.2-0.5 rad/s, walking or in place (0.73-0.83 at 0.15 rad/s and less, in place).
+  # Following a reference it is sent the reference twist times these (a planner trained on
+  # its walks plans what it achieved; sent unscaled, each replan saw a slower prefix and
+  # sideways walks faded out). The turn was sent 1.3, which turned the robot 1.14x the
+  # reference: a closed loop whose planner continues the turn it measured then turns ever
+  # faster (the gait blend sends less still: its turn_follow).
   follow_gain: [1.3, 1.6, 1.15]
