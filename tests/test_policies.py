@@ -365,7 +365,7 @@ def test_the_blend_hands_a_walk_to_the_expert_and_blends_torques_exactly(robot):
     from rbfm_sdk.policies.blend import BlendConfig, GaitBlendTracker
 
     skills = _StillSkills(robot)
-    cfg = BlendConfig()
+    cfg = BlendConfig(arms="expert")  # every joint blended (the arms' own test is below)
     blend = GaitBlendTracker.with_expert(skills, "holosoma-loco", robot, cfg)
     assert blend.goal_offsets == (0, 1, 2, 5, 10)
     with create_backend("mujoco", robot) as hal:
@@ -451,6 +451,53 @@ def test_with_arms_from_the_tracker_the_expert_walks_and_the_skill_holds_the_arm
     np.testing.assert_allclose(seen[-1][legs], reaching.q_rad[legs])
     with pytest.raises(ConfigError, match="arms = 'legs'"):
         BlendConfig(arms="legs")
+
+
+@pytest.mark.parametrize("arms", ["tracker", "expert"])
+def test_the_demo_blend_walks_with_the_arms_the_reference_asks_for(robot, arms):
+    """The shipped bundle's tracker on a reference that walks at 0.4 m/s with both arms
+    raised forward: the expert walks (``alpha`` 1) and the arms stay with the BFM tracker,
+    raised as asked (``BlendConfig.arms`` = "tracker", the default). With the expert's arms
+    they swing at its own pose; that held every arm-moving corpus walk outside the 100 mm
+    MPJPE criterion of ``benchmarks/bench_tracker.py`` (locomotion with pushes: 70 % →
+    100 % with the arms kept, 10 synthetic walks)."""
+    from rbfm_sdk.bundle import load_bundle
+    from rbfm_sdk.hal import create_backend
+    from rbfm_sdk.hal.types import JointCommand
+    from rbfm_sdk.policies.blend import GaitBlendTracker
+    from rbfm_sdk.runtime.runner import DEMO_BUNDLE
+    from rbfm_sdk.training.tracker_bc import reference_window, start_at_reference
+
+    _, shipped, _ = load_bundle(DEMO_BUNDLE, robot, warmup=False)
+    assert shipped.config.arms == "tracker"
+    tracker = GaitBlendTracker.with_expert(shipped.skills, "holosoma-loco", robot,
+                                           replace(shipped.config, arms=arms))
+    n = 200
+    t = np.arange(n) / 50
+    ref = np.zeros((n, 36))
+    ref[:, 0] = 0.4 * np.clip(t - 0.5, 0, None)  # 0.5 s standing, then 0.4 m/s
+    ref[:, 2], ref[:, 3] = 0.78, 1.0
+    ref[:, 7:] = robot.default_q
+    shoulders = [7 + robot.joint_index(f"{s}_shoulder_pitch_joint") for s in ("left", "right")]
+    ref[:, shoulders] = -1.0
+    with create_backend("mujoco", robot) as hal:
+        start_at_reference(hal, ref)
+        state = hal.read_state()
+        tracker.reset(state, state.root)
+        for k in range(n - 1):
+            q = tracker.act(state, state.root, reference_window(ref, k, tracker.goal_offsets))
+            hal.write_command(JointCommand.position(robot, np.clip(q, robot.q_min, robot.q_max),
+                                                    kp=tracker.kp_nm_per_rad,
+                                                    kd=tracker.kd_nm_s_per_rad))
+            hal.advance(0.02)
+            state = hal.read_state()
+    assert tracker.alpha == 1.0 and state.root.pos_m[2] > 0.6
+    assert state.root.pos_m[0] > 0.5, state.root.pos_m  # it walked
+    raised = state.q_rad[np.subtract(shoulders, 7)]
+    if arms == "tracker":
+        assert np.all(np.abs(raised + 1.0) < 0.25), raised
+    else:
+        assert np.all(np.abs(raised + 1.0) > 0.5), raised
 
 
 def test_a_reference_that_steps_in_place_is_a_walk_even_without_root_speed(robot):

@@ -35,10 +35,10 @@ the reference moves — the planned root twist in the heading frame, read over t
   with neither reports zero, and then only the reference decides. While the source has
   lost the pelvis (``RootPose.held``) the speed is unknown: it keeps its last value and
   the expert is not handed back;
-* with ``arms="tracker"`` the arm joints (shoulders, elbows, wrists) stay with the skills
-  tracker whatever ``α`` is, and the expert observes its own last arm targets at rest in
-  place of the measured arms (as the recorded expert reaches do: an arm the policy never
-  saw move must not make it react); the default ``"expert"`` blends every joint;
+* with ``arms="tracker"`` (the default) the arm joints (shoulders, elbows, wrists) stay
+  with the skills tracker whatever ``α`` is, and the expert observes its own last arm
+  targets at rest in place of the measured arms (as the recorded expert reaches do: an arm
+  the policy never saw move must not make it react); ``"expert"`` blends every joint;
 * the two PD laws are blended in torque, not in targets (they have different gains):
   ``kp = α kp_e + (1−α) kp_t``, ``kd`` likewise, ``q* = (α kp_e q_e + (1−α) kp_t q_t) / kp``,
   so the commanded torque is exactly the blend of the two controllers' torques.
@@ -83,7 +83,11 @@ class BlendConfig:
     speed_filter_s: float = 0.1
     step_on_m: float = 0.03  # the demo planner's standing chunks keep the soles within 1 cm
     step_hold_s: float = 0.5  # a step's double support is still a walk
-    arms: str = "expert"  # who holds the arms while the expert walks: "expert" or "tracker"
+    # Who holds the arms while the expert walks: "tracker" or "expert". Measured on the demo
+    # bundle: with "tracker" the closed loop moved as asked in 33/33 runs (31/33 with
+    # "expert": "raise both arms" drifted) and open-loop corpus walks with pushes passed
+    # 10/10 (7/10: the expert's own arm swing failed the 100 mm MPJPE criterion).
+    arms: str = "tracker"
     # The share of the reference's turn the expert is asked for, on top of the spec's
     # calibrated follow_gain. The planner continues the turn it sees in the measured prefix,
     # so the turn is a loop: sent the whole of it, the robot's small planned turns grew
