@@ -67,7 +67,7 @@ def test_each_ablation_is_the_closed_loop_with_one_setting_changed():
     case = cases(1, 7, pushes=True, duration_s=3.0)[0]
     closed = run_config("closed", case, 3.0, None)
     assert set(SYSTEMS) == {"closed", "open", "latest", "act", "crossfade", "n-buf=5",
-                            "n-buf=20"}
+                            "n-buf=20", "no-ego-reset"}
     for mode in EnsembleMode:
         c = run_config(mode.value, case, 3.0, None)
         assert c.ensemble.mode is mode

@@ -12,15 +12,16 @@ command, seed and push):
   difference to ``closed`` is that setting's: ``latest`` / ``act`` / ``crossfade`` — the
   chunk ensemble's modes (:class:`~rbfm_sdk.runtime.chunks.EnsembleMode`; ``crossfade`` is
   the runtime's default, so it is ``closed`` again: the pair shows that the ablation path
-  changes nothing else) — and ``n-buf=5`` / ``n-buf=20``, the replan threshold
-  (``ReplanConfig.n_buf``, default 10). Each is a :class:`RunConfig` on the same
-  :class:`~rbfm_sdk.runtime.runner.Runtime` path as ``closed``.
-
-There is no ``no-ego-reset`` ablation: the planner always plans in the heading frame of the
-newest measured frame (:func:`~rbfm_sdk.runtime.egocentric.plan_world`, in the planner
-worker); planning in a fixed start frame needs that frame carried in every
-:class:`~rbfm_sdk.runtime.planner_worker.PlanRequest` and a second transform, a change to
-the runtime rather than a bench option.
+  changes nothing else) — ``n-buf=5`` / ``n-buf=20``, the replan threshold
+  (``ReplanConfig.n_buf``, default 10), and ``no-ego-reset``, the ablation of the paper's
+  ego-centric reset (§3.2): the planner plans in the heading frame fixed at the episode's
+  start instead of the newest measured frame's (``ReplanConfig.frame = "start"``, the same
+  :func:`~rbfm_sdk.runtime.egocentric.plan_world` with another origin). Each is a
+  :class:`RunConfig` on the same :class:`~rbfm_sdk.runtime.runner.Runtime` path as
+  ``closed``;
+* planner variants (``rbfm-sdk bench --variant NAME=DIR``): ``closed`` with another
+  bundle's planner and tracker, on the same episodes and seeds (:func:`run_config` of
+  ``closed``; the bundle is the engine's).
 
 Metrics per episode, from its telemetry: ``fell`` (a fall fault), ``fault`` (the first
 fault of any kind: a fall, a joint over its velocity limit...; the supervisor damps on it),
@@ -53,10 +54,12 @@ from rbfm_sdk.runtime.replan import ReplanConfig
 from rbfm_sdk.runtime.runner import Push, RunConfig
 
 #: closed-loop ablations: system name -> the RunConfig fields it changes from ``closed``
+#: (``replan``: the :class:`ReplanConfig` fields it changes)
 ABLATIONS: dict[str, dict[str, Any]] = {
     **{m.value: {"ensemble": EnsembleConfig(mode=m)} for m in EnsembleMode},
-    "n-buf=5": {"n_buf": 5},
-    "n-buf=20": {"n_buf": 20},
+    "n-buf=5": {"replan": {"n_buf": 5}},
+    "n-buf=20": {"replan": {"n_buf": 20}},
+    "no-ego-reset": {"replan": {"frame": "start"}},
 }
 SYSTEMS = ("closed", "open", *ABLATIONS)
 TEXTS = ("wave right hand", "walk forward", "raise both arms", "turn left", "bow",
@@ -121,8 +124,8 @@ def run_config(system: str, case: Case, duration_s: float, reference: str | None
     if system not in SYSTEMS:
         raise ConfigError(f"system {system!r}: valid: {', '.join(SYSTEMS)}")
     change = dict(ABLATIONS.get(system, {}))
-    if "n_buf" in change:
-        common["replan"] = replace(common["replan"], n_buf=change.pop("n_buf"))
+    if "replan" in change:
+        common["replan"] = replace(common["replan"], **change.pop("replan"))
     return RunConfig(text=case.text, **common, **change)
 
 

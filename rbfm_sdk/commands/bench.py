@@ -37,7 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated, or 'all': closed (the closed loop), open (the "
                              "planner's own rollout tracked open loop), latest / act / "
                              "crossfade (the closed loop with that chunk ensemble), n-buf=5 / "
-                             "n-buf=20 (with that replan threshold); default: closed,open")
+                             "n-buf=20 (with that replan threshold), no-ego-reset (planning "
+                             "in the episode's start frame); default: closed,open")
     parser.add_argument("--seed", type=int, default=0, help="first seed (default: 0)")
     parser.add_argument("--duration", type=float, default=10.0, metavar="S",
                         help="seconds per episode (default: 10)")

@@ -44,7 +44,9 @@ class PlannerSource(Protocol):
 @dataclass(frozen=True, kw_only=True)
 class PlanRequest:
     """``prefix_w``: the last ``prefix_len`` measured frames ``(P, 36)``, world frame, the
-    newest last (the frame measured at tick ``k0``). ``target_w``: ``(3,)`` or ``None``."""
+    newest last (the frame measured at tick ``k0``). ``target_w``: ``(3,)`` or ``None``.
+    ``frame_w``: the frame whose heading frame the planner plans in, ``None`` for the
+    newest of ``prefix_w`` (the ego-centric reset; see ``ReplanConfig.frame``)."""
 
     seq: int
     k0: int
@@ -53,6 +55,7 @@ class PlanRequest:
     target_w: np.ndarray | None
     cmd_seq: int
     seed: int
+    frame_w: np.ndarray | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -103,7 +106,8 @@ class _Server:
         try:
             emb = self.embed(req.text)
             t1 = time.perf_counter()
-            chunk = plan_world(self.planner, req.prefix_w, emb, req.target_w, req.seed)
+            chunk = plan_world(self.planner, req.prefix_w, emb, req.target_w, req.seed,
+                               req.frame_w)
         except Exception as exc:  # any planner failure becomes a reply, never a crash
             return PlanReply(seq=req.seq, k0=req.k0, cmd_seq=req.cmd_seq, chunk_w=None,
                              error=f"{type(exc).__name__}: {exc}",

@@ -24,6 +24,9 @@ import numpy as np
 
 from rbfm_sdk.runtime.planner_worker import PlannerWorker, PlanReply, PlanRequest
 
+#: planning frames of :class:`ReplanConfig` (see there)
+FRAMES = ("ego", "start")
+
 
 @dataclass(frozen=True, kw_only=True)
 class ReplanConfig:
@@ -35,7 +38,13 @@ class ReplanConfig:
     not depend on how fast the machine is: with the 1 s of ``timeout_s``, a lockstep demo
     run on this project's loaded 2-core machine (replies after 1.5-1.9 s of wall time) had
     two planner failures, and its replay (``rbfm-sdk replay``) differed from the first one
-    on."""
+    on.
+
+    ``frame``: where the planner plans. ``"ego"`` (the runtime): in the heading frame of the
+    newest measured frame of each request, the ego-centric reset (paper §3.2). ``"start"``:
+    in one frame fixed at the episode's start, the heading frame of the newest measured
+    frame of the first request (in a lockstep run that engages at once, the first measured
+    frame) — the ablation of the reset (``rbfm-sdk bench --systems no-ego-reset``)."""
 
     n_buf: int = 10
     timeout_s: float = 1.0
@@ -45,8 +54,12 @@ class ReplanConfig:
     replan_on_command: bool = True
     retry_ticks: int = 5
     seed: int = 0
+    frame: str = "ego"
 
     def __post_init__(self) -> None:
+        if self.frame not in FRAMES:
+            raise ValueError(f"ReplanConfig.frame = {self.frame!r}: valid: "
+                             f"{', '.join(repr(f) for f in FRAMES)}")
         if self.n_buf < 1:
             raise ValueError(f"ReplanConfig.n_buf = {self.n_buf}: must be >= 1")
         if self.lockstep_latency_ticks is not None and self.lockstep_latency_ticks < 1:
@@ -104,6 +117,7 @@ class Replanner:
         self._retry_at = -1
         self._started_s = time.monotonic()
         self._cmd_seq_planned = -1
+        self._start_frame: np.ndarray | None = None  # frame = "start": the fixed frame
 
     @property
     def in_flight(self) -> bool:
@@ -121,9 +135,12 @@ class Replanner:
     def submit(self, k0: int, prefix_w: np.ndarray, text: str | None,
                target_w: np.ndarray | None, cmd_seq: int) -> PlanRequest:
         self.seq += 1
+        if self.config.frame == "start" and self._start_frame is None:
+            self._start_frame = np.array(prefix_w[-1])
         req = PlanRequest(seq=self.seq, k0=k0, prefix_w=prefix_w, text=text,
                           target_w=None if target_w is None else np.array(target_w),
-                          cmd_seq=cmd_seq, seed=self.config.seed + self.seq)
+                          cmd_seq=cmd_seq, seed=self.config.seed + self.seq,
+                          frame_w=self._start_frame)
         self.worker.submit(req)
         self.requests += 1
         self._cmd_seq_planned = cmd_seq
