@@ -13,7 +13,7 @@ from rbfm_sdk.errors import RbfmError
 
 # verb -> module in rbfm_sdk.commands (kept as names so --help imports no torch/mujoco)
 VERBS = ("stand", "run", "send", "export", "inspect", "bench", "train", "eval", "report",
-         "replay")
+         "replay", "view")
 
 
 def _available_verbs() -> list[str]:

@@ -106,6 +106,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, help="run directory (default runs/<time>)")
     parser.add_argument("--rt-priority", type=int, default=None, metavar="N",
                         help="real time: run the loop's thread under SCHED_FIFO priority N")
+    parser.add_argument("--view", nargs="?", type=int, const=8080, default=None,
+                        metavar="PORT",
+                        help="show the run in the browser on 127.0.0.1:PORT (default 8080; "
+                             "0: any free port): the measured robot, the plan as a ghost, the "
+                             "target, timing plots; needs pip install \"rbfm-sdk[view]\"")
     parser.add_argument("--profile", action="store_true",
                         help="time every stage of every tick (read, measure, reference, "
                              "observe, infer, feedforward, safety, write, ...): p50/p99/max "
@@ -220,21 +225,51 @@ def run(args: argparse.Namespace) -> int:
     config = build_config(args)
     models = None if config.policy else resolve_bundle(
         args.bundle, preload_text=bool(args.text or args.script), engine=args.engine)
+    page = _open_view(args.view, config.robot)  # before the robot starts: a bad port stops here
     signal.signal(signal.SIGTERM, _raise_interrupt)
-    with Runtime(config, models, startup=StartupTimer.from_process_start()) as rt:
-        if rt.server is not None:
-            print(f"rbfm-sdk run: commands on 127.0.0.1:{rt.server.port} "
-                  f"(rbfm-sdk send --port {rt.server.port} \"...\")", file=sys.stderr)
-        status = _StatusLine(rt) if not config.lockstep else None
-        try:
-            summary = rt.run()
-        finally:
-            if status is not None:
-                status.stop()
+    try:
+        with Runtime(config, models, startup=StartupTimer.from_process_start()) as rt:
+            if rt.server is not None:
+                print(f"rbfm-sdk run: commands on 127.0.0.1:{rt.server.port} "
+                      f"(rbfm-sdk send --port {rt.server.port} \"...\")", file=sys.stderr)
+            status = _StatusLine(rt) if not config.lockstep else None
+            view = _attach_view(page, rt)
+            try:
+                summary = rt.run()
+            finally:
+                if status is not None:
+                    status.stop()
+                if view is not None:
+                    view.close()
+    finally:
+        if page is not None:
+            page.close()
     _print_summary(summary, config.out_dir)
     if config.profile:
         _print_profile(summary)
     return 0 if summary.get("falls", 0) == 0 else 1
+
+
+def _open_view(port: int | None, robot: str) -> Any:
+    """``--view``: the browser page (:mod:`rbfm_sdk.view`), or ``None`` without it."""
+    if port is None:
+        return None
+    from rbfm_sdk.config import load_robot_config
+    from rbfm_sdk.view.app import ViewPage
+
+    page = ViewPage(load_robot_config(robot), port, title="rbfm-sdk run")
+    print(f"rbfm-sdk run: view on {page.url}", file=sys.stderr, flush=True)
+    return page
+
+
+def _attach_view(page: Any, rt: Any) -> Any:
+    if page is None:
+        return None
+    from rbfm_sdk.view.app import LiveView
+
+    view = LiveView(page)
+    view.attach(rt)
+    return view
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:

@@ -82,6 +82,9 @@ class RunRecorder:
         if n_joints != 29:
             self._arrays["command_q"] = np.zeros((capacity, n_joints))
         self.recording: McapRecording | None = None  # run.mcap, from start_recording()
+        # live readers of the stream (rbfm_sdk.view): tick(row) after each row is complete,
+        # event(e) for each event; called on the emitting thread, so they must never block
+        self.listeners: list[Any] = []
 
     def start_recording(self, run_meta: dict[str, Any] | None = None, *,
                         bundle: str | Path | None = None, **options: Any) -> None:
@@ -111,6 +114,8 @@ class RunRecorder:
         self.events.append(e)
         if self.recording is not None:
             self.recording.event(e)
+        for listener in self.listeners:
+            listener.event(e)
 
     def record(self, *, tick: int, t_wall_s: float, mode: int, lateness_s: float,
                compute_s: float, tracker_s: float, measured: np.ndarray,
@@ -138,6 +143,8 @@ class RunRecorder:
         self.n += 1
         if self.recording is not None:
             self.recording.tick(i)
+        for listener in self.listeners:
+            listener.tick(i)
 
     def _grow(self) -> None:
         self._arrays = {k: np.concatenate([v, np.zeros_like(v)]) for k, v in self._arrays.items()}
