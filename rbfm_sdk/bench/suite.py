@@ -196,6 +196,9 @@ def table(results: dict[str, Any]) -> str:
               f"({c['engine']}); wall {results['wall_s']:.0f} s. Brackets: 95 % intervals, "
               "Wilson score for success and falls, Student's t over the episodes for the "
               "means (survival, MPJPE, jerk; clipped to the metric's range)."]
+    for name, v in (c.get("variants") or {}).items():
+        lines.append(f"\n{name}: the closed loop with the planner and tracker of "
+                     f"{v['bundle']} ({v['engine']}).")
     return "\n".join(lines) + "\n"
 
 

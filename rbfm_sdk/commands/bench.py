@@ -3,10 +3,22 @@ engine.
 
     rbfm-sdk bench --episodes 16 --systems closed,open --seed 0 --out runs/bench
     rbfm-sdk bench --episodes 16 --systems all --workers 2 --exact --out runs/bench
+    rbfm-sdk bench --episodes 16 --systems closed --variant no-rollout=bundles/nr --out DIR
 
 Writes ``DIR/results.json`` (every episode's metrics, the aggregates with their 95 %
-intervals, the config) and ``DIR/table.md``; systems and metrics:
-:mod:`rbfm_sdk.bench.suite`, intervals: :mod:`rbfm_sdk.bench.stats`.
+intervals, the config, each system's bundle and the sha256 of its manifest, which pins its
+model files), ``DIR/table.md`` and the plots ``DIR/success_falls.png`` and
+``DIR/survival.png``; systems and metrics: :mod:`rbfm_sdk.bench.suite`, intervals:
+:mod:`rbfm_sdk.bench.stats`, plots: :mod:`rbfm_sdk.bench.plots`.
+
+Planner variants: ``--variant NAME=DIR`` (repeatable) adds the system ``NAME``: ``closed``
+with the planner and tracker of the bundle at ``DIR`` (e.g. one trained without
+self-rollout or without the temporal losses), on the same episodes and seeds as the others;
+it is named ``NAME`` in results.json and table.md and its records go to
+``DIR/episodes/NAME/``. An option of its own rather than a ``--systems`` entry: a path may
+hold commas, and ``--systems`` stays a fixed list of names. Every variant's bundle is loaded
+(planner, tracker, text table) before any episode runs; one that does not load is refused
+with its path and the problem.
 
 Resumable: each episode's result is written to ``DIR/episodes/SYSTEM/NNN.json`` as soon as
 it ends, with the key it was run under (system, command, seed, push, duration, bundle,
@@ -47,6 +59,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "episodes already recorded there for the same config are skipped")
     parser.add_argument("--bundle", default=None,
                         help="model bundle directory (default: the shipped demo bundle)")
+    parser.add_argument("--variant", action="append", default=[], metavar="NAME=DIR",
+                        help="repeatable: add the system NAME, the closed loop with the "
+                             "planner and tracker of the bundle at DIR (a planner variant), "
+                             "on the same episodes and seeds")
     parser.add_argument("--engine", default="torchscript",
                         choices=("auto", "torchscript", "onnx"),
                         help="inference engine (default: torchscript, whose BFM tracker "
@@ -60,6 +76,57 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "equal a --workers 1 run bit for bit")
 
 
+_VARIANT_NAME = r"[A-Za-z0-9][A-Za-z0-9_.+-]*"
+
+
+def parse_variants(specs: list[str], systems: list[str]) -> dict[str, str]:
+    """``--variant NAME=DIR`` options as ``{NAME: DIR}``: NAME must be a plain name (it is
+    a directory under ``DIR/episodes/``), new, and not a built-in system's."""
+    import re
+
+    from rbfm_sdk.bench.suite import SYSTEMS
+    from rbfm_sdk.errors import ConfigError
+
+    out: dict[str, str] = {}
+    for spec in specs:
+        name, sep, path = spec.partition("=")
+        if not sep or not path or not re.fullmatch(_VARIANT_NAME, name):
+            raise ConfigError(f"--variant {spec!r}: expected NAME=DIR, NAME of letters, "
+                              "digits and _.+- (it names the system and its directory)")
+        if name in SYSTEMS or name in out or name in systems:
+            raise ConfigError(f"--variant {spec!r}: the name {name!r} is taken (built-in "
+                              f"systems: {', '.join(SYSTEMS)}; each variant once)")
+        out[name] = path
+    return out
+
+
+def check_bundle(name: str, path: str, engine: str) -> tuple[str, str]:
+    """Load variant ``name``'s bundle at ``path`` once (manifest, planner, tracker, text
+    table) so that a broken one is refused before any episode runs; its resolved path and
+    engine. :class:`ConfigError` naming the path and the problem otherwise."""
+    from rbfm_sdk.errors import ConfigError
+    from rbfm_sdk.runtime.runner import BundleModels, resolve_bundle
+
+    try:
+        models = resolve_bundle(path, engine=engine)
+        probe = BundleModels(path=models.path, engine=models.engine, preload_text=False)
+        _, encoder = probe.load_planner()
+        close = getattr(encoder, "close", None)
+        if callable(close):
+            close()
+        probe.load_tracker()
+    except Exception as exc:
+        raise ConfigError(f"--variant {name}={path}: the bundle at {path} does not load: "
+                          f"{type(exc).__name__}: {exc}") from exc
+    return models.path, models.engine
+
+
+def _bundle_of(job: dict[str, Any], system: str) -> tuple[str, str]:
+    """The bundle path and engine that ``system`` runs on."""
+    v = job["variants"].get(system)
+    return (job["bundle"], job["engine"]) if v is None else (v["bundle"], v["engine"])
+
+
 def _key(job: dict[str, Any], system: str, case: Any) -> dict[str, Any]:
     """What an episode's result depends on; a record is reused only if its key is equal."""
     from pathlib import Path
@@ -67,10 +134,12 @@ def _key(job: dict[str, Any], system: str, case: Any) -> dict[str, Any]:
     from rbfm_sdk.bench.suite import run_config
 
     ref = str(Path(job["out"]) / "references" / f"open_{case.index:03d}.npz")
-    cfg = run_config(system, case, job["duration_s"], ref if system == "open" else None)
+    base = "closed" if system in job["variants"] else system
+    cfg = run_config(base, case, job["duration_s"], ref if system == "open" else None)
+    bundle, engine = _bundle_of(job, system)
     return {"system": system, "index": case.index, "text": case.text, "seed": case.seed,
-            "push": _push(case), "duration_s": job["duration_s"], "bundle": job["bundle"],
-            "engine": job["engine"], "exact": job["exact"],
+            "push": _push(case), "duration_s": job["duration_s"], "bundle": bundle,
+            "engine": engine, "exact": job["exact"],
             "ensemble": repr(cfg.ensemble), "replan": repr(cfg.replan)}
 
 
@@ -118,6 +187,7 @@ def _run_share(job: dict[str, Any], tasks: list[tuple[str, int]]) -> dict[str, d
         run_config,
         write_reference,
     )
+    from rbfm_sdk.config import load_robot_config
     from rbfm_sdk.g1_model import build_model
     from rbfm_sdk.kinematics import TrackedBodies
     from rbfm_sdk.runtime.runner import resolve_bundle
@@ -125,13 +195,19 @@ def _run_share(job: dict[str, Any], tasks: list[tuple[str, int]]) -> dict[str, d
     out = Path(job["out"])
     todo = cases(job["episodes"], job["seed"], pushes=job["pushes"],
                  duration_s=job["duration_s"])
-    models = resolve_bundle(job["bundle"], engine=job["engine"])
-    engine = BatchedEngine(models, batch_models=not job["exact"])
-    engine._load(1)
-    assert engine._pool is not None
-    fk = TrackedBodies(build_model(engine.robot))
+    engines: dict[tuple[str, str], BatchedEngine] = {}  # one per bundle, loaded once
+    fk = TrackedBodies(build_model(load_robot_config()))  # the engines' robot (default)
     stats: dict[str, dict[str, Any]] = {}
     for system in dict.fromkeys(s for s, _ in tasks):
+        bundle, engine_name = _bundle_of(job, system)
+        engine = engines.get((bundle, engine_name))
+        if engine is None:
+            models = resolve_bundle(bundle, engine=engine_name)
+            engine = engines[(bundle, engine_name)] = BatchedEngine(
+                models, batch_models=not job["exact"])
+            engine._load(1)
+        assert engine._pool is not None
+        base = "closed" if system in job["variants"] else system
         mine = [todo[i] for s, i in tasks if s == system]
         configs = []
         for c in mine:
@@ -141,9 +217,10 @@ def _run_share(job: dict[str, Any], tasks: list[tuple[str, int]]) -> dict[str, d
                 frames = open_loop_reference(server.planner, server.encoder, engine.robot,
                                              c.text, c.seed, job["duration_s"])
                 ref = write_reference(out / "references", f"open_{c.index:03d}", frames)
-            configs.append(run_config(system, c, job["duration_s"], ref))
+            configs.append(run_config(base, c, job["duration_s"], ref))
 
-        def save(i: int, ep: Episode, system: str = system, mine: list = mine) -> None:
+        def save(i: int, ep: Episode, system: str = system, mine: list = mine,
+                 engine: BatchedEngine = engine) -> None:
             c = mine[i]
             m = episode_metrics(ep.recorder.arrays(), ep.recorder.events, fk,
                                 job["duration_s"], engine.robot.control_dt_s)
@@ -172,7 +249,9 @@ def run(args: argparse.Namespace) -> int:
     from concurrent.futures import ProcessPoolExecutor
     from pathlib import Path
 
+    from rbfm_sdk.bench.plots import write_plots
     from rbfm_sdk.bench.suite import SYSTEMS, aggregate, cases, table
+    from rbfm_sdk.bundle import sha256_file
     from rbfm_sdk.errors import ConfigError
     from rbfm_sdk.runtime.runner import resolve_bundle
 
@@ -183,6 +262,7 @@ def run(args: argparse.Namespace) -> int:
     if bad or not systems or len(set(systems)) != len(systems):
         raise ConfigError(f"--systems {args.systems!r}: valid: {', '.join(SYSTEMS)}, or all "
                           "(each at most once)")
+    variant_dirs = parse_variants(args.variant, systems)
     if args.episodes < 1:
         raise ConfigError(f"--episodes {args.episodes}: must be >= 1")
     if not args.duration > 0:
@@ -192,9 +272,14 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     out = Path(args.out)
     models = resolve_bundle(args.bundle, engine=args.engine)
+    variants = {}
+    for name, path in variant_dirs.items():
+        vpath, vengine = check_bundle(name, path, args.engine)
+        variants[name] = {"bundle": vpath, "engine": vengine}
+    systems += list(variants)
     job = {"out": str(out), "episodes": args.episodes, "seed": args.seed,
            "pushes": not args.no_pushes, "duration_s": args.duration, "bundle": models.path,
-           "engine": models.engine, "exact": args.exact}
+           "engine": models.engine, "exact": args.exact, "variants": variants}
     todo = cases(args.episodes, args.seed, pushes=job["pushes"], duration_s=args.duration)
     pending = [(s, c.index) for s in systems for c in todo
                if _load_record(job, s, c) is None]
@@ -218,7 +303,7 @@ def run(args: argparse.Namespace) -> int:
                                 "seed": args.seed, "duration_s": args.duration,
                                 "pushes": job["pushes"], "bundle": models.path,
                                 "engine": models.engine, "exact": args.exact,
-                                "workers": args.workers},
+                                "workers": args.workers, "variants": variants},
                      "systems": {}}
     for system in systems:
         rows = []
@@ -236,7 +321,11 @@ def run(args: argparse.Namespace) -> int:
                 calls[k] = calls.get(k, 0) + v
             for k, v in st["tracker_rows"].items():
                 rows_n[k] = rows_n.get(k, 0) + v
+        bundle, engine_name = _bundle_of(job, system)
         results["systems"][system] = {
+            "bundle": bundle, "engine": engine_name,
+            "bundle_sha256": sha256_file(Path(bundle) / "manifest.json"),
+            "variant_of": "closed" if system in variants else None,
             "aggregate": aggregate(rows), "episodes": rows,
             "ran": sum(st["ran"] for st in ran),
             "wall_s": round(sum(st["wall_s"] for st in ran), 2),
@@ -246,5 +335,6 @@ def run(args: argparse.Namespace) -> int:
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     md = table(results)
     (out / "table.md").write_text(md)
+    write_plots(results, out)
     print(md, end="")
     return 0
