@@ -2,6 +2,7 @@
 
     python benchmarks/bench_engine.py [--bundle DIR] [--engine torchscript|onnx|auto]
                                       [--batches 1,4,8,16] [--duration 5] [--baseline 4]
+                                      [--cli 2]
 
 Every episode is the full closed loop on the emulated G1 (planner, gait-blend tracker,
 supervisor, chunk ensemble, MuJoCo; lockstep) with a command, a seed and, every other
@@ -14,6 +15,12 @@ call per episode: what batching itself gains). ``step`` is the seconds from the 
 tick to the last; ``build`` the seconds to build the episodes (emulators, supervisors,
 tracker copies). Throughput is simulated seconds per wall second of stepping, and episodes
 per minute including building.
+
+``--cli N`` adds the baseline as a user meets it: ``N`` episodes of the same configs, each
+its own ``rbfm-sdk run --lockstep`` process (interpreter start, model load, the default
+process planner worker, the run directory written), timed from launch to exit; ``0`` skips
+it. The last column extrapolates each row's episodes per minute to 1,000 episodes of this
+duration (the issue's goal is 1,000 episodes of up to 32 s in 30 min on these 2 cores).
 """
 
 from __future__ import annotations
@@ -52,6 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batches", default="1,4,8,16")
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--baseline", type=int, default=4, help="one-at-a-time episodes")
+    ap.add_argument("--cli", type=int, default=2,
+                    help="one-at-a-time `rbfm-sdk run --lockstep` processes (0: none)")
     a = ap.parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
@@ -83,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
                  "-"))
     base_rate = ticks * dt / step_s
     base_epm = 60.0 * a.baseline / total
+    if a.cli:
+        rows.append(_cli_runs(a, models))
     engine = BatchedEngine(models, batch_models=True)
     t0 = time.perf_counter()
     engine._load(1)
@@ -109,13 +120,46 @@ def main(argv: list[str] | None = None) -> int:
     print(f"demo bundle ({models.engine}), {a.duration:g} s episodes, torch threads 1, "
           f"{os.cpu_count()} CPUs")
     print("| system | B | episodes | sim s | step s | build s | sim-s / wall-s (step) | "
-          "vs one at a time | episodes / min (all) | vs one at a time | BFM calls / tick |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "vs one at a time | episodes / min (all) | vs one at a time | BFM calls / tick | "
+          "1,000 episodes (est.) min |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, b, n, sim, step, build, total, per in rows:
-        rate, epm = sim / step, 60.0 * n / total
+        rate, epm = (sim / step if step else float("nan")), 60.0 * n / total
         print(f"| {name} | {b} | {n} | {sim:.1f} | {step:.1f} | {build:.1f} | {rate:.2f} | "
-              f"{rate / base_rate:.2f}x | {epm:.1f} | {epm / base_epm:.2f}x | {per} |")
+              f"{rate / base_rate:.2f}x | {epm:.1f} | {epm / base_epm:.2f}x | {per} | "
+              f"{1000.0 / epm:.0f} |")
     return 0
+
+
+def _cli_runs(a: argparse.Namespace, models) -> tuple:
+    """``a.cli`` episodes, each one ``rbfm-sdk run --lockstep`` process, one after another;
+    a row of the table. Stepping cannot be timed apart from outside the process: its
+    ``step`` is the whole process time, so its sim-s / wall-s is end to end; its sim s are
+    the runs' ticks (``summary.json``), as the other rows'."""
+    import json
+    import subprocess
+    import tempfile
+
+    total = 0.0
+    ticks = 0
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, c in enumerate(_configs(a.cli, a.duration)):
+            cmd = [sys.executable, "-c", "from rbfm_sdk.cli import main; "
+                   "raise SystemExit(main())", "run", "--lockstep", "--hal", "mujoco",
+                   "--bundle", models.path, "--engine", models.engine, "--text", c.text,
+                   "--seed", str(c.replan.seed), "--duration", f"{a.duration:g}",
+                   "--out", str(Path(tmp) / f"run{i}")]
+            for p in c.pushes:
+                fx, fy, fz = p.force_n
+                cmd += ["--push", f"{p.t_s:g}:{p.body}:{fx:g},{fy:g},{fz:g}:{p.duration_s:g}"]
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+            total += time.perf_counter() - t0
+            ticks += json.loads((Path(tmp) / f"run{i}" / "summary.json").read_text())["ticks"]
+    sim = ticks * 0.02
+    print(f"rbfm-sdk run --lockstep x{a.cli}: {total:.1f} s", flush=True)
+    return ("one at a time (`rbfm-sdk run --lockstep` processes)", 1, a.cli, sim, total, 0.0,
+            total, "-")
 
 
 if __name__ == "__main__":
