@@ -198,7 +198,7 @@ def dataset_card(records: list[dict[str, Any]], *, name: str,
     def hours(n: int) -> float:
         return round(n / FPS / 3600.0, 4)
 
-    splits = {s: {"motions": 0, "frames": 0} for s in SPLITS}
+    splits: dict[str, dict[str, Any]] = {s: {"motions": 0, "frames": 0} for s in SPLITS}
     actions: dict[str, dict[str, Any]] = {}
     sources: dict[str, int] = {}
     texts: set[str] = set()
