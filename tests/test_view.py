@@ -108,8 +108,10 @@ def test_the_live_view_receives_every_tick_the_plan_and_draws_the_newest_state(l
     page = live["page"]
     # the scene holds the run's last measured state, posed by mj_kinematics
     want = page.geometry.pose(live["last"])
+    shift = np.r_[page.offset, 0.0]  # drawn shifted by the pelvis' xy in whole metres
+    assert np.array_equal(page.offset, np.round(live["last"][:2]))
     for kind, handle in page.measured.handles.items():
-        np.testing.assert_allclose(handle.batched_positions, want[kind][0], atol=1e-5)
+        np.testing.assert_allclose(handle.batched_positions + shift, want[kind][0], atol=1e-5)
         np.testing.assert_allclose(np.abs(np.sum(handle.batched_wxyzs * want[kind][1], 1)),
                                    1.0, atol=1e-5)  # q and -q are one rotation
     # the plots carry the run's timing: the last WINDOW_S of lateness and tick compute
@@ -118,6 +120,25 @@ def test_the_live_view_receives_every_tick_the_plan_and_draws_the_newest_state(l
     a = np.load(live["out"] / "ticks.npz")
     np.testing.assert_allclose(compute_ms[-10:], 1e3 * a["compute_s"][-10:])
     assert len(page.planner_plot.data[0]) > 0
+
+
+def test_in_real_time_the_view_draws_in_the_loops_idle_time(robot, models):
+    """A real-time run (mock HAL, 1.5 s): the view draws from the idle gaps between ticks
+    (the scene at <= 20 Hz, so fewer frames than ticks) and reads every row for its plots."""
+    page = ViewPage(robot, 0)
+    try:
+        cfg = RunConfig(hal="mock", lockstep=False, worker="thread", duration_s=1.5,
+                        text="wave right hand")
+        with Runtime(cfg, models, robot=robot) as rt:
+            view = LiveView(page)
+            view.attach(rt)
+            summary = rt.run()
+            time.sleep(1.0)
+            stats = view.close()
+        assert 5 <= stats.frames_drawn < summary["ticks"]
+        assert stats.ticks_seen >= summary["ticks"] - 1
+    finally:
+        page.close()
 
 
 def test_the_page_draws_the_robot_in_a_headless_browser(live, tmp_path):
@@ -146,8 +167,8 @@ def test_playback_shows_the_recorded_ticks_and_opens_a_truncated_recording(live,
         k = pb.index
         assert abs(pb.t_s[k] - 1.0) < 1e-9 and abs(pb.slider.value - 1.0) < 1e-9
         want = page.geometry.pose(pb.measured[k])["cylinder"][0]
-        np.testing.assert_allclose(page.measured.handles["cylinder"].batched_positions, want,
-                                   atol=1e-5)
+        np.testing.assert_allclose(page.measured.handles["cylinder"].batched_positions
+                                   + np.r_[page.offset, 0.0], want, atol=1e-5)
         assert "**recording** (complete)" in page.status.content
         pb.playing = True  # plays on from 1 s at speed 1
         time.sleep(0.5)

@@ -24,6 +24,7 @@ else the command's target.
 from __future__ import annotations
 
 import collections
+import logging
 import socket
 import threading
 import time
@@ -96,6 +97,7 @@ class ViewPage:
                  title: str = "rbfm-sdk", option: str = "--view") -> None:
         viser = require_viser()
         check_port(port, option)
+        logging.getLogger("websockets").setLevel(logging.WARNING)  # a line per connection
         self.robot = robot
         self.geometry = RobotGeometry(robot)
         self.server = viser.ViserServer(host="127.0.0.1", port=port, label=title,
@@ -118,8 +120,8 @@ class ViewPage:
         self.target = s.scene.add_icosphere("/target", radius=0.05, color=(230, 40, 40),
                                             visible=False)
         self.status = s.gui.add_markdown("waiting for the first tick")
-        self.follow = s.gui.add_checkbox("camera follows the robot", initial_value=True)
-        self._look_at = np.array([0.0, 0.0, 0.6])
+        self.follow = s.gui.add_checkbox("keep the robot in view", initial_value=True)
+        self.offset: np.ndarray = np.zeros(2)  # the world's xy drawn at the origin (m)
         empty = np.zeros(0)
         self.timing_plot = s.gui.add_uplot(
             (empty, empty, empty),
@@ -148,37 +150,33 @@ class ViewPage:
     def draw(self, measured: np.ndarray, ghost: np.ndarray | None,
              target: np.ndarray | None) -> None:
         """One frame: the robot at ``measured`` (36,), the ghost at ``ghost`` (n, 36) or
-        hidden, the target (3,) or hidden. Non-finite frames are not drawn."""
+        hidden, the target (3,) or hidden. Non-finite frames are not drawn. With "keep the
+        robot in view" on, everything is drawn shifted by the pelvis' xy rounded to whole
+        metres: the robot stays near the origin, where the cameras look, and the grid (1 m
+        sections) looks the same after every shift, so the walk still reads on it."""
+        ok = bool(np.isfinite(measured).all())
+        if ok and self.follow.value:
+            self.offset = np.round(np.asarray(measured[:2], dtype=np.float64))
+        elif not self.follow.value:
+            self.offset = np.zeros(2)
         with self.server.atomic():
-            if np.isfinite(measured).all():
-                self.measured.show(measured[None])
-                self._follow(measured[:3])
+            if ok:
+                self.measured.show(self._shifted(measured[None]))
             if ghost is not None:
-                ghost = ghost[np.isfinite(ghost).all(axis=1)]
+                ghost = self._shifted(ghost[np.isfinite(ghost).all(axis=1)])
             self.ghost.show(ghost)
             if target is not None and np.isfinite(target).all():
-                self.target.position = tuple(float(v) for v in target)
+                p = np.asarray(target, dtype=np.float64).copy()
+                p[:2] -= self.offset
+                self.target.position = tuple(float(v) for v in p)
                 self.target.visible = True
             elif self.target.visible:
                 self.target.visible = False
 
-    def _follow(self, pelvis: np.ndarray) -> None:
-        """Keep the robot in view: once the pelvis is 0.3 m from where the cameras look,
-        move every camera by that offset (the user's orbit and zoom stay as they are)."""
-        if not self.follow.value:
-            return
-        delta = np.array([pelvis[0], pelvis[1], 0.6]) - self._look_at
-        if np.hypot(delta[0], delta[1]) < 0.3:
-            return
-        self._look_at = self._look_at + delta
-        self.server.initial_camera.look_at = tuple(self._look_at)
-        self.server.initial_camera.position = tuple(
-            np.asarray(self.server.initial_camera.position) + delta)
-        for client in self.server.get_clients().values():
-            cam = client.camera
-            with client.atomic():
-                cam.look_at = np.asarray(cam.look_at) + delta
-                cam.position = np.asarray(cam.position) + delta
+    def _shifted(self, frames: np.ndarray) -> np.ndarray:
+        out = np.array(frames, dtype=np.float64)
+        out[:, :2] -= self.offset
+        return out
 
     def plot(self, t_s: np.ndarray, lateness_s: np.ndarray, compute_s: np.ndarray,
              replan_t_s: np.ndarray, replan_latency_s: np.ndarray) -> None:
@@ -256,6 +254,8 @@ class LiveView:
         while not self._stop.is_set():
             now = time.monotonic()
             if drawn > plotted and now >= next_plot:  # every tick up to the one drawn
+                if self._realtime and not self._in_idle_time(self._latest):
+                    continue
                 self._plot(self._rt.recorder.arrays(), drawn)
                 self.stats.ticks_seen += drawn - plotted
                 plotted = drawn
@@ -267,7 +267,7 @@ class LiveView:
                 continue
             i = self._latest
             if i <= drawn:
-                self._stop.wait(min(self.scene_period_s, self._dt) / 4)
+                self._stop.wait(self._dt / 2)
                 continue
             if self._realtime and not self._in_idle_time(i):
                 continue
@@ -287,7 +287,8 @@ class LiveView:
 
     def _in_idle_time(self, i: int) -> bool:
         """Real time: wait until the loop is idle after row ``i``'s tick (its work done);
-        False when that time has passed (the next tick is near: try the row after it)."""
+        False when that time has passed (the next tick is near), after sleeping until the
+        next tick's work is likely done (so that the view never polls while a tick runs)."""
         a = self._rt.recorder.arrays()
         if len(a["tick"]) <= i:
             return False
@@ -298,9 +299,9 @@ class LiveView:
         if now < busy_until:
             self._stop.wait(busy_until - now)
             now = time.monotonic()
-        if now < deadline:
+        if now < deadline or now > start + 2.0 * self._dt:  # (no row since: not ticking)
             return True
-        self._stop.wait(5e-4)
+        self._stop.wait(max(5e-4, busy_until + self._dt - now))
         return False
 
     def _drain_events(self) -> None:

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import base64
 import json
+import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -23,7 +25,8 @@ from rbfm_sdk.errors import ConfigError
 
 CHROMIUM_FLAGS = ("--headless=new", "--no-sandbox", "--use-gl=swiftshader",
                   "--enable-unsafe-swiftshader", "--disable-gpu-sandbox", "--hide-scrollbars",
-                  "--no-first-run", "--no-default-browser-check", "--mute-audio")
+                  "--no-first-run", "--no-default-browser-check", "--mute-audio",
+                  "--disable-breakpad", "--disable-crash-reporter")  # no crash handler left
 
 
 def find_chromium() -> str:
@@ -47,7 +50,8 @@ class Browser:
         self._proc = subprocess.Popen(
             [find_chromium(), *CHROMIUM_FLAGS, f"--window-size={width},{height}",
              "--remote-debugging-port=0", f"--user-data-dir={self._profile}", "about:blank"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            start_new_session=True)  # its own process group: Debian's wrapper script forks
         self._seq = 0
         try:
             port = _devtools_port(self._profile, self._proc, timeout_s)
@@ -85,12 +89,16 @@ class Browser:
         ws = getattr(self, "_ws", None)
         if ws is not None:
             ws.close()
-        self._proc.terminate()
-        try:
-            self._proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
-            self._proc.wait()
+        for sig in (signal.SIGTERM, signal.SIGKILL):  # the wrapper and the browser under it
+            try:
+                os.killpg(self._proc.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                self._proc.wait(timeout=10)
+                break
+            except subprocess.TimeoutExpired:
+                continue
         shutil.rmtree(self._profile, ignore_errors=True)
 
     def __enter__(self) -> Browser:
