@@ -82,7 +82,8 @@ class ReferenceDynamics:
         self._jac_com = np.zeros((3, m.nv))
         self._v01, self._v12 = np.zeros(m.nv), np.zeros(m.nv)  # per-call buffers (50 Hz)
         self._wrench_scale = np.tile([1.0, 1.0, 1.0, MOMENT_ARM_M, MOMENT_ARM_M, MOMENT_ARM_M], 2)
-        self._chol = np.zeros((6, 6))  # _spd_solve's factor (6×6 normal equations)
+        self._chol = np.zeros((6, 6))  # _spd_solve's factor (6×6 normal equations)...
+        self._sol = np.zeros(6)  # ...and its solution (copied out by every caller)
 
     def sole_lift_m(self, frame: np.ndarray) -> float:
         """How far the higher foot's lowest sole point is above the other's in ``frame``
@@ -109,8 +110,9 @@ class ReferenceDynamics:
 
     def _spd_solve(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """``a⁻¹ b`` for a symmetric positive definite 6×6 ``a`` (MuJoCo's Cholesky: 5 µs
-        here, against 21 µs for ``np.linalg.solve``)."""
-        mj, chol, out = self._mj, self._chol, np.empty(6)
+        here, against 21 µs for ``np.linalg.solve``). The result is a buffer the next call
+        overwrites: use it before calling again."""
+        mj, chol, out = self._mj, self._chol, self._sol
         chol[:] = a
         mj.mju_cholFactor(chol, 0.0)
         mj.mju_cholSolve(out, chol, b)

@@ -222,7 +222,7 @@ def test_the_cli_replays_a_bundle_run_and_refuses_a_changed_bundle(robot, tmp_pa
 
     future = tmp_path / "future"
     _rewrite(run, future, config=lambda c: c.update(warp_drive=True))
-    with pytest.raises(ConfigError, match="unknown field.*warp_drive"):
+    with pytest.raises(ConfigError, match="unknown key.*warp_drive"):
         replay_run(future)
     assert main(["replay", str(tmp_path)]) == 2
     assert "no such recording" in capsys.readouterr().err

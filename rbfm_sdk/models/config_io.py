@@ -8,6 +8,7 @@ Unknown or missing keys are errors that name the key and list the valid ones.
 from __future__ import annotations
 
 import dataclasses
+import types
 import typing
 from typing import Any, TypeVar
 
@@ -29,11 +30,13 @@ def _to_plain(value: Any) -> Any:
     return value
 
 
-def config_from_dict(cls: type[T], data: Any, source: str) -> T:
-    """Build ``cls`` from ``data``; errors name ``source`` and the key."""
+def config_from_dict(cls: type[T], data: Any, source: str, *,
+                     localns: dict[str, Any] | None = None) -> T:
+    """Build ``cls`` from ``data``; errors name ``source`` and the key. ``localns``: names
+    the field annotations refer to that ``cls``'s module does not import at run time."""
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a mapping for {cls.__name__}, got {data!r}")
-    hints = typing.get_type_hints(cls)
+    hints = typing.get_type_hints(cls, localns=localns)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - set(fields))
     if unknown:
@@ -44,22 +47,34 @@ def config_from_dict(cls: type[T], data: Any, source: str) -> T:
     values = {}
     for name in fields:
         if name in data:
-            values[name] = _from_plain(hints[name], data[name], f"{source}.{name}")
+            values[name] = _from_plain(hints[name], data[name], f"{source}.{name}", localns)
     try:
         return cls(**values)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError) as exc:  # ConfigError included: its text names the field
         raise ConfigError(f"{source}: {exc}") from exc
 
 
-def _from_plain(hint: Any, value: Any, where: str) -> Any:
-    origin = typing.get_origin(hint)
+def _from_plain(hint: Any, value: Any, where: str,
+                localns: dict[str, Any] | None = None) -> Any:
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):  # X | None: null, or the one other type
+        inner = [a for a in args if a is not type(None)]
+        if value is None and len(inner) < len(args):
+            return None
+        return _from_plain(inner[0], value, where, localns) if len(inner) == 1 else value
     if isinstance(hint, type) and dataclasses.is_dataclass(hint):  # a hint is a class
-        return config_from_dict(hint, value, where)
+        return config_from_dict(hint, value, where, localns=localns)
     if origin is tuple:
         if not isinstance(value, list | tuple):
             raise ConfigError(f"{where} = {value!r}: expected a list")
-        (item,) = [a for a in typing.get_args(hint) if a is not Ellipsis][:1]
-        return tuple(_from_plain(item, v, f"{where}[{i}]") for i, v in enumerate(value))
+        if len(args) == 2 and args[1] is Ellipsis:  # tuple[X, ...]
+            items = [args[0]] * len(value)
+        elif len(args) != len(value):
+            raise ConfigError(f"{where} = {value!r}: expected {len(args)} items")
+        else:  # tuple[X, Y]
+            items = list(args)
+        return tuple(_from_plain(h, v, f"{where}[{i}]", localns)
+                     for i, (h, v) in enumerate(zip(items, value, strict=True)))
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{where} = {value!r}: expected a number")

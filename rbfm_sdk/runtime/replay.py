@@ -35,9 +35,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import sys
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,6 +43,7 @@ import numpy as np
 
 from rbfm_sdk.bundle import sha256_file
 from rbfm_sdk.errors import BundleError, ConfigError
+from rbfm_sdk.models import config_io
 from rbfm_sdk.runtime.commands import Command, command_from_fields
 from rbfm_sdk.runtime.recording import Recording, read_recording
 
@@ -76,55 +74,18 @@ class ReplayPlan:
 
 def config_from_dict(data: Any) -> Any:
     """The :class:`~rbfm_sdk.runtime.runner.RunConfig` of its recorded
-    ``dataclasses.asdict`` form; :class:`ConfigError` names an unknown or invalid field."""
-    from rbfm_sdk.runtime.runner import RunConfig
-
-    return _build(RunConfig, data, "RunConfig")
-
-
-def _localns() -> dict[str, Any]:
+    ``dataclasses.asdict`` form (:func:`rbfm_sdk.models.config_io.config_from_dict`);
+    :class:`ConfigError` names an unknown or invalid field."""
+    import rbfm_sdk.runtime.runner as runner
     from rbfm_sdk.localization.emulator import Dropout
     from rbfm_sdk.runtime.reaching import ReachingConfig
 
-    return {"ReachingConfig": ReachingConfig, "Dropout": Dropout}
-
-
-def _build(cls: type, data: Any, where: str) -> Any:
-    if not isinstance(data, dict):
-        raise ConfigError(f"recorded {where}: expected an object, got {type(data).__name__}")
-    import rbfm_sdk.runtime.runner as runner
-
-    hints = typing.get_type_hints(cls, vars(sys.modules[cls.__module__]),
-                                  {**vars(runner), **_localns()})
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ConfigError(f"recorded {where}: unknown field(s) {', '.join(unknown)} (recorded "
-                          f"by another version of rbfm-sdk? this one has: "
-                          f"{', '.join(sorted(names))})")
-    kwargs = {k: _value(hints[k], v, f"{where}.{k}") for k, v in data.items()}
+    localns = {**vars(runner), "ReachingConfig": ReachingConfig, "Dropout": Dropout}
     try:
-        return cls(**kwargs)
-    except (TypeError, ValueError) as exc:  # ConfigError included: its text names the field
-        raise ConfigError(f"recorded {where}: {exc}") from None
-
-
-def _value(tp: Any, v: Any, where: str) -> Any:
-    """``v`` (JSON) as the field type ``tp`` wants it: nested dataclasses rebuilt, lists
-    made tuples where the field is a tuple."""
-    if v is None:
-        return None
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if origin in (typing.Union, types.UnionType):
-        inner = [a for a in args if a is not type(None)]
-        return _value(inner[0], v, where) if len(inner) == 1 else v
-    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
-        return _build(tp, v, where)
-    if origin is tuple and isinstance(v, list):
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_value(args[0], x, f"{where}[{i}]") for i, x in enumerate(v))
-        return tuple(v)
-    return v
+        return config_io.config_from_dict(runner.RunConfig, data, "recorded RunConfig",
+                                          localns=localns)
+    except ConfigError as exc:
+        raise ConfigError(f"{exc} (recorded by another version of rbfm-sdk?)") from None
 
 
 # ---------------------------------------------------------------------- bundle
