@@ -13,9 +13,11 @@ cut short (a SIGKILL, a power loss) opens up to its last flushed chunk
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 HELP = "play a recorded run (RUN_DIR/run.mcap) back in the browser (needs rbfm-sdk[view])"
 
@@ -47,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
     robot = (recording.metadata["run"].get("config") or {}).get("robot") or "g1_29dof"
     page = ViewPage(load_robot_config(robot), args.port, title=f"rbfm-sdk view {args.run_dir}",
                     option="--port")
+    before = signal.signal(signal.SIGTERM, _raise_interrupt)  # closes the page as Ctrl-C does
     playback = None
     try:
         playback = Playback(page, recording).start(play=not args.paused)
@@ -56,7 +59,12 @@ def run(args: argparse.Namespace) -> int:
         while until is None or time.monotonic() < until:
             time.sleep(0.2 if until is None else max(0.0, min(0.2, until - time.monotonic())))
     finally:
+        signal.signal(signal.SIGTERM, before)
         if playback is not None:
             playback.close()
         page.close()
     return 0
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt

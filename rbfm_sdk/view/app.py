@@ -415,6 +415,7 @@ class Playback:
         self._speed = 1.0
         self._stop = threading.Event()
         self._setting = False
+        self._lock = threading.Lock()  # show() from the play thread and the slider's callback
         gui = page.server.gui
         duration = float(self.t_s[-1])
         self.play_button = gui.add_button("play / pause")
@@ -448,6 +449,10 @@ class Playback:
 
     def show(self, t_s: float, *, move_slider: bool = True) -> None:
         """Draw the recorded tick at run time ``t_s`` (the last one at or before it)."""
+        with self._lock:
+            self._show(t_s, move_slider)
+
+    def _show(self, t_s: float, move_slider: bool) -> None:
         i = int(np.clip(np.searchsorted(self.t_s, t_s + 1e-9) - 1, 0, len(self.t_s) - 1))
         self.index, self.t_play_s = i, max(0.0, float(t_s))
         k = int(self.tick[i])
