@@ -257,6 +257,26 @@ def test_a_real_time_closed_loop_runs_on_the_emulator_process(robot, models):
     assert not (SHM / name).exists()
 
 
+def test_rt_priority_runs_the_loop_at_sched_fifo_and_gives_the_thread_back(robot, models):
+    """``rt_priority``: the loop's ticks run at SCHED_FIFO where the OS permits it (root
+    here), and the thread has its old scheduling back afterwards: the run's write-out and a
+    next run in the same process (``bench_realtime`` runs several) are not real time."""
+    before = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+    cfg = RunConfig(hal="mujoco", lockstep=False, worker="thread", duration_s=1.0,
+                    text="wave right hand", rt_priority=10)
+    with Runtime(cfg, models, robot=robot) as rt:
+        seen = []
+        rt.loop.on_tick = lambda k: seen.append(os.sched_getscheduler(0))
+        s = rt.run()
+        said = rt.recorder.meta["rt_priority"]  # also in summary.json's "meta"
+    assert s["final_mode"] == "DAMPING" and seen
+    if said == "SCHED_FIFO 10":
+        assert set(seen) == {os.SCHED_FIFO}
+    else:  # not permitted: said so, and nothing changed
+        assert said.startswith("refused") and set(seen) == {before[0]}
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+
+
 def test_killing_the_emulator_mid_run_ends_the_loop_in_damping(robot, models):
     cfg = RunConfig(hal="mujoco", lockstep=False, worker="thread", duration_s=4.0,
                     text="wave right hand")

@@ -464,7 +464,9 @@ class Runtime:
         loop = self.loop
         assert loop is not None, "use Runtime as a context manager"
         realtime = not self.config.lockstep
+        sched = None  # the calling thread's scheduling before the run, given back after it
         if self.config.rt_priority is not None and realtime:
+            sched = os.sched_getscheduler(0), os.sched_getparam(0)
             self.recorder.meta["rt_priority"] = _set_fifo(self.config.rt_priority)
         restore = self._place_cpus() if realtime else None
         if realtime:  # set-up and warm-up objects out of the collector's way (collected in
@@ -493,6 +495,8 @@ class Runtime:
                 gc.unfreeze()
             if restore is not None:
                 _set_affinity(0, restore)
+            if sched is not None:  # not FIFO for the write-out, nor for a next run
+                os.sched_setscheduler(0, *sched)
             self.summary = self._finish()
         return self.summary
 
@@ -660,7 +664,8 @@ def _children(pid: int) -> list[int]:
 
 def _set_fifo(priority: int) -> str:
     """Real-time scheduling for the calling thread (the loop's), as the paper isolates its
-    controller process; threads started earlier (physics, command server) keep theirs."""
+    controller process; threads started earlier (physics, command server) keep theirs.
+    :meth:`Runtime.run` gives the thread its old scheduling back when the loop ends."""
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except (OSError, AttributeError) as exc:
