@@ -27,6 +27,7 @@ def test_bench_writes_results_and_a_table_for_each_system(tmp_path, capsys):
         assert [e["text"] for e in eps] == ["wave right hand", "walk forward"]
         for e in eps:
             assert 0.0 <= e["survival"] <= 1.0 and (e["fault"] or e["survival"] == 1.0)
+            assert e["survival_s"] == (e["t_fault_s"] if e["fault"] else 3.0)  # (< 32 s)
             assert e["fault"] == "fall" if e["fell"] else e["fault"] != "fall"
             if not e["fault"]:
                 assert e["tracked_ticks"] > 50, (name, e)
@@ -111,7 +112,7 @@ def test_ablations_run_on_the_same_episodes_with_intervals(exact_run):
         for key in ("success_rate", "fall_rate"):
             lo, hi = a[key + "_ci"]
             assert 0.0 <= lo <= a[key] <= hi <= 1.0
-        for key in ("survival", "mpjpe_mm", "jerk_rad_s3"):
+        for key in ("survival", "survival_s", "mpjpe_mm", "jerk_rad_s3"):
             lo, hi = a[key + "_ci"]
             assert lo <= a[key] <= hi
     md = (exact_run / "table.md").read_text()

@@ -18,8 +18,7 @@ from typing import Any
 
 import numpy as np
 
-#: the survival metric's cap (paper §4)
-SURVIVAL_CAP_S = 32.0
+from rbfm_sdk.bench.suite import SURVIVAL_CAP_S
 
 
 def survival_curve(episodes: list[dict[str, Any]], duration_s: float

@@ -25,7 +25,9 @@ command, seed and push):
 
 Metrics per episode, from its telemetry: ``fell`` (a fall fault), ``fault`` (the first
 fault of any kind: a fall, a joint over its velocity limit...; the supervisor damps on it),
-``survival`` (share of the episode before that fault; 1 without one), ``mpjpe_mm`` (mean
+``survival`` (share of the episode before that fault; 1 without one), ``survival_s`` (the
+paper's survival time: seconds up to that fault or the episode's end, capped at
+:data:`SURVIVAL_CAP_S`), ``mpjpe_mm`` (mean
 root-relative MPJPE of the tracked bodies against the executed reference, while tracking
 and before a fault), ``max_mpjpe_mm``, ``jerk_rad_s3`` (mean absolute third difference of
 the measured joints over those ticks: the smoothness) and ``success`` (no fault and every
@@ -52,6 +54,9 @@ from rbfm_sdk.runtime.chunks import EnsembleConfig, EnsembleMode
 from rbfm_sdk.runtime.egocentric import plan_world
 from rbfm_sdk.runtime.replan import ReplanConfig
 from rbfm_sdk.runtime.runner import Push, RunConfig
+
+#: the survival metric's cap (paper §4 "Evaluation & Metrics": survival time capped at 32 s)
+SURVIVAL_CAP_S = 32.0
 
 #: closed-loop ablations: system name -> the RunConfig fields it changes from ``closed``
 #: (``replan``: the :class:`ReplanConfig` fields it changes)
@@ -150,6 +155,7 @@ def episode_metrics(arrays: dict[str, np.ndarray], events: list[dict], fk: Track
     return {"fell": bool(falls), "fault": faults[0].get("fault") if faults else None,
             "t_fault_s": t_fault,
             "survival": 1.0 if t_fault is None else min(1.0, t_fault / duration_s),
+            "survival_s": min(SURVIVAL_CAP_S, duration_s if t_fault is None else t_fault),
             "mpjpe_mm": mpjpe, "max_mpjpe_mm": worst, "jerk_rad_s3": jerk,
             "tracked_ticks": int(len(idx)),
             "success": bool(not faults and worst is not None and worst < MPJPE_FAIL_MM)}
@@ -166,8 +172,9 @@ def aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
         out[key] = k / n
         ci = wilson(k, n)
         out[key + "_ci"] = None if ci is None else list(ci)
-    for key, high in (("survival", 1.0), ("mpjpe_mm", None), ("jerk_rad_s3", None)):
-        vals = [float(e[key]) for e in episodes if e[key] is not None]
+    for key, high in (("survival", 1.0), ("survival_s", SURVIVAL_CAP_S), ("mpjpe_mm", None),
+                      ("jerk_rad_s3", None)):  # (records resumed from before survival_s lack it)
+        vals = [float(e[key]) for e in episodes if e.get(key) is not None]
         out[key] = float(np.mean(vals)) if vals else None
         ci = t_interval(vals, low=0.0, high=high)
         out[key + "_ci"] = None if ci is None else list(ci)
@@ -183,12 +190,12 @@ def table(results: dict[str, Any]) -> str:
         return format(v, fmt) + ("" if ci is None else
                                  f" [{format(ci[0], fmt)}, {format(ci[1], fmt)}]")
 
-    lines = ["| system | episodes | success | falls | survival | MPJPE mm | jerk rad/s³ |",
+    lines = ["| system | episodes | success | falls | survival s | MPJPE mm | jerk rad/s³ |",
              "|---|---|---|---|---|---|---|"]
     for name, sysres in results["systems"].items():
         a = sysres["aggregate"]
         lines.append(f"| {name} | {a['episodes']} | {f(a, 'success_rate', '.0%')} | "
-                     f"{f(a, 'fall_rate', '.0%')} | {f(a, 'survival', '.2f')} | "
+                     f"{f(a, 'fall_rate', '.0%')} | {f(a, 'survival_s', '.1f')} | "
                      f"{f(a, 'mpjpe_mm', '.1f')} | {f(a, 'jerk_rad_s3', '.0f')} |")
     c = results["config"]
     lines += ["", f"{c['episodes']} episodes of {c['duration_s']:g} s per system, seed "
