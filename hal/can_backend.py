@@ -53,6 +53,7 @@ from rbfm_sdk.hal.types import Fault, JointCommand, RobotState
 
 INTERFACES = ("virtual", "socketcan")
 CONNECT_TIMEOUT_S = 0.1  # the enable round waits at least this long for every motor
+LOCKSTEP_REPLY_TIMEOUT_S = 2.0  # the exchange deadline in lockstep (see CanOptions)
 Q_MARGIN_RAD = 0.1  # a reply further than this outside the joint range is a motor fault
 
 
@@ -60,8 +61,13 @@ Q_MARGIN_RAD = 0.1  # a reply further than this outside the joint range is a mot
 class CanOptions(BackendOptions):
     """``channels``: real channel names in the motor map's bus order (empty: the map's own
     names); ``reply_timeout_s``: the exchange deadline (None: 10 ms — the busiest bus of the
-    shipped map needs 2.6 ms of wire time per exchange at 1 Mbit/s; 0.25 s in lockstep, where it
-    only has to catch silent motors; ``connect()`` waits at least 0.1 s); ``emulator``: a
+    shipped map needs 2.6 ms of wire time per exchange at 1 Mbit/s; 2 s in lockstep, where it
+    only has to catch silent motors: simulated time stands still meanwhile. With 0.25 s a
+    stall of the bank's threads for a quarter second (a loaded 2-core VM) counts as silent
+    motors, and the SYNC then goes out before their targets have landed: the step runs on
+    stale targets (test_can_closed_loop failed once in a local CI run with differences of
+    that size, 5.5 mrad against 1.3, and passed on every rerun);
+    ``connect()`` waits at least 0.1 s); ``emulator``: a
     lockstep backend name (``mujoco``, ``mock``) to run an in-process
     :class:`~rbfm_sdk.hal.can_bank.MotorBank` on ``virtual``, built with ``emulator_options``."""
 
@@ -110,7 +116,8 @@ class CanBackend(RobotBackend):
             raise ConfigError(f"can.channels: {len(self.channels)} given for the "
                               f"{len(self.map.buses)} buses of {self.map.source} "
                               f"({', '.join(self.map.channels)})")
-        self._timeout_s = o.reply_timeout_s or (0.25 if o.lockstep else 0.010)
+        self._timeout_s = o.reply_timeout_s or (LOCKSTEP_REPLY_TIMEOUT_S if o.lockstep
+                                                else 0.010)
         self.has_imu = bool(o.emulator)  # the emulator stands in for an IMU beside the bus
         n = robot.n_joints
         self._rng = self.map.range_arrays()
