@@ -83,13 +83,15 @@ def test_state_arrives_and_advances_in_real_time(sim):
     time.sleep(0.3)
     s1 = sim.read_state()
     age_s = time.monotonic() - s1.timestamp_s
-    again = sim.read_state()  # nothing published in between: the same, still young sample
+    again = sim.read_state()  # the same sample or the next: a read never goes back or stalls
     stats = sim.realtime_stats()
     assert s0.faults == Fault.NONE and s1.faults == Fault.NONE and s1.finite
     assert 0.25 < s1.timestamp_s - s0.timestamp_s < 0.45  # stamped by the child, monotonic
     assert age_s < STALE_AFTER_S
     assert s1.root is not None and s1.root.ground_truth
-    assert again.timestamp_s == s1.timestamp_s and again.faults == Fault.NONE
+    # (the child publishes every 2 ms: "nothing in between" failed once in a fresh-clone CI
+    # run, the second read 2.1 ms after the first)
+    assert 0.0 <= again.timestamp_s - s1.timestamp_s < 0.05 and again.faults == Fault.NONE
     assert stats.steps > 100 and 0.5 < stats.factor < 1.1  # paced, not run flat out
 
 
