@@ -23,6 +23,7 @@ from rbfm_sdk.runtime.recording import read_recording
 from rbfm_sdk.runtime.replay import REPLAY_JSON, replay_run
 from rbfm_sdk.runtime.runner import Push, RunConfig, Runtime
 from tests.fixtures.models import write_fixture_models
+from tests.fixtures.runs import rewrite_recording
 
 SCRIPT = "0:wave right hand;1.0:raise both arms"
 
@@ -49,35 +50,18 @@ def _rewrite(src: Path, dst: Path, *, config=None, keep_bytes: int | None = None
     """Copy the run directory ``src`` to ``dst`` with its run.mcap rewritten through mcap's
     own writer, the recorded RunConfig dict passed through ``config`` (edits in place), or
     the file cut to its first ``keep_bytes`` (a crash)."""
-    from mcap.reader import make_reader
-    from mcap.writer import Writer
-
     dst.mkdir(parents=True)
     if keep_bytes is not None:
         (dst / "run.mcap").write_bytes((src / "run.mcap").read_bytes()[:keep_bytes])
         return
-    with open(src / "run.mcap", "rb") as f, open(dst / "run.mcap", "wb") as g:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        assert summary is not None
-        w = Writer(g)
-        w.start(profile="", library="test")
-        schemas = {i: w.register_schema(name=s.name, encoding=s.encoding, data=s.data)
-                   for i, s in summary.schemas.items()}
-        channels = {i: w.register_channel(topic=c.topic, message_encoding=c.message_encoding,
-                                          schema_id=schemas[c.schema_id])
-                    for i, c in summary.channels.items()}
-        for m in reader.iter_metadata():
-            data = dict(m.metadata)
-            if m.name == "run" and config is not None:
-                cfg = json.loads(data["config"])
-                config(cfg)
-                data["config"] = json.dumps(cfg)
-            w.add_metadata(m.name, data)
-        for _, channel, msg in reader.iter_messages(log_time_order=False):
-            w.add_message(channel_id=channels[channel.id], log_time=msg.log_time,
-                          data=msg.data, publish_time=msg.publish_time)
-        w.finish()
+
+    def edit(name: str, data: dict[str, str]) -> None:
+        if name == "run" and config is not None:
+            cfg = json.loads(data["config"])
+            config(cfg)
+            data["config"] = json.dumps(cfg)
+
+    rewrite_recording(src / "run.mcap", dst / "run.mcap", metadata=edit)
 
 
 def test_a_scripted_lockstep_run_with_a_push_and_localisation_replays_bit_for_bit(

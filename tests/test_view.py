@@ -21,6 +21,7 @@ from rbfm_sdk.runtime.runner import RunConfig, Runtime
 from rbfm_sdk.view.app import INSTALL_HINT, LiveView, Playback, ViewPage, check_port
 from rbfm_sdk.view.scene import ROBOT_COLOR
 from tests.fixtures.models import write_fixture_models
+from tests.fixtures.runs import rewrite_recording
 
 
 @pytest.fixture(scope="module")
@@ -70,27 +71,8 @@ def _robot_pixels(png: bytes) -> int:
 def _cut_short(src: Path, dst: Path) -> None:
     """``src`` rewritten by mcap's writer in small chunks, then cut at 2/3 of its bytes (a
     crash mid-run): a fast lockstep run may fit in one chunk, which a cut would lose whole."""
-    from mcap.reader import make_reader
-    from mcap.writer import Writer
-
     tmp = dst.with_suffix(".whole")
-    with open(src, "rb") as f, open(tmp, "wb") as g:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        assert summary is not None
-        w = Writer(g, chunk_size=4096)
-        w.start(profile="", library="test")
-        schemas = {i: w.register_schema(name=s.name, encoding=s.encoding, data=s.data)
-                   for i, s in summary.schemas.items()}
-        channels = {i: w.register_channel(topic=c.topic, message_encoding=c.message_encoding,
-                                          schema_id=schemas[c.schema_id])
-                    for i, c in summary.channels.items()}
-        for m in reader.iter_metadata():
-            w.add_metadata(m.name, dict(m.metadata))
-        for _, channel, msg in reader.iter_messages(log_time_order=False):
-            w.add_message(channel_id=channels[channel.id], log_time=msg.log_time,
-                          data=msg.data, publish_time=msg.publish_time)
-        w.finish()
+    rewrite_recording(src, tmp, chunk_size=4096)
     raw = tmp.read_bytes()
     dst.write_bytes(raw[: 2 * len(raw) // 3])
 

@@ -86,7 +86,8 @@ class BlendConfig:
     # Who holds the arms while the expert walks: "tracker" or "expert". Measured on the demo
     # bundle: with "tracker" the closed loop moved as asked in 33/33 runs (31/33 with
     # "expert": "raise both arms" drifted) and open-loop corpus walks with pushes passed
-    # 10/10 (7/10: the expert's own arm swing failed the 100 mm MPJPE criterion).
+    # 18/20 over two fresh corpora (the first: 10/10, against 7/10 with the expert's own arm
+    # swing, which failed the 100 mm MPJPE criterion).
     arms: str = "tracker"
     # The share of the reference's turn the expert is asked for, on top of the spec's
     # calibrated follow_gain. The planner continues the turn it sees in the measured prefix,
