@@ -96,3 +96,53 @@ def test_walk_and_reach_puts_the_palm_on_the_target(robot):
     arrived = np.hypot(*(target[:2] - frames[-1, :2]))
     assert 0.25 < arrived < 0.4  # at arm's length, where the pursuit stopped
     assert frames[:, 2].min() > 0.65  # standing throughout
+
+
+def test_following_feeds_the_targets_velocity_forward_and_holds_the_standoff():
+    v = np.array([0.0, 0.2])  # the target, 0.36 m ahead, moves to the left at 0.2 m/s
+    at = expert_corpus.follow_command(np.zeros(2), 0.0, np.array([0.36, 0.0]), v, 0.36)
+    assert abs(at[0]) < 1e-9 and at[1] == pytest.approx(0.2)  # side-step along with it
+    assert at[2] == pytest.approx(0.2 / 0.36)  # and keep facing it
+    far = expert_corpus.follow_command(np.zeros(2), 0.0, np.array([1.0, 0.0]), np.zeros(2), 0.36)
+    assert far[0] > 0.4 and far[1] == 0.0 and far[2] == 0.0  # close in
+    near = expert_corpus.follow_command(np.zeros(2), 0.0, np.array([0.2, 0.0]), np.zeros(2), 0.36)
+    assert near[0] < 0.0  # too close: step back
+    behind = expert_corpus.follow_command(np.zeros(2), 0.0, np.array([-1.0, 0.1]), np.zeros(2),
+                                          0.36)
+    assert behind[0] <= 0.1 and abs(behind[2]) == pytest.approx(0.8)  # turn before walking
+
+
+@pytest.mark.slow
+def test_follow_and_reach_keeps_the_palm_on_a_moving_target(robot):
+    """The follow clip: the target circles at 0.3 m/s; the robot walks after it and keeps
+    its palm on it while walking. A drawn follow clip relabels the target as it moves."""
+    from rbfm_sdk.localization.targets import Circle
+    from rbfm_sdk.training.ik import G1Kinematics
+
+    rec = ExpertRecorder(robot, ExpertCorpusConfig(friction_range=(1.0, 1.0),
+                                                   mass_scale_range=(1.0, 1.0)))
+    circle = Circle(radius=1.0, period=2 * np.pi / 0.3, z=0.9)
+    reach = expert_corpus.ReachPlan(side=1, settle=15, reach=60, hold=200)
+    out = rec.record_follow(circle.position_at, np.random.default_rng(0), pursue_from=50,
+                            reach=reach)
+    assert out is not None
+    frames, targets, near_at = out
+    assert near_at < 50 + 6 * 50  # closed in within 6 s
+    kin = G1Kinematics(robot)
+    err = []
+    for f, t in zip(frames[near_at + reach.settle + reach.reach:],
+                    targets[near_at + reach.settle + reach.reach:], strict=True):
+        kin.set_frame(f.astype(np.float64))
+        err.append(np.linalg.norm(kin.hand_pos(1) - t))
+    assert np.mean(err) < 0.08 and np.max(err) < 0.2, (np.mean(err), np.max(err))
+    travel = np.linalg.norm(frames[-1, :2] - frames[near_at, :2])
+    assert travel > 0.5  # it walked along with the target while reaching
+    assert frames[:, 2].min() > 0.65
+
+    m = expert_corpus._follow_clip(rec, 0, np.random.default_rng(4), 50, ("stand still",))
+    assert m is not None  # (a drawn target; most clips are kept)
+    segs = [s for s in m.segments if s.action.startswith("reach_")]
+    assert segs[0].start == 50 and segs[-1].end == m.n_frames
+    assert all(s.end - s.start <= expert_corpus.FOLLOW_SEGMENT_TICKS for s in segs)
+    moved = np.linalg.norm(np.subtract(segs[-1].target_w, segs[0].target_w))
+    assert moved > 0.5  # relabelled as the target moved

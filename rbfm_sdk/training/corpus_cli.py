@@ -30,16 +30,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--target-fraction", type=float, default=None, metavar="F",
                    help="with --expert: the share of clips that walk to a target (most of "
                         "them then reach it with a hand); default 0.3")
+    p.add_argument("--moving-fraction", type=float, default=None, metavar="F",
+                   help="with --expert: the share of the target clips whose target moves "
+                        "(the robot follows it and reaches it while walking); default 0")
     p.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
 
 
 def _expert_overrides(args: argparse.Namespace) -> dict:
-    if args.target_fraction is None:
-        return {}
-    if not 0.0 <= args.target_fraction <= 1.0:
-        raise SystemExit(f"rbfm-sdk train corpus: --target-fraction {args.target_fraction} "
-                         "is outside [0, 1]")
-    return {"target_fraction": args.target_fraction}
+    out = {}
+    for name in ("target_fraction", "moving_fraction"):
+        value = getattr(args, name)
+        if value is None:
+            continue
+        if not 0.0 <= value <= 1.0:
+            flag = "--" + name.replace("_", "-")
+            raise SystemExit(f"rbfm-sdk train corpus: {flag} {value} is outside [0, 1]")
+        out[name] = value
+    return out
 
 
 def run(args: argparse.Namespace) -> int:

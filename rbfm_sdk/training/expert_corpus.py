@@ -17,9 +17,16 @@ to a target and reach it* (the PhysHSI stream of the paper: the pursuit stops at
 ``reach_stop_radius_m``, and one hand reaches the target and holds it — the expert keeps the
 legs and the balance, the arm's targets come from hand IK on the measured frame, corrected
 tick by tick so the palm ends on the target whatever the arm's PD sags; a clip whose palm
-ends more than ``reach_tolerance_m`` away is discarded). Segments: ``stand`` before and
-after, the action in between; a pushed clip labels the second after the push
-``recover_balance``.
+ends more than ``reach_tolerance_m`` away is discarded), and *follow a moving target and
+reach it while walking* (``moving_fraction`` of the target clips: the target circles, or
+wanders, at 0.1–0.35 m/s; a follow controller feeds the target's velocity forward and holds
+the pelvis at arm's length facing it, and the hand reaches and keeps the palm on it while
+the robot walks along — what the 1 m circle of ``bench_reaching`` asks, which a pursuit
+that stops before it reaches never shows). Segments: ``stand`` before and after, the
+action in between; a pushed clip labels the second after the push ``recover_balance``; a
+moving target is labelled in :data:`FOLLOW_SEGMENT_TICKS` segments, each with the target
+where it was when a chunk whose middle lies in the segment was planned (the planner's
+condition at a replan is the target's position then, §3.2).
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ import numpy as np
 from rbfm_sdk import math3d
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.hal.types import JointCommand
-from rbfm_sdk.motion import FPS, FRAME_DIM
+from rbfm_sdk.motion import CHUNK_LEN, FPS, FRAME_DIM
 from rbfm_sdk.training.actions import LOCOMOTION_TEXTS, _speed_words, _texts, reach_texts
 from rbfm_sdk.training.corpus import Motion, Segment, write_corpus
 from rbfm_sdk.training.tracker_bc import cached_emulator
@@ -93,6 +100,9 @@ class ExpertCorpusConfig:
     reach_fraction: float = 0.7  # of the target clips: stop at arm's length and reach
     reach_stop_radius_m: float = 0.34
     reach_tolerance_m: float = 0.06
+    moving_fraction: float = 0.0  # of the target clips: follow a moving target, reach it
+    follow_standoff_m: float = 0.36  # pelvis to target (xy) while following
+    follow_tolerance_m: float = 0.1  # a kept clip's mean palm error while it follows
     fall_height_m: float = 0.5
 
 
@@ -174,6 +184,50 @@ def hold_command(pos_xy: np.ndarray, yaw: float, hold: np.ndarray) -> np.ndarray
     return np.array([*np.clip(1.5 * v, -0.3, 0.3), np.clip(1.5 * wz, -0.5, 0.5)])
 
 
+FOLLOW_SEGMENT_TICKS = 10  # a moving target's label is refreshed this often (0.2 s)
+FOLLOW_PURSUE_S = 12.0  # a follow clip that has not begun its reach by then is discarded
+
+
+def follow_command(pos_xy: np.ndarray, yaw: float, target_xy: np.ndarray,
+                   target_vel_xy: np.ndarray, standoff_m: float) -> np.ndarray:
+    """Heading-frame ``[vx, vy, wz]`` that keeps the pelvis ``standoff_m`` from a moving
+    target and faces it: the target's velocity fed forward, the distance error fed back
+    along the bearing, the heading turned to the bearing plus the bearing's own rate. While
+    the target is well off to the side, the robot turns before it walks on."""
+    d = target_xy - pos_xy
+    dist = max(float(np.hypot(*d)), 1e-6)
+    u = d / dist
+    bearing = float(math3d.wrap_angle(np.arctan2(d[1], d[0]) - yaw))
+    wz_ff = float(d[0] * target_vel_xy[1] - d[1] * target_vel_xy[0]) / dist ** 2
+    wz = float(np.clip(1.5 * bearing + wz_ff, -0.8, 0.8))
+    v_w = target_vel_xy + float(np.clip(0.8 * (dist - standoff_m), -0.3, 0.5)) * u
+    c, s = np.cos(yaw), np.sin(yaw)
+    vx = float(np.clip(c * v_w[0] + s * v_w[1], -0.3, 0.6))
+    vy = float(np.clip(-s * v_w[0] + c * v_w[1], -0.35, 0.35))
+    if abs(bearing) > 0.8:
+        vx = min(vx, 0.1)
+    return np.array([vx, vy, wz])
+
+
+def moving_target(rng: np.random.Generator) -> Callable[[float], np.ndarray]:
+    """A follow clip's target, ``t_s -> (3,)`` in the robot world of the clip's start (robot
+    at the origin facing +x): a circle around the start, either way round (radius 0.8–1.5
+    m, moving at 0.1–0.35 m/s), or a random walk 1–2 m away (0.1–0.3 m/s)."""
+    from rbfm_sdk.localization.targets import Circle, RandomWalk
+
+    z = float(rng.uniform(0.8, 1.1))
+    if rng.uniform() < 0.6:
+        radius, speed = float(rng.uniform(0.8, 1.5)), float(rng.uniform(0.1, 0.35))
+        circle = Circle(radius=radius, period=2.0 * np.pi * radius / speed, z=z,
+                        phase=float(rng.uniform(-1.0, 1.0)))
+        sign = 1.0 if rng.uniform() < 0.5 else -1.0
+        return lambda t_s: circle.position_at(sign * t_s)
+    dist, ang = rng.uniform(1.0, 2.0), rng.uniform(-1.2, 1.2)
+    return RandomWalk(speed=float(rng.uniform(0.1, 0.3)), radius=0.6, z=z,
+                      cx=float(dist * np.cos(ang)), cy=float(dist * np.sin(ang)),
+                      seed=int(rng.integers(2 ** 31))).position_at
+
+
 class ExpertRecorder:
     """Runs clips under the expert on the training emulators (one per command-latency step,
     shared with DAgger: :func:`~rbfm_sdk.training.tracker_bc.cached_emulator`) and records
@@ -228,16 +282,7 @@ class ExpertRecorder:
         for the pursuit controller from tick ``pursue_from`` (the clip ends 1.5 s after it
         stopped, or after ``reach``; ``None`` if it never got there, or the palm did not)."""
         c = self.cfg
-        backend, friction, mass = cached_emulator(self.robot, float(rng.uniform(*c.latency_s)))
-        m = backend.model
-        m.geom_friction[:, 0] = friction * rng.uniform(*c.friction_range)
-        m.body_mass[:] = mass
-        m.body_mass[1:] *= rng.uniform(*c.mass_scale_range, size=m.nbody - 1)
-        backend.reset(q_rad=self.policy.default_q)
-        self.policy.reset()
-        for _ in range(PREROLL_TICKS):  # settle under the expert, standing (not recorded)
-            self._act(backend, np.zeros(3))
-            backend.advance(DT_S)
+        backend = self._start(rng)
         n = len(commands) if commands is not None else max_ticks
         frames = np.zeros((n, FRAME_DIM))
         sent = np.zeros((n, 3))
@@ -300,6 +345,82 @@ class ExpertRecorder:
                 return None  # the palm did not get there
         return frames, sent
 
+    def _start(self, rng: np.random.Generator):  # noqa: ANN202 (the emulator backend)
+        """A training emulator with this clip's randomisation, the robot settled standing
+        under the expert (not recorded)."""
+        c = self.cfg
+        backend, friction, mass = cached_emulator(self.robot, float(rng.uniform(*c.latency_s)))
+        m = backend.model
+        m.geom_friction[:, 0] = friction * rng.uniform(*c.friction_range)
+        m.body_mass[:] = mass
+        m.body_mass[1:] *= rng.uniform(*c.mass_scale_range, size=m.nbody - 1)
+        backend.reset(q_rad=self.policy.default_q)
+        self.policy.reset()
+        for _ in range(PREROLL_TICKS):
+            self._act(backend, np.zeros(3))
+            backend.advance(DT_S)
+        return backend
+
+    def record_follow(self, target: Callable[[float], np.ndarray], rng: np.random.Generator,
+                      *, pursue_from: int, reach: ReachPlan
+                      ) -> tuple[np.ndarray, np.ndarray, int] | None:
+        """Follow a moving ``target`` (``t_s -> (3,)``, clip time) from tick ``pursue_from``
+        and reach it with a hand once within 0.15 m of the standoff, keeping the palm on it
+        while the robot walks along (:func:`follow_command`): frames ``(T, 36)``, the target
+        per tick ``(T, 3)`` and the tick the reach began; ``None`` if the robot fell, never
+        came near within :data:`FOLLOW_PURSUE_S`, or the palm's mean error from the end of
+        the reach on exceeds ``follow_tolerance_m``."""
+        c = self.cfg
+        backend = self._start(rng)
+        n = pursue_from + int(FOLLOW_PURSUE_S * FPS) + reach.ticks
+        frames = np.zeros((n, FRAME_DIM))
+        targets = np.array([target(k * DT_S) for k in range(n + 1)])
+        near_at = -1
+        arm: tuple[np.ndarray, np.ndarray] | None = None
+        palm0_h = np.zeros(3)
+        errors: list[float] = []
+        q_expert = self.policy.default_q
+        for k in range(n):
+            state = backend.read_state()
+            root = state.root
+            assert root is not None
+            if root.pos_m[2] < c.fall_height_m:
+                return None
+            frames[k, 0:3], frames[k, 3:7], frames[k, 7:] = root.pos_m, root.quat_wxyz, state.q_rad
+            cmd = np.zeros(3)
+            if k >= pursue_from:
+                cmd = follow_command(root.pos_m[:2], float(math3d.yaw(root.quat_wxyz)),
+                                     targets[k, :2], (targets[k + 1, :2] - targets[k, :2]) / DT_S,
+                                     c.follow_standoff_m)
+                dist = float(np.hypot(*(targets[k, :2] - root.pos_m[:2])))
+                if near_at < 0 and dist < c.follow_standoff_m + 0.15:
+                    near_at = k
+                elif near_at < 0 and k - pursue_from > FOLLOW_PURSUE_S * FPS:
+                    return None
+            if near_at >= 0:
+                j = k - near_at
+                if j >= reach.ticks:
+                    frames, targets = frames[:k], targets[:k]
+                    break
+                if j >= reach.settle:
+                    origin, yaw = math3d.heading_frame(root.pos_m, root.quat_wxyz)
+                    if arm is None:  # the reach starts where the palm is, body-relative
+                        palm0_h = math3d.point_to_heading(self._palm(frames[k], reach.side),
+                                                          origin, yaw)
+                        cols = ARM_ONLY[reach.side]
+                        arm = (cols, q_expert[cols].copy())
+                        self._arm_seen = frames[k, 7:][cols]
+                    palm0 = math3d.rotate(math3d.from_yaw(yaw), palm0_h) + origin
+                    arm = self._arm_step(frames[k], reach, j, targets[k], arm, palm0)
+                    if j >= reach.settle + reach.reach:
+                        errors.append(float(np.linalg.norm(
+                            self._palm(frames[k], reach.side) - targets[k])))
+            q_expert = self._act(backend, cmd, state, arm)
+            backend.advance(DT_S)
+        if not errors or float(np.mean(errors)) > c.follow_tolerance_m:
+            return None
+        return frames, targets[:len(frames)], near_at
+
     def _palm(self, frame: np.ndarray, side: int) -> np.ndarray:
         kin = self._kinematics()
         kin.set_frame(frame)
@@ -338,6 +459,28 @@ def _seg(start: int, end: int, action: str, texts: tuple[str, ...],
                                                          float(target[2])))
 
 
+def _follow_clip(rec: ExpertRecorder, i: int, rng: np.random.Generator, stand0: int,
+                 stand_texts: tuple[str, ...]) -> Motion | None:
+    """A follow clip: stand, then follow the moving target and reach it while walking; the
+    target relabelled every :data:`FOLLOW_SEGMENT_TICKS` ticks (see the module docstring)."""
+    reach = ReachPlan(side=int(rng.integers(2)), settle=int(rng.uniform(0.2, 0.4) * FPS),
+                      reach=int(rng.uniform(1.0, 1.5) * FPS), hold=int(rng.uniform(4.0, 8.0) * FPS))
+    out = rec.record_follow(moving_target(rng), rng, pursue_from=stand0, reach=reach)
+    if out is None:
+        return None
+    frames, targets, _ = out
+    action = "reach_left" if reach.side == 0 else "reach_right"
+    texts = reach_texts(reach.side, True, rng)
+    lead = CHUNK_LEN // 2  # a chunk's label is read at its middle frame, planned this earlier
+    segs = [_seg(0, stand0, "stand", stand_texts)]
+    for a in range(stand0, len(frames), FOLLOW_SEGMENT_TICKS):
+        b = min(a + FOLLOW_SEGMENT_TICKS, len(frames))
+        segs.append(_seg(a, b, action, texts, targets[max(0, (a + b) // 2 - lead)]))
+    return Motion(name=f"expert_s{rec.cfg.seed}_follow_{i:05d}",
+                  frames=frames.astype(np.float32), segments=tuple(segs),
+                  source="expert:holosoma-loco")
+
+
 def _clip(rec: ExpertRecorder, i: int, rng: np.random.Generator) -> Motion | None:
     c = rec.cfg
     stand0 = int(rng.uniform(*c.stand_s) * FPS)
@@ -347,6 +490,9 @@ def _clip(rec: ExpertRecorder, i: int, rng: np.random.Generator) -> Motion | Non
     stand_texts = _texts(STAND_TEXTS, ("",), rng)
     pushed = rng.uniform() < c.push_fraction
     if rng.uniform() < c.target_fraction:
+        rm = np.random.default_rng((c.seed, i, 2))  # own stream, as the reaches' below
+        if rm.uniform() < c.moving_fraction:
+            return _follow_clip(rec, i, rm, stand0, stand_texts)
         dist, ang = rng.uniform(1.0, 3.0), rng.uniform(-np.pi, np.pi)
         target = np.array([dist * np.cos(ang), dist * np.sin(ang), rng.uniform(0.8, 1.1)])
         rr = np.random.default_rng((c.seed, i, 1))  # own stream: the other clips unchanged
