@@ -33,6 +33,11 @@ def test_bench_writes_results_and_a_table_for_each_system(tmp_path, capsys):
                 assert e["tracked_ticks"] > 50, (name, e)
                 assert 0.0 < e["mpjpe_mm"] <= e["max_mpjpe_mm"] < 1e4
                 assert e["jerk_rad_s3"] > 0.0
+                assert e["seams"] >= 2, (name, e)  # replans every ~0.6 s
+                if name == "closed":  # the planner's seams: a few mm
+                    assert 0.0 < e["ref_jump_mm"] < e["smoothness_mm"] < 100.0, e
+                else:  # open: chunk after chunk of one fixed motion, seamless
+                    assert e["smoothness_mm"] < 1e-9 and e["ref_jump_mm"] < 1e-9, e
             assert abs(np.hypot(*e["push"]["force_n"][:2]) - 100.0) < 1e-9
             assert e["success"] == (not e["fault"] and e["max_mpjpe_mm"] < 100.0)
         agg = sysres["aggregate"]
@@ -112,11 +117,17 @@ def test_ablations_run_on_the_same_episodes_with_intervals(exact_run):
         for key in ("success_rate", "fall_rate"):
             lo, hi = a[key + "_ci"]
             assert 0.0 <= lo <= a[key] <= hi <= 1.0
-        for key in ("survival", "survival_s", "mpjpe_mm", "jerk_rad_s3"):
+        for key in ("survival", "survival_s", "mpjpe_mm", "smoothness_mm", "ref_jump_mm",
+                    "jerk_rad_s3"):
             lo, hi = a[key + "_ci"]
             assert lo <= a[key] <= hi
     md = (exact_run / "table.md").read_text()
-    assert "Wilson" in md and "Student's t" in md
+    assert "Wilson" in md and "Student's t" in md and "| smoothness mm |" in md
+    # latest executes each seam's jump whole, crossfade blends it in
+    for e in latest["episodes"]:
+        assert e["ref_jump_mm"] == pytest.approx(e["smoothness_mm"], rel=1e-9)
+    for e in closed["episodes"]:
+        assert e["ref_jump_mm"] < 0.5 * e["smoothness_mm"]
     assert "| latest | 2 |" in md and " [" in md.splitlines()[2]
 
 

@@ -26,6 +26,12 @@ the loop is re-implemented here; only the middle differs:
   (``ReplanConfig.lockstep_latency_ticks``): the reply is delivered at the same tick as in
   ``rbfm-sdk run --lockstep``.
 
+Replanning seams: each episode's chunk buffer reports, at every replan whose chunk lands on
+a tick the previous plan covers, the new chunk's first executed frame and the previous
+plan's frame for that tick (:attr:`~rbfm_sdk.runtime.chunks.ChunkBuffer.on_seam`); the
+engine keeps them per episode (:attr:`Episode.seams`) for the replanning-smoothness metric
+(:func:`rbfm_sdk.bench.suite.episode_metrics`). Only replans add to them, not ticks.
+
 Physics steps per episode (in ``begin_tick``, as in the one-at-a-time loop). An episode that
 has ended (damped and lingered) leaves the batch; the others go on.
 
@@ -154,14 +160,28 @@ class EngineStats:
     planner_s: float = 0.0
 
 
+#: one replanning seam: (tick, the new chunk's frame for it, the previous plan's), world
+Seam = tuple[int, np.ndarray, np.ndarray]
+
+
 @dataclass
 class Episode:
-    """One finished episode: its config, its run summary and its telemetry (in memory:
-    ``recorder.arrays()``, ``recorder.events``)."""
+    """One finished episode: its config, its run summary, its telemetry (in memory:
+    ``recorder.arrays()``, ``recorder.events``) and its replanning seams (see the module
+    docstring), in tick order."""
 
     config: RunConfig
     summary: dict[str, Any]
     recorder: RunRecorder
+    seams: list[Seam] = field(default_factory=list)
+
+
+def _collect_seams(rt: Runtime) -> list[Seam]:
+    """Hook a list onto ``rt``'s chunk buffer that gathers its seams (copies)."""
+    seams: list[Seam] = []
+    if rt.loop is not None:
+        rt.loop.buffer.on_seam = lambda k, new, old: seams.append((k, new.copy(), old.copy()))
+    return seams
 
 
 class BatchedEngine:
@@ -212,18 +232,20 @@ class BatchedEngine:
         shared = _SharedModels(self._proto, getattr(self.models, "path", None),
                                getattr(self.models, "engine", None))
         runtimes: list[Runtime] = []
+        seams: list[list[Seam]] = []
         try:
             for c in configs:
                 rt = Runtime(c, shared, robot=self.robot, worker=self._pool.handle())
                 runtimes.append(rt)
                 rt.__enter__()
+                seams.append(_collect_seams(rt))
             for rt in runtimes:
                 assert rt.loop is not None
                 rt.loop.clock.start()
                 rt.startup.mark("first_tick")
             stats.setup_s = time.perf_counter() - t0
             t1 = time.perf_counter()
-            self._step_all(runtimes, on_episode)
+            self._step_all(runtimes, seams, on_episode)
             stats.step_s = time.perf_counter() - t1
         except BaseException as exc:
             for rt in runtimes:
@@ -237,10 +259,10 @@ class BatchedEngine:
         stats.planner_requests = self._pool.requests
         stats.planner_s = self._pool.compute_s
         self._pool.requests, self._pool.compute_s = 0, 0.0
-        return [Episode(config=rt.config, summary=rt.summary or {}, recorder=rt.recorder)
-                for rt in runtimes]
+        return [Episode(config=rt.config, summary=rt.summary or {}, recorder=rt.recorder,
+                        seams=sm) for rt, sm in zip(runtimes, seams, strict=True)]
 
-    def _step_all(self, runtimes: list[Runtime],
+    def _step_all(self, runtimes: list[Runtime], seams: list[list[Seam]],
                   on_episode: Callable[[int, Episode], None] | None = None) -> None:
         assert self._pool is not None
         live = [rt for rt in runtimes if rt.loop is not None]
@@ -262,8 +284,9 @@ class BatchedEngine:
                 for rt in live:
                     if rt.loop is None or rt.loop.done:
                         rt.close()  # idempotent: run's own close() later is a no-op
-                        on_episode(runtimes.index(rt), Episode(
-                            config=rt.config, summary=rt.summary or {}, recorder=rt.recorder))
+                        i = runtimes.index(rt)
+                        on_episode(i, Episode(config=rt.config, summary=rt.summary or {},
+                                              recorder=rt.recorder, seams=seams[i]))
             live = [rt for rt in live if rt.loop is not None and not rt.loop.done]
 
     # ------------------------------------------------------------------ the tracker phase

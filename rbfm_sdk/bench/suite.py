@@ -30,21 +30,32 @@ paper's survival time: seconds up to that fault or the episode's end, capped at
 :data:`SURVIVAL_CAP_S`), ``mpjpe_mm`` (mean
 root-relative MPJPE of the tracked bodies against the executed reference, while tracking
 and before a fault), ``max_mpjpe_mm``, ``jerk_rad_s3`` (mean absolute third difference of
-the measured joints over those ticks: the smoothness) and ``success`` (no fault and every
-frame's MPJPE < 100 mm, the tracker benchmark's criteria without its drift check: a
-closed-loop reference moves with the robot). Aggregates carry 95 % intervals
+the measured joints over those ticks: the motion's smoothness), ``smoothness_mm`` (the
+paper's replanning smoothness, §4 "Evaluation & Metrics": the mean root-relative MPJPE of
+the first frame across replanning cycles — at each replan whose chunk lands on a tick the
+previous plan covers, the new chunk's first executed frame against the previous plan's frame
+for that tick, before a fault; the planner's consistency from plan to plan, whatever the
+ensemble makes of it), ``ref_jump_mm`` (at the same seams, the executed reference — the
+ensemble's blend — against the previous plan's frame: the jump the tracker sees; equal to
+``smoothness_mm`` under ``latest``, about ``1 / (crossfade_ticks + 1)`` of it under
+``crossfade``), ``seams`` (their number; ``open`` replays one fixed motion, so its seams
+are 0 mm to rounding) and ``success`` (no fault and every frame's MPJPE < 100 mm, the tracker
+benchmark's criteria without its drift check: a closed-loop reference moves with the
+robot). Aggregates carry 95 % intervals
 (:mod:`rbfm_sdk.bench.stats`): Wilson for the rates, Student's t for the means.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from rbfm_sdk.bench.engine import Seam
 from rbfm_sdk.bench.stats import t_interval, wilson
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import ConfigError
@@ -134,9 +145,35 @@ def run_config(system: str, case: Case, duration_s: float, reference: str | None
     return RunConfig(text=case.text, **common, **change)
 
 
+def _mpjpe_mm(fk: TrackedBodies, a: np.ndarray, b: np.ndarray) -> float:
+    """Root-relative MPJPE of the tracked bodies between frames ``a`` and ``b``, mm."""
+    return float(np.linalg.norm(fk.local(a) - fk.local(b), axis=-1).mean()) * 1e3
+
+
+def seam_metrics(arrays: dict[str, np.ndarray], seams: Sequence[Seam], fk: TrackedBodies,
+                 fault_tick: int | None = None) -> dict[str, Any]:
+    """``smoothness_mm``, ``ref_jump_mm`` and ``seams`` (module docstring) of an episode's
+    replanning seams (:attr:`~rbfm_sdk.bench.engine.Episode.seams`) before ``fault_tick``;
+    the means are ``None`` without a seam."""
+    ticks = arrays["tick"]
+    plan, jump = [], []
+    for k, new, old in seams:
+        if fault_tick is not None and k >= fault_tick:
+            break
+        plan.append(_mpjpe_mm(fk, new, old))
+        row = int(np.searchsorted(ticks, k))
+        if row < len(ticks) and ticks[row] == k and np.all(np.isfinite(
+                arrays["reference"][row])):
+            jump.append(_mpjpe_mm(fk, arrays["reference"][row], old))
+    return {"smoothness_mm": float(np.mean(plan)) if plan else None,
+            "ref_jump_mm": float(np.mean(jump)) if jump else None, "seams": len(plan)}
+
+
 def episode_metrics(arrays: dict[str, np.ndarray], events: list[dict], fk: TrackedBodies,
-                    duration_s: float, dt_s: float) -> dict[str, Any]:
-    """The metrics of the module docstring for one episode's telemetry."""
+                    duration_s: float, dt_s: float,
+                    seams: Sequence[Seam] | None = None) -> dict[str, Any]:
+    """The metrics of the module docstring for one episode's telemetry (and its seams;
+    without them the seam metrics are ``None``)."""
     ticks = arrays["tick"]
     faults = [e for e in events if e.get("kind") == "fault"]
     falls = [e for e in faults if e.get("fault") == "fall"]
@@ -146,8 +183,7 @@ def episode_metrics(arrays: dict[str, np.ndarray], events: list[dict], fk: Track
     if faults:
         tracking &= ticks < faults[0]["tick"]
     idx = np.flatnonzero(tracking)
-    errs = [float(np.linalg.norm(fk.local(arrays["measured"][i]) - fk.local(
-        arrays["reference"][i]), axis=-1).mean()) * 1e3 for i in idx]
+    errs = [_mpjpe_mm(fk, arrays["measured"][i], arrays["reference"][i]) for i in idx]
     q = arrays["measured"][idx][:, JOINTS]
     jerk = float(np.abs(np.diff(q, n=3, axis=0)).mean()) / dt_s ** 3 if len(q) > 3 else None
     mpjpe = float(np.mean(errs)) if errs else None
@@ -158,6 +194,9 @@ def episode_metrics(arrays: dict[str, np.ndarray], events: list[dict], fk: Track
             "survival_s": min(SURVIVAL_CAP_S, duration_s if t_fault is None else t_fault),
             "mpjpe_mm": mpjpe, "max_mpjpe_mm": worst, "jerk_rad_s3": jerk,
             "tracked_ticks": int(len(idx)),
+            **(seam_metrics(arrays, seams, fk, faults[0]["tick"] if faults else None)
+               if seams is not None else {"smoothness_mm": None, "ref_jump_mm": None,
+                                          "seams": None}),
             "success": bool(not faults and worst is not None and worst < MPJPE_FAIL_MM)}
 
 
@@ -173,7 +212,8 @@ def aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
         ci = wilson(k, n)
         out[key + "_ci"] = None if ci is None else list(ci)
     for key, high in (("survival", 1.0), ("survival_s", SURVIVAL_CAP_S), ("mpjpe_mm", None),
-                      ("jerk_rad_s3", None)):  # (records resumed from before survival_s lack it)
+                      ("smoothness_mm", None), ("ref_jump_mm", None), ("jerk_rad_s3", None)):
+        # (records resumed from before a metric existed lack it: left out of its mean)
         vals = [float(e[key]) for e in episodes if e.get(key) is not None]
         out[key] = float(np.mean(vals)) if vals else None
         ci = t_interval(vals, low=0.0, high=high)
@@ -190,19 +230,23 @@ def table(results: dict[str, Any]) -> str:
         return format(v, fmt) + ("" if ci is None else
                                  f" [{format(ci[0], fmt)}, {format(ci[1], fmt)}]")
 
-    lines = ["| system | episodes | success | falls | survival s | MPJPE mm | jerk rad/s³ |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| system | episodes | success | falls | survival s | MPJPE mm | smoothness mm "
+             "| ref. jump mm | jerk rad/s³ |", "|---|---|---|---|---|---|---|---|---|"]
     for name, sysres in results["systems"].items():
         a = sysres["aggregate"]
         lines.append(f"| {name} | {a['episodes']} | {f(a, 'success_rate', '.0%')} | "
                      f"{f(a, 'fall_rate', '.0%')} | {f(a, 'survival_s', '.1f')} | "
-                     f"{f(a, 'mpjpe_mm', '.1f')} | {f(a, 'jerk_rad_s3', '.0f')} |")
+                     f"{f(a, 'mpjpe_mm', '.1f')} | {f(a, 'smoothness_mm', '.1f')} | "
+                     f"{f(a, 'ref_jump_mm', '.1f')} | {f(a, 'jerk_rad_s3', '.0f')} |")
     c = results["config"]
     lines += ["", f"{c['episodes']} episodes of {c['duration_s']:g} s per system, seed "
               f"{c['seed']}, pushes {'on' if c['pushes'] else 'off'}, bundle {c['bundle']} "
               f"({c['engine']}); wall {results['wall_s']:.0f} s. Brackets: 95 % intervals, "
               "Wilson score for success and falls, Student's t over the episodes for the "
-              "means (survival, MPJPE, jerk; clipped to the metric's range)."]
+              "means (survival, MPJPE, smoothness, jump, jerk; clipped to the metric's range). "
+              "Smoothness: the paper's replanning smoothness, the new plan's first executed "
+              "frame against the previous plan's (root-relative MPJPE); ref. jump: the "
+              "executed (ensembled) reference against the previous plan's at that tick."]
     for name, v in (c.get("variants") or {}).items():
         lines.append(f"\n{name}: the closed loop with the planner and tracker of "
                      f"{v['bundle']} ({v['engine']}).")

@@ -223,7 +223,7 @@ def _run_share(job: dict[str, Any], tasks: list[tuple[str, int]]) -> dict[str, d
                  engine: BatchedEngine = engine) -> None:
             c = mine[i]
             m = episode_metrics(ep.recorder.arrays(), ep.recorder.events, fk,
-                                job["duration_s"], engine.robot.control_dt_s)
+                                job["duration_s"], engine.robot.control_dt_s, ep.seams)
             row = {"index": c.index, "text": c.text, "seed": c.seed, "push": _push(c),
                    "final_mode": ep.summary.get("final_mode"), **m}
             path = _record_path(job, system, c.index)

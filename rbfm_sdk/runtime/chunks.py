@@ -17,12 +17,20 @@ normalised (:func:`rbfm_sdk.math3d.weighted_mean`).
 Frames for ticks already executed when a chunk arrives are dropped and counted; a tick's
 reference only ever uses predictions stored for that same tick. Storage is a ring of
 preallocated slots (no allocation per tick beyond small numpy temporaries).
+
+Replanning seams: where an insert stores its first frame on a tick that an earlier
+prediction already covers, :attr:`ChunkBuffer.on_seam` (``None`` by default: nothing is
+done) is called with that tick, the new chunk's frame and the previous newest prediction
+for it — the pair of the paper's replanning smoothness (§4 "Evaluation & Metrics": the
+root-relative MPJPE of the first frame across replanning cycles), which ``rbfm-sdk bench``
+collects (:mod:`rbfm_sdk.bench.engine`). Only inserts (replans) do this, never a tick.
 """
 
 from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -111,6 +119,10 @@ class ChunkBuffer:
         self.executed = -1
         self.used_tag = -1  # tag of the newest prediction in the last frame() result
         self.used_n = 0  # predictions blended in the last frame() result
+        # on_seam(tick, new_frame, previous_frame): see the module docstring; the arrays are
+        # the caller's chunk row and a scratch row of this buffer (copy what you keep)
+        self.on_seam: Callable[[int, np.ndarray, np.ndarray], None] | None = None
+        self._seam_prev = np.zeros(FRAME_DIM)
 
     # ------------------------------------------------------------------ writing
 
@@ -127,6 +139,7 @@ class ChunkBuffer:
         dropped = start - first_tick
         serial = self._new_serial(start, tag)
         overlapped = evicted = 0
+        seam = False
         for k in range(start, first_tick + frames_w.shape[0]):
             s = k % self.capacity
             if self._slot_tick[s] != k:
@@ -135,6 +148,9 @@ class ChunkBuffer:
             n = int(self._n[s])
             if n > 0:
                 overlapped += 1
+                if k == start and self.on_seam is not None:
+                    self._seam_prev[:] = self._preds[s, n - 1]  # before any eviction shift
+                    seam = True
             if n == self.config.max_predictions:
                 self._preds[s, :-1] = self._preds[s, 1:]
                 self._pred_chunk[s, :-1] = self._pred_chunk[s, 1:]
@@ -147,6 +163,8 @@ class ChunkBuffer:
         self._chunk_fade[serial] = max(1, min(self.config.crossfade_ticks, overlapped))
         if used:
             self.last_tick = max(self.last_tick, first_tick + frames_w.shape[0] - 1)
+        if seam and self.on_seam is not None:
+            self.on_seam(start, frames_w[start - first_tick], self._seam_prev)
         return InsertResult(used=used, dropped_late=min(dropped, frames_w.shape[0]),
                             overlapped=overlapped, evicted=evicted)
 
