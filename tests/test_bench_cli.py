@@ -3,6 +3,7 @@ batched engine, written to results.json and table.md."""
 
 from __future__ import annotations
 
+import io
 import json
 import shutil
 
@@ -11,6 +12,7 @@ import pytest
 
 from rbfm_sdk.bench.suite import SYSTEMS, cases, run_config
 from rbfm_sdk.cli import main
+from rbfm_sdk.commands import bench as bench_cmd
 from rbfm_sdk.runtime.chunks import EnsembleMode
 
 
@@ -151,9 +153,44 @@ def test_a_resumed_bench_reruns_only_the_missing_episodes(exact_run, tmp_path):
     assert _outcome(res) == _outcome(first)
 
 
-def test_two_workers_give_what_one_gives(exact_run, tmp_path):
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_the_progress_bar_shows_an_eta_on_a_terminal_only():
+    tty = _Terminal()
+    bar = bench_cmd.progress_bar(4, file=tty)
+    bar.update(500)  # thousandths of an episode
+    bar.update(1500)
+    bar.close()
+    text = tty.getvalue()
+    assert "2.0/4.0 episodes" in text and "<" in text  # elapsed<remaining
+    log = io.StringIO()  # a redirected run: no bar lines in its log
+    bar = bench_cmd.progress_bar(4, file=log)
+    bar.update(4000)
+    bar.close()
+    assert log.getvalue() == ""
+
+
+def test_two_workers_give_what_one_gives(exact_run, tmp_path, monkeypatch):
+    updates: list[float] = []
+    tty = _Terminal()
+    inner = bench_cmd.progress_bar
+
+    def spy(total, file=None):
+        bar = inner(total, file=tty)
+        update = bar.update
+        bar.update = lambda n: (updates.append(n), update(n))[1]
+        return bar
+
+    monkeypatch.setattr(bench_cmd, "progress_bar", spy)
     out = tmp_path / "bench"
     assert main(["bench", *EXACT, "--workers", "2", "--out", str(out)]) == 0
+    # the workers' progress reached the parent, also between the episodes' ends
+    assert sum(updates) == 6 * bench_cmd.MILLI
+    assert sum(0 < u < bench_cmd.MILLI for u in updates) >= 2, updates
+    assert "6.0/6.0 episodes" in tty.getvalue()
     res = json.loads((out / "results.json").read_text())
     assert res["config"]["workers"] == 2
     assert {s: r["ran"] for s, r in res["systems"].items()} == \

@@ -209,10 +209,13 @@ class BatchedEngine:
             self._proto = self.models.load_tracker()
 
     def run(self, configs: Sequence[RunConfig],
-            on_episode: Callable[[int, Episode], None] | None = None) -> list[Episode]:
+            on_episode: Callable[[int, Episode], None] | None = None,
+            on_tick: Callable[[int], None] | None = None) -> list[Episode]:
         """Run one episode per config to its end, all in lockstep together; returns them in
         the order given. ``on_episode(i, episode)``: called as soon as episode ``i`` has
         ended (its runtime closed), so that a caller can save it before the others end.
+        ``on_tick(ticks)``: called after every tick with the ticks stepped so far (e.g. a
+        progress bar; all episodes start on the same tick).
         Each config must be a lockstep run on a simulated backend with no live command
         channel, video, real-time priority or policy (a ``reference`` motion is tracked
         open loop: no planner, the episode's tracker as in the others)."""
@@ -245,7 +248,7 @@ class BatchedEngine:
                 rt.startup.mark("first_tick")
             stats.setup_s = time.perf_counter() - t0
             t1 = time.perf_counter()
-            self._step_all(runtimes, seams, on_episode)
+            self._step_all(runtimes, seams, on_episode, on_tick)
             stats.step_s = time.perf_counter() - t1
         except BaseException as exc:
             for rt in runtimes:
@@ -263,7 +266,8 @@ class BatchedEngine:
                         seams=sm) for rt, sm in zip(runtimes, seams, strict=True)]
 
     def _step_all(self, runtimes: list[Runtime], seams: list[list[Seam]],
-                  on_episode: Callable[[int, Episode], None] | None = None) -> None:
+                  on_episode: Callable[[int, Episode], None] | None = None,
+                  on_tick: Callable[[int], None] | None = None) -> None:
         assert self._pool is not None
         live = [rt for rt in runtimes if rt.loop is not None]
         stats = self.stats
@@ -280,6 +284,8 @@ class BatchedEngine:
             self._pool.serve()
             stats.ticks += 1
             stats.episode_ticks += len(live)
+            if on_tick is not None:
+                on_tick(stats.ticks)
             if on_episode is not None:
                 for rt in live:
                     if rt.loop is None or rt.loop.done:

@@ -4,6 +4,7 @@ engine.
     rbfm-sdk bench --episodes 16 --systems closed,open --seed 0 --out runs/bench
     rbfm-sdk bench --episodes 16 --systems all --workers 2 --exact --out runs/bench
     rbfm-sdk bench --episodes 16 --systems closed --variant no-rollout=bundles/nr --out DIR
+    rbfm-sdk bench --episodes 64 --systems all --workers 2 --ray --exact --out DIR
 
 Writes ``DIR/results.json`` (every episode's metrics, the aggregates with their 95 %
 intervals, the config, each system's bundle and the sha256 of its manifest, which pins its
@@ -19,6 +20,17 @@ it is named ``NAME`` in results.json and table.md and its records go to
 hold commas, and ``--systems`` stays a fixed list of names. Every variant's bundle is loaded
 (planner, tracker, text table) before any episode runs; one that does not load is refused
 with its path and the problem.
+
+Scale-out: ``--workers W`` splits the pending episodes round-robin into W shares (each a
+part of every system), run in W local processes; ``--ray [ADDRESS]`` runs the same shares as
+Ray tasks (one CPU each) on the cluster at ADDRESS, or, without it, on a local Ray instance
+of W CPUs that the bench starts and shuts down (extra ``rbfm-sdk[ray]``; Ray is imported
+only then). A Ray node needs this SDK and the bundle at the same paths (e.g. one image or a
+shared file system); records come back to the driver through a queue and it writes them, so
+only the driver needs DIR (the open-loop references go to DIR/references as seen by the
+node). Every share's finished episodes and progress reach the parent as they happen; the
+progress bar (stderr, only on a terminal) counts episodes, a running one by the share of
+its duration stepped, and gives the ETA.
 
 Resumable: each episode's result is written to ``DIR/episodes/SYSTEM/NNN.json`` as soon as
 it ends, with the key it was run under (system, command, seed, push, duration, bundle,
@@ -70,6 +82,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-pushes", action="store_true", help="no pushes")
     parser.add_argument("--workers", type=int, default=1, metavar="W",
                         help="local worker processes splitting the episodes (default: 1)")
+    parser.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                        help="run the workers' shares as Ray tasks: on the cluster at ADDRESS "
+                             "(e.g. auto, or ray://host:10001), or without it on a local Ray "
+                             "instance of --workers CPUs; needs the extra: "
+                             'pip install "rbfm-sdk[ray]"')
     parser.add_argument("--exact", action="store_true",
                         help="one tracker call per episode (no batching): results independent "
                              "of which episodes run together, so resumed and --workers runs "
@@ -169,11 +186,55 @@ def _load_record(job: dict[str, Any], system: str, case: Any) -> dict[str, Any] 
     return row
 
 
-def _run_share(job: dict[str, Any], tasks: list[tuple[str, int]]) -> dict[str, dict[str, Any]]:
-    """Run ``tasks`` (system, episode index), one engine batch per system, writing each
-    episode's record as it ends. Module-level so that a spawned worker can run it; returns
-    per-system counts (episodes run, wall seconds, tracker calls and rows)."""
-    import json
+MILLI = 1000  # progress counts thousandths of an episode
+
+
+class _Progress:
+    """One engine batch's progress, sent through ``report`` at most every 0.5 s (and with
+    every finished episode's record): in episodes, an episode still running counted by
+    the share of its duration stepped (at most 0.99 until it ends), so the bar moves
+    between the batch's ends and its ETA is one of simulated time."""
+
+    def __init__(self, report: Any, n: int, ticks_per_episode: float) -> None:
+        import time
+
+        self._time = time.monotonic
+        self.report, self.n, self.tpe = report, n, max(1.0, ticks_per_episode)
+        self.done, self.ticks, self.sent, self._last = 0, 0, 0, self._time()
+
+    def value(self) -> int:
+        """Progress in thousandths of an episode (integers: they add up exactly)."""
+        return MILLI * self.done + int((self.n - self.done) * MILLI
+                                       * min(self.ticks / self.tpe, 0.99))
+
+    def tick(self, ticks: int) -> None:
+        self.ticks = ticks
+        if self._time() - self._last >= 0.5:
+            self.send()
+
+    def send(self, **msg: Any) -> None:
+        v = self.value()
+        self.report({"progress": v - self.sent, **msg})
+        self.sent, self._last = v, self._time()
+
+
+_REPORT: Any = None  # a worker process's queue to the parent (set by _init_worker)
+
+
+def _init_worker(queue: Any) -> None:
+    global _REPORT
+    _REPORT = queue.put
+
+
+def _run_share(job: dict[str, Any], tasks: list[tuple[str, int]],
+               report: Any = None) -> dict[str, dict[str, Any]]:
+    """Run ``tasks`` (system, episode index), one engine batch per system. Each finished
+    episode goes to ``report`` at once as ``{"system", "index", "record", "progress"}``
+    (the parent writes the record: the workers need no access to DIR's file system), and
+    progress in between as ``{"progress"}`` (:class:`_Progress`); ``report``: a callable
+    (in-process), else the worker process's queue (:func:`_init_worker`). Module-level so
+    that a spawned process or a Ray task can run it; returns per-system counts (episodes
+    run, wall seconds, tracker calls and rows)."""
     import os
     import time
     from pathlib import Path
@@ -181,7 +242,6 @@ def _run_share(job: dict[str, Any], tasks: list[tuple[str, int]]) -> dict[str, d
     os.environ.setdefault("MUJOCO_GL", "egl")
     from rbfm_sdk.bench.engine import BatchedEngine, Episode
     from rbfm_sdk.bench.suite import (
-        cases,
         episode_metrics,
         open_loop_reference,
         run_config,
@@ -192,9 +252,10 @@ def _run_share(job: dict[str, Any], tasks: list[tuple[str, int]]) -> dict[str, d
     from rbfm_sdk.kinematics import TrackedBodies
     from rbfm_sdk.runtime.runner import resolve_bundle
 
+    report = report if report is not None else _REPORT
+    assert report is not None, "_run_share: no report callable and no worker queue"
     out = Path(job["out"])
-    todo = cases(job["episodes"], job["seed"], pushes=job["pushes"],
-                 duration_s=job["duration_s"])
+    todo = _cases(job)
     engines: dict[tuple[str, str], BatchedEngine] = {}  # one per bundle, loaded once
     fk = TrackedBodies(build_model(load_robot_config()))  # the engines' robot (default)
     stats: dict[str, dict[str, Any]] = {}
@@ -218,35 +279,195 @@ def _run_share(job: dict[str, Any], tasks: list[tuple[str, int]]) -> dict[str, d
                                              c.text, c.seed, job["duration_s"])
                 ref = write_reference(out / "references", f"open_{c.index:03d}", frames)
             configs.append(run_config(base, c, job["duration_s"], ref))
+        progress = _Progress(report, len(mine), job["duration_s"] / engine.robot.control_dt_s)
 
         def save(i: int, ep: Episode, system: str = system, mine: list = mine,
-                 engine: BatchedEngine = engine) -> None:
+                 engine: BatchedEngine = engine, progress: _Progress = progress) -> None:
             c = mine[i]
             m = episode_metrics(ep.recorder.arrays(), ep.recorder.events, fk,
                                 job["duration_s"], engine.robot.control_dt_s, ep.seams)
             row = {"index": c.index, "text": c.text, "seed": c.seed, "push": _push(c),
                    "final_mode": ep.summary.get("final_mode"), **m}
-            path = _record_path(job, system, c.index)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(f".tmp{os.getpid()}")
-            tmp.write_text(json.dumps({"key": _key(job, system, c), "row": row}) + "\n")
-            os.replace(tmp, path)  # a killed run leaves no half-written record
+            progress.done += 1
+            progress.send(system=system, index=c.index,
+                          record={"key": _key(job, system, c), "row": row})
 
         ts = time.perf_counter()
-        engine.run(configs, on_episode=save)
+        engine.run(configs, on_episode=save, on_tick=progress.tick)
         wall = time.perf_counter() - ts
         stats[system] = {"ran": len(mine), "wall_s": wall,
                          "tracker_calls": dict(engine.stats.tracker_calls),
                          "tracker_rows": dict(engine.stats.tracker_rows)}
-        print(f"{system}: {len(mine)} episodes in {wall:.1f} s", flush=True)
     return stats
+
+
+def _write_record(job: dict[str, Any], msg: dict[str, Any]) -> None:
+    """Write a finished episode's record (a killed run leaves no half-written one)."""
+    import json
+    import os
+
+    path = _record_path(job, msg["system"], msg["index"])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".tmp{os.getpid()}")
+    tmp.write_text(json.dumps(msg["record"]) + "\n")
+    os.replace(tmp, path)
+
+
+def _split(pending: list[tuple[str, int]], n: int) -> list[list[tuple[str, int]]]:
+    """Round-robin per system, so that every share gets a part of every system."""
+    split: list[list[tuple[str, int]]] = [[] for _ in range(n)]
+    for i, task in enumerate(pending):
+        split[i % n].append(task)
+    return [share for share in split if share]
+
+
+def progress_bar(episodes: int, file: Any = None) -> Any:
+    """The bench's progress bar, counted in thousandths of an episode (:data:`MILLI`;
+    ``update`` takes integers), shown in episodes (fractions: episodes under way) with the
+    elapsed time and ETA, on stderr; off where that is not a terminal (``disable=None``),
+    so logs of a redirected run get no bar lines."""
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(total=MILLI * episodes, file=file if file is not None else sys.stderr,
+                disable=None, unit="episode", unit_scale=1.0 / MILLI, mininterval=0.5,
+                smoothing=0.1,
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total} episodes "
+                           "[{elapsed}<{remaining}]", desc="bench")
+
+
+def _execute(job: dict[str, Any], pending: list[tuple[str, int]], workers: int,
+             ray_address: str | None) -> list[dict[str, dict[str, Any]]]:
+    """Run ``pending`` in-process, on ``workers`` local processes or on Ray, writing each
+    episode's record as it arrives and moving the progress bar; the shares' counts."""
+    import multiprocessing
+    import queue as queue_mod
+    import time
+
+    received, moved = 0, 0
+    total = MILLI * len(pending)
+    bar = progress_bar(len(pending))
+
+    def handle(msg: dict[str, Any]) -> None:
+        nonlocal received, moved
+        if "record" in msg:
+            _write_record(job, msg)
+            received += 1
+        moved += msg["progress"]
+        to = total if received == len(pending) else min(moved, total - 1)
+        if to > bar.n:
+            bar.update(to - bar.n)
+
+    def drain(get_batch: Any, finished: Any, results: Any) -> list[dict[str, dict[str, Any]]]:
+        """Handle messages until every share has returned and every record has come."""
+        deadline = None
+        while True:
+            for msg in get_batch():
+                handle(msg)
+            if finished():
+                shares = results()  # raises a share's error
+                if received >= len(pending):
+                    return shares
+                deadline = deadline or time.monotonic() + 30.0
+                if time.monotonic() > deadline:  # cannot happen unless a queue lost data
+                    raise RuntimeError(f"bench: {len(pending) - received} episode records "
+                                       "never arrived from the workers")
+
+    try:
+        if ray_address is not None:
+            return _execute_ray(job, pending, workers, ray_address, drain)
+        if workers == 1:
+            return [_run_share(job, pending, handle)]
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = multiprocessing.get_context("spawn")
+        q = ctx.Queue()
+
+        def get_batch() -> list[dict[str, Any]]:
+            try:
+                out = [q.get(timeout=0.2)]
+            except queue_mod.Empty:
+                return []
+            while True:
+                try:
+                    out.append(q.get_nowait())
+                except queue_mod.Empty:
+                    return out
+
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                                 initargs=(q,)) as pool:
+            futures = [pool.submit(_run_share, job, share) for share in _split(pending,
+                                                                                  workers)]
+            return drain(get_batch, lambda: all(f.done() for f in futures),
+                         lambda: [f.result() for f in futures])
+    finally:
+        bar.close()
+
+
+def _execute_ray(job: dict[str, Any], pending: list[tuple[str, int]], workers: int,
+                 address: str, drain: Any) -> list[dict[str, dict[str, Any]]]:
+    """``--ray``: the shares as Ray tasks (one CPU each) on the cluster at ``address``, or
+    on a local instance of ``workers`` CPUs started here (``address`` empty) and shut down
+    after; an instance already initialised in this process is used as it is. Messages come
+    back through a :class:`ray.util.queue.Queue`."""
+    ray = import_ray()
+    from ray.util.queue import Queue
+
+    started = False
+    if not ray.is_initialized():
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        q = Queue()
+        task = ray.remote(num_cpus=1)(_ray_share)
+        refs = [task.remote(job, share, q) for share in _split(pending, workers)]
+
+        def get_batch() -> list[dict[str, Any]]:
+            ray.wait(refs, num_returns=len(refs), timeout=0.2)
+            return list(q.get_nowait_batch(q.qsize()))
+
+        def finished() -> bool:
+            return len(ray.wait(refs, num_returns=len(refs), timeout=0)[0]) == len(refs)
+
+        return drain(get_batch, finished, lambda: ray.get(refs))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def import_ray() -> Any:
+    """The ``ray`` module (imported only for ``--ray``), or a :class:`ConfigError` naming
+    the extra to install."""
+    from rbfm_sdk.errors import ConfigError
+
+    try:
+        import ray
+    except ImportError as exc:
+        raise ConfigError(f"--ray: Ray is not installed ({exc}); install the extra: "
+                          'pip install "rbfm-sdk[ray]"') from exc
+    return ray
+
+
+def _ray_share(job: dict[str, Any], tasks: list[tuple[str, int]],
+               queue: Any) -> dict[str, dict[str, Any]]:
+    """A Ray task: :func:`_run_share` reporting through the driver's queue."""
+    return _run_share(job, tasks, queue.put)
+
+
+def _cases(job: dict[str, Any]) -> list[Any]:
+    from rbfm_sdk.bench.suite import cases
+
+    return cases(job["episodes"], job["seed"], pushes=job["pushes"],
+                 duration_s=job["duration_s"])
 
 
 def run(args: argparse.Namespace) -> int:
     import json
-    import multiprocessing
     import time
-    from concurrent.futures import ProcessPoolExecutor
     from pathlib import Path
 
     from rbfm_sdk.bench.plots import write_plots
@@ -269,6 +490,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--duration {args.duration}: must be > 0")
     if args.workers < 1:
         raise ConfigError(f"--workers {args.workers}: must be >= 1")
+    if args.ray is not None:
+        import_ray()  # refused before any episode runs
     t0 = time.perf_counter()
     out = Path(args.out)
     models = resolve_bundle(args.bundle, engine=args.engine)
@@ -277,7 +500,7 @@ def run(args: argparse.Namespace) -> int:
         vpath, vengine = check_bundle(name, path, args.engine)
         variants[name] = {"bundle": vpath, "engine": vengine}
     systems += list(variants)
-    job = {"out": str(out), "episodes": args.episodes, "seed": args.seed,
+    job = {"out": str(out.resolve()), "episodes": args.episodes, "seed": args.seed,
            "pushes": not args.no_pushes, "duration_s": args.duration, "bundle": models.path,
            "engine": models.engine, "exact": args.exact, "variants": variants}
     todo = cases(args.episodes, args.seed, pushes=job["pushes"], duration_s=args.duration)
@@ -287,23 +510,18 @@ def run(args: argparse.Namespace) -> int:
     if skipped:
         print(f"{skipped} episodes already recorded in {out / 'episodes'}: skipped",
               flush=True)
-    shares: list[dict[str, dict[str, Any]]] = []
-    if pending and args.workers == 1:
-        shares.append(_run_share(job, pending))
-    elif pending:
-        # round-robin per system, so that every worker gets a share of every system
-        split: list[list[tuple[str, int]]] = [[] for _ in range(args.workers)]
-        for i, task in enumerate(pending):
-            split[i % args.workers].append(task)
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(args.workers, mp_context=ctx) as pool:
-            futures = [pool.submit(_run_share, job, share) for share in split if share]
-            shares = [f.result() for f in futures]
+    shares = _execute(job, pending, args.workers, args.ray) if pending else []
+    for system in systems:
+        ran = [sh[system] for sh in shares if system in sh]
+        if ran:
+            print(f"{system}: {sum(st['ran'] for st in ran)} episodes in "
+                  f"{max(st['wall_s'] for st in ran):.1f} s", flush=True)
     results: dict = {"config": {"episodes": args.episodes, "systems": systems,
                                 "seed": args.seed, "duration_s": args.duration,
                                 "pushes": job["pushes"], "bundle": models.path,
                                 "engine": models.engine, "exact": args.exact,
-                                "workers": args.workers, "variants": variants},
+                                "workers": args.workers, "ray": args.ray,
+                                "variants": variants},
                      "systems": {}}
     for system in systems:
         rows = []
