@@ -47,3 +47,33 @@ def test_both_engines_of_the_demo_bundle_give_the_same_tracker_targets(robot):
         tracker.reset(state, root)
         out[engine] = [np.array(tracker.act(state, root, goals)) for _ in range(5)]
     np.testing.assert_allclose(out["onnx"], out["torchscript"], atol=1e-4)
+
+
+def test_an_older_onnx_planner_is_left_to_torchscript_by_auto_and_refused_by_name(tmp_path):
+    """A bundle exported before the guidance branches became an input axis (format
+    onnx-opset18-1): ``auto`` runs it on TorchScript; ``--engine onnx`` says what to do."""
+    import onnx
+    from onnx import TensorProto, helper
+
+    from rbfm_sdk.errors import BundleError
+    from rbfm_sdk.exporters.onnx import OnnxFormat
+    from rbfm_sdk.models.configs import PlannerConfig
+
+    old = tmp_path / "bundle"
+    shutil.copytree(DEMO_BUNDLE, old)
+    manifest = json.loads((old / "manifest.json").read_text())
+    manifest["engines"]["onnx"]["format_version"] = "onnx-opset18-1"
+    (old / "manifest.json").write_text(json.dumps(manifest))
+    assert pick_engine(old) == "torchscript"
+    assert pick_engine(old, "onnx") == "onnx"  # asked for: the loader decides
+
+    names = ("prefix", "text", "target", "has_text", "has_target", "noise", "w_text", "w_target")
+    inputs = [helper.make_tensor_value_info(n, TensorProto.FLOAT, None) for n in names]
+    out = helper.make_tensor_value_info("out", TensorProto.FLOAT, None)
+    graph = helper.make_graph([helper.make_node("Identity", ["noise"], ["out"])], "v1",
+                              inputs, [out])
+    path = tmp_path / "planner.onnx"
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)]), path)
+    with pytest.raises(BundleError, match=r"planner.onnx: inputs .*has_text.*older exporter; "
+                                          r"export the bundle again"):
+        OnnxFormat().load_planner(path, PlannerConfig.demo())

@@ -176,12 +176,17 @@ def test_zero_guidance_is_the_unconditional_sample_and_weights_act_independently
                          [(False, False), (True, False), (False, True), (True, True)])
 def test_static_sampler_equals_the_dynamic_one(sampler, has_text, has_target):
     prefix, text, target = _inputs(4)
+    """The guidance as data (the branches a command needs, their masks and mix weights)
+    gives the nested guidance of the dynamic sampler, for every flag combination."""
+    from rbfm_sdk.exporters.onnx import guidance_branches
+
     static = StaticPlannerSampler(sampler)
     noise = torch.from_numpy(seeded_normal_np(TINY_PLANNER.chunk_len * 36, 12)).view(-1, 36)
+    branches = guidance_branches(has_text, has_target, 2.5, 1.5)
+    assert len(branches[0]) == 1 + has_text + has_target
     with torch.inference_mode():
         want = sampler(prefix, text, target, has_text, has_target, 12, 2.5, 1.5)
-        got = static(prefix, text, target, torch.tensor(float(has_text)),
-                     torch.tensor(float(has_target)), noise, torch.tensor(2.5), torch.tensor(1.5))
+        got = static(prefix, text, target, *(torch.from_numpy(b) for b in branches), noise)
     torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
 
 

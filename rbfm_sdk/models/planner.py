@@ -236,15 +236,18 @@ class PlannerSampler(nn.Module):
 
 
 class StaticPlannerSampler(nn.Module):
-    """:class:`PlannerSampler` with static shapes and no Python control flow, for formats
-    that trace (ONNX): always three guidance branches ``[∅, text?, text? + target?]`` with
-    the presence flags as float tensors, the DDIM loop unrolled, the initial noise an input
-    (from :func:`~rbfm_sdk.models.noise.seeded_normal_np`). Branches a flag switches
-    off equal the branch before them and get weight 0, so the result equals the dynamic
-    sampler's for every flag combination.
+    """:class:`PlannerSampler` with no Python control flow, for formats that trace (ONNX):
+    the DDIM loop unrolled, the initial noise an input (from
+    :func:`~rbfm_sdk.models.noise.seeded_normal_np`), and the guidance as data — ``B``
+    branches (a dynamic axis) with their condition masks and the weights ``mix`` that
+    combine their ``x0`` (:func:`guidance_branches` writes them from the presence flags
+    and the guidance weights). Only the branches a command needs run: two for a text
+    command (the usual case), three for text and target, one for neither; a fixed three
+    cost a text command a third more (measured, one thread: a denoising step 15.5 ms for
+    two branches against 20.3 ms for three).
 
-    ``forward(prefix (P, F), text (D,), target (3,), has_text (), has_target (),
-    noise (C, F), w_text (), w_target ()) → (C, F)``.
+    ``forward(prefix (P, F), text (D,), target (3,), text_mask (B,), target_mask (B,),
+    mix (B,), noise (C, F)) → (C, F)``; masks are float, 1 = present.
     """
 
     def __init__(self, sampler: PlannerSampler) -> None:
@@ -255,21 +258,19 @@ class StaticPlannerSampler(nn.Module):
         self._ab = [float(ab[t]) for t in ts]
         self._t = [float(t) for t in ts]
 
-    def forward(self, prefix: Tensor, text: Tensor, target: Tensor, has_text: Tensor,
-                has_target: Tensor, noise: Tensor, w_text: Tensor, w_target: Tensor) -> Tensor:
-        ht, hg = has_text > 0.5, has_target > 0.5
-        off = torch.zeros_like(ht)
+    def forward(self, prefix: Tensor, text: Tensor, target: Tensor, text_mask: Tensor,
+                target_mask: Tensor, mix: Tensor, noise: Tensor) -> Tensor:
+        n = mix.shape[0]
         cond, cond_mask = self.net.encode_conditions(
-            text.unsqueeze(0).expand(3, -1), torch.stack([off, ht, ht]),
-            target.unsqueeze(0).expand(3, -1), torch.stack([off, off, hg]))
-        prefix_n = self.net.normalize(prefix).unsqueeze(0).expand(3, -1, -1)
-        wt = w_text * ht.to(prefix.dtype)
-        wg = w_target * hg.to(prefix.dtype)
+            text.unsqueeze(0).expand(n, -1), text_mask > 0.5,
+            target.unsqueeze(0).expand(n, -1), target_mask > 0.5)
+        prefix_n = self.net.normalize(prefix).unsqueeze(0).expand(n, -1, -1)
+        weights = mix.view(n, 1, 1)
         x = noise.unsqueeze(0)
         for i, (t, ab) in enumerate(zip(self._t, self._ab, strict=True)):
-            steps = torch.full((3,), t, dtype=prefix.dtype)
-            x0s = self.net.denoise(x.expand(3, -1, -1), steps, prefix_n, cond, cond_mask)
-            x0 = (x0s[0] + wt * (x0s[1] - x0s[0]) + wg * (x0s[2] - x0s[1])).unsqueeze(0)
+            steps = torch.full_like(mix, t)
+            x0s = self.net.denoise(x.expand(n, -1, -1), steps, prefix_n, cond, cond_mask)
+            x0 = (weights * x0s).sum(0, keepdim=True)
             if i + 1 < len(self._t):
                 ab_prev = self._ab[i + 1]
                 eps = (x - ab ** 0.5 * x0) / (1.0 - ab) ** 0.5

@@ -71,10 +71,10 @@ ENGINES = ("auto", "torchscript", "onnx")
 
 def pick_engine(path: str | Path, engine: str = "auto") -> str:
     """The engine a bundle's models run on. ``auto``: ONNX Runtime where the bundle has
-    parity-checked ONNX models (``export`` checks them against TorchScript) and onnxruntime is
-    installed, else TorchScript (every bundle has it). Measured on this project's 2-core
-    machine, ``rbfm-sdk inspect BUNDLE --engine torchscript|onnx`` on the demo models, one
-    thread: tracker step p50 3.06 → 2.02 ms, p99 5.25 → 2.37 ms; planner chunk p50 51.5 →
+    parity-checked ONNX models (``export`` checks them against TorchScript) of this SDK's
+    ONNX format version and onnxruntime is installed, else TorchScript (every bundle has
+    it). Measured on this project's 2-core machine, ``rbfm-sdk inspect BUNDLE --engine
+    torchscript|onnx`` on the demo models, one thread: tracker step p50 3.06 → 2.02 ms, p99 5.25 → 2.37 ms; planner chunk p50 51.5 →
     41.8 ms."""
     if engine not in ENGINES:
         raise ConfigError(f"engine = {engine!r}: valid: {', '.join(ENGINES)}")
@@ -87,9 +87,13 @@ def pick_engine(path: str | Path, engine: str = "auto") -> str:
         engines = json.loads((Path(path) / "manifest.json").read_text()).get("engines") or {}
     except (OSError, ValueError, AttributeError):  # AttributeError: not an object
         return "torchscript"  # the bundle check on load names what is wrong
-    if isinstance(engines, dict) and "onnx" in engines and importlib.util.find_spec("onnxruntime"):
+    from rbfm_sdk.exporters.onnx import OnnxFormat
+
+    onnx = engines.get("onnx") if isinstance(engines, dict) else None
+    if (isinstance(onnx, dict) and onnx.get("format_version") == OnnxFormat.version
+            and importlib.util.find_spec("onnxruntime")):
         return "onnx"
-    return "torchscript"
+    return "torchscript"  # an older exporter's ONNX files: ``--engine onnx`` says so
 
 
 @dataclass(frozen=True, kw_only=True)
