@@ -10,7 +10,7 @@ import shutil
 import numpy as np
 import pytest
 
-from rbfm_sdk.bench.suite import SYSTEMS, cases, run_config
+from rbfm_sdk.bench.suite import SYSTEMS, cases, load_prompts, run_config
 from rbfm_sdk.cli import main
 from rbfm_sdk.commands import bench as bench_cmd
 from rbfm_sdk.runtime.chunks import EnsembleMode
@@ -18,15 +18,25 @@ from rbfm_sdk.runtime.chunks import EnsembleMode
 
 def test_bench_writes_results_and_a_table_for_each_system(tmp_path, capsys):
     out = tmp_path / "bench"
-    rc = main(["bench", "--episodes", "2", "--systems", "closed,open", "--seed", "4",
+    rc = main(["bench", "--episodes", "3", "--systems", "closed,open", "--seed", "4",
                "--duration", "3", "--out", str(out)])
     assert rc == 0
     res = json.loads((out / "results.json").read_text())
     assert list(res["systems"]) == ["closed", "open"]
+    prompts = load_prompts()
     for name, sysres in res["systems"].items():
         eps = sysres["episodes"]
-        assert [e["seed"] for e in eps] == [4, 5]
-        assert [e["text"] for e in eps] == ["wave right hand", "walk forward"]
+        assert [e["seed"] for e in eps] == [4, 5, 6]
+        # the held-out prompt set's first text, script and target
+        assert [(e["kind"], e["text"], e["script"], e["target"]) for e in eps] == \
+            [(p.kind, p.text, p.script, p.target) for p in prompts[:3]]
+        assert [e["kind"] for e in eps] == ["text", "script", "target"]
+        target = eps[2]
+        if name == "closed":  # scored by the runtime's reaching session
+            assert isinstance(target["reached"], bool) and target["min_distance_m"] > 0.0
+        else:
+            assert target["reached"] is None
+        assert eps[0]["reached"] is None and eps[1]["reached"] is None
         for e in eps:
             assert 0.0 <= e["survival"] <= 1.0 and (e["fault"] or e["survival"] == 1.0)
             assert e["survival_s"] == (e["t_fault_s"] if e["fault"] else 3.0)  # (< 32 s)
@@ -43,8 +53,9 @@ def test_bench_writes_results_and_a_table_for_each_system(tmp_path, capsys):
             assert abs(np.hypot(*e["push"]["force_n"][:2]) - 100.0) < 1e-9
             assert e["success"] == (not e["fault"] and e["max_mpjpe_mm"] < 100.0)
         agg = sysres["aggregate"]
-        assert agg["episodes"] == 2
-        assert agg["success_rate"] == sum(e["success"] for e in eps) / 2
+        assert agg["episodes"] == 3
+        assert agg["success_rate"] == sum(e["success"] for e in eps) / 3
+        assert agg["reach_episodes"] == (1 if name == "closed" else 0)
         # the batched engine made fewer BFM calls than it served rows
         assert sysres["tracker_calls"]["tracker (torchscript)"] < \
             sysres["tracker_rows"]["tracker (torchscript)"]
@@ -53,12 +64,12 @@ def test_bench_writes_results_and_a_table_for_each_system(tmp_path, capsys):
     assert [e["push"] for e in closed] == [e["push"] for e in opened]
     assert [e["mpjpe_mm"] for e in closed] != [e["mpjpe_mm"] for e in opened]
     refs = sorted(p.name for p in (out / "references").iterdir())
-    assert refs == ["open_000.npz", "open_001.npz"]
+    assert refs == ["open_000.npz", "open_001.npz", "open_002.npz"]
     assert np.load(out / "references" / refs[0])["frames"].shape[1] == 36
     md = (out / "table.md").read_text()
     assert md.splitlines()[0].startswith("| system | episodes | success |")
     assert sum(line.startswith(("| closed |", "| open |")) for line in md.splitlines()) == 2
-    assert "| closed | 2 |" in capsys.readouterr().out
+    assert "| closed | 3 |" in capsys.readouterr().out
 
 
 def test_bench_refuses_an_unknown_system(tmp_path, capsys):

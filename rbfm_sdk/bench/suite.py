@@ -78,25 +78,102 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     "no-ego-reset": {"replan": {"frame": "start"}},
 }
 SYSTEMS = ("closed", "open", *ABLATIONS)
-TEXTS = ("wave right hand", "walk forward", "raise both arms", "turn left", "bow",
-         "walk backward", "squat down", "punch forward")
 MPJPE_FAIL_MM = 100.0
+#: the held-out prompt set the SDK ships (its own comments say what is in it)
+PROMPTS = Path(__file__).resolve().parent / "prompts.yaml"
+PROMPT_KINDS = ("text", "script", "target")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Prompt:
+    """One entry of the prompt set: a ``text`` command, a timed ``script`` (the runtime's
+    ``SECONDS:text;...``) or a ``target`` spec with the ``text`` sent with it."""
+
+    kind: str
+    text: str | None = None
+    script: str | None = None
+    target: str | None = None
+
+
+def load_prompts(path: str | Path | None = None) -> list[Prompt]:
+    """The prompt set at ``path`` (default: :data:`PROMPTS`) in episode order: the kinds in
+    turn (text 0, script 0, target 0, text 1, ...). Every entry is checked (a script parses
+    and holds texts only, a target spec parses); a :class:`ConfigError` names the entry,
+    the field and what is valid."""
+    import yaml
+
+    from rbfm_sdk.localization.targets import parse_target_spec
+    from rbfm_sdk.runtime.commands import parse_script
+
+    p = Path(path) if path is not None else PROMPTS
+    raw = yaml.safe_load(p.read_text())
+    if not isinstance(raw, dict) or set(raw) - {"texts", "scripts", "targets"} or not raw:
+        raise ConfigError(f"prompt set {p}: expected a mapping of texts, scripts, targets")
+    groups: dict[str, list[Prompt]] = {}
+    for key, kind in (("texts", "text"), ("scripts", "script"), ("targets", "target")):
+        entries = raw.get(key) or []
+        if not isinstance(entries, list):
+            raise ConfigError(f"prompt set {p}: {key} must be a list")
+        out = groups[kind] = []
+        for i, e in enumerate(entries):
+            where = f"prompt set {p}: {key}[{i}]"
+            if kind == "text":
+                if not isinstance(e, str) or not e.strip():
+                    raise ConfigError(f"{where} = {e!r}: must be a non-empty text")
+                out.append(Prompt(kind=kind, text=" ".join(e.split())))
+            elif kind == "script":
+                if not isinstance(e, str):
+                    raise ConfigError(f"{where} = {e!r}: must be a script string")
+                cmds = parse_script(e)  # errors name the bad entry
+                if not cmds or any(c.text is None for _, c in cmds):
+                    raise ConfigError(f"{where} = {e!r}: must hold SECONDS:text entries "
+                                      "only (the planner takes text; no cmd_vel)")
+                out.append(Prompt(kind=kind, script=e))
+            else:
+                if not isinstance(e, dict) or set(e) != {"target", "text"} or not all(
+                        isinstance(v, str) and v.strip() for v in e.values()):
+                    raise ConfigError(f"{where} = {e!r}: must be {{target: SPEC, text: TEXT}}")
+                parse_target_spec(e["target"])  # errors name the bad parameter
+                out.append(Prompt(kind=kind, text=" ".join(e["text"].split()),
+                                  target=e["target"]))
+    order: list[Prompt] = []
+    for i in range(max(len(g) for g in groups.values())):
+        order += [g[i] for g in groups.values() if i < len(g)]
+    if not order:
+        raise ConfigError(f"prompt set {p}: no prompts")
+    return order
+
+
+def prompt_texts(prompt: Prompt) -> list[str]:
+    """Every text the prompt sends (a script's in order)."""
+    if prompt.script is not None:
+        from rbfm_sdk.runtime.commands import parse_script
+
+        return [c.text for _, c in parse_script(prompt.script) if c.text is not None]
+    return [prompt.text] if prompt.text else []
 
 
 @dataclass(frozen=True, kw_only=True)
 class Case:
-    """One episode: command, seed and optional push (the same for every system)."""
+    """One episode: its prompt (``kind``: text, script or target), seed and optional push
+    (the same for every system)."""
 
     index: int
-    text: str
+    text: str | None
     seed: int
     push: Push | None
+    kind: str = "text"
+    script: str | None = None
+    target: str | None = None
 
 
-def cases(n: int, seed: int, *, pushes: bool, duration_s: float) -> list[Case]:
-    """``n`` episodes cycling through :data:`TEXTS`; with ``pushes`` each gets a 100 N,
-    0.1 s push on the torso or pelvis in a random horizontal direction at a random time in
-    the middle of the episode (drawn from ``seed``)."""
+def cases(n: int, seed: int, *, pushes: bool, duration_s: float,
+          prompts: list[Prompt] | None = None) -> list[Case]:
+    """``n`` episodes cycling through ``prompts`` (default: the shipped held-out set,
+    :func:`load_prompts`); with ``pushes`` each gets a 100 N, 0.1 s push on the torso or
+    pelvis in a random horizontal direction at a random time in the middle of the episode
+    (drawn from ``seed``)."""
+    prompts = load_prompts() if prompts is None else prompts
     rng = np.random.default_rng(seed)
     out = []
     for i in range(n):
@@ -106,22 +183,57 @@ def cases(n: int, seed: int, *, pushes: bool, duration_s: float) -> list[Case]:
             push = Push(t_s=round(float(rng.uniform(0.3, 0.7) * duration_s), 2),
                         body=("torso_link", "pelvis")[int(rng.integers(2))],
                         force_n=(100.0 * math.cos(ang), 100.0 * math.sin(ang), 0.0))
-        out.append(Case(index=i, text=TEXTS[i % len(TEXTS)], seed=seed + i, push=push))
+        pr = prompts[i % len(prompts)]
+        out.append(Case(index=i, text=pr.text, seed=seed + i, push=push, kind=pr.kind,
+                        script=pr.script, target=pr.target))
     return out
 
 
-def open_loop_reference(planner: Any, encoder: Any, robot: RobotConfig, text: str, seed: int,
+def _command_at(case: Case, t_s: float) -> tuple[str | None, str | None]:
+    """The case's text and target spec in force at run time ``t_s``."""
+    if case.script is None:
+        return case.text, case.target
+    from rbfm_sdk.runtime.commands import parse_script
+
+    text = None
+    for t, c in parse_script(case.script):
+        if t <= t_s + 1e-9:
+            text = c.text
+    return text, None
+
+
+def open_loop_reference(planner: Any, encoder: Any, robot: RobotConfig, case: Case,
                         duration_s: float) -> np.ndarray:
     """The planner's own rollout from the standing pose: ``(T, 36)`` world frames, 50 fps,
-    at least ``duration_s`` long (chunk ``i`` planned with seed ``seed + i``)."""
+    at least ``duration_s`` long (chunk ``i`` planned with seed ``case.seed + i``, with the
+    text — a script's in force at the chunk's start — and the target's position at that
+    time: the open loop knows the script and the target's path in advance, but never
+    where the robot is)."""
+    from rbfm_sdk.localization.targets import parse_target_spec
+    from rbfm_sdk.math3d import yaw
+
     stand = np.concatenate([robot.initial_root_pos_m, robot.initial_root_quat_wxyz,
                             robot.default_q])
     motion = np.tile(stand, (PREFIX_LEN, 1))
-    emb = None if not text else np.asarray(encoder.encode(text), dtype=np.float32)
+    # the robot world (targets' frame) in the world: the initial footprint and heading
+    c0, s0 = math.cos(float(yaw(stand[3:7]))), math.sin(float(yaw(stand[3:7])))
     n = PREFIX_LEN + int(math.ceil(duration_s * FPS))
     i = 0
+    embs: dict[str, np.ndarray] = {}
     while len(motion) < n:
-        chunk = plan_world(planner, motion[-PREFIX_LEN:], emb, None, seed + i)
+        t_s = (len(motion) - PREFIX_LEN) / FPS
+        text, spec = _command_at(case, t_s)
+        emb = None
+        if text:
+            emb = embs.get(text)
+            if emb is None:
+                emb = embs[text] = np.asarray(encoder.encode(text), dtype=np.float32)
+        target = None
+        if spec is not None:
+            p = parse_target_spec(spec).position_at(t_s)
+            target = np.array([stand[0] + c0 * p[0] - s0 * p[1],
+                               stand[1] + s0 * p[0] + c0 * p[1], p[2]])
+        chunk = plan_world(planner, motion[-PREFIX_LEN:], emb, target, case.seed + i)
         motion = np.concatenate([motion, chunk])
         i += 1
     return motion[PREFIX_LEN:]
@@ -129,7 +241,8 @@ def open_loop_reference(planner: Any, encoder: Any, robot: RobotConfig, text: st
 
 def run_config(system: str, case: Case, duration_s: float, reference: str | None,
                engine_threads: int = 1) -> RunConfig:
-    """The episode's :class:`RunConfig` (lockstep, emulated G1)."""
+    """The episode's :class:`RunConfig` (lockstep, emulated G1): its text, script, or
+    target (``RunConfig.reaching``) with its text; ``open`` tracks ``reference``."""
     common: dict[str, Any] = {"hal": "mujoco", "lockstep": True, "duration_s": duration_s,
                               "pushes": () if case.push is None else (case.push,),
                               "replan": ReplanConfig(seed=case.seed),
@@ -142,7 +255,25 @@ def run_config(system: str, case: Case, duration_s: float, reference: str | None
     change = dict(ABLATIONS.get(system, {}))
     if "replan" in change:
         common["replan"] = replace(common["replan"], **change.pop("replan"))
+    if case.script is not None:
+        return RunConfig(script=case.script, **common, **change)
+    if case.target is not None:
+        from rbfm_sdk.runtime.reaching import ReachingConfig
+
+        # ground-truth pelvis and target (no emulated localisation): the planner and the
+        # tracker are measured, not the trackers' noise
+        reaching = ReachingConfig(target=case.target, localization="off", seed=case.seed)
+        return RunConfig(text=case.text, reaching=reaching, **common, **change)
     return RunConfig(text=case.text, **common, **change)
+
+
+def reach_metrics(summary: dict[str, Any]) -> dict[str, Any]:
+    """``reached`` (the runtime's reaching criterion: a hand within 0.15 m of the target by
+    5 s, :class:`~rbfm_sdk.localization.targets.ReachCriteria`) and ``min_distance_m`` of a
+    target episode's run summary; ``None`` for the others and for ``open`` (the runtime
+    tracks a reference without a reaching session, so it is not scored)."""
+    r = summary.get("reaching") or {}
+    return {"reached": r.get("success"), "min_distance_m": r.get("min_distance_m")}
 
 
 def _mpjpe_mm(fk: TrackedBodies, a: np.ndarray, b: np.ndarray) -> float:
@@ -205,12 +336,14 @@ def aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     each with its 95 % interval as ``KEY_ci = [low, high]`` (``None`` where there is none:
     a mean of fewer than two values; a mean's clipped to the metric's range)."""
     out: dict[str, Any] = {"episodes": len(episodes)}
-    n = len(episodes)
-    for key, field_ in (("success_rate", "success"), ("fall_rate", "fell")):
-        k = sum(bool(e[field_]) for e in episodes)
-        out[key] = k / n
-        ci = wilson(k, n)
+    for key, field_ in (("success_rate", "success"), ("fall_rate", "fell"),
+                        ("reach_rate", "reached")):
+        scored = [e for e in episodes if e.get(field_) is not None]  # reached: targets only
+        k = sum(bool(e[field_]) for e in scored)
+        out[key] = k / len(scored) if scored else None
+        ci = wilson(k, len(scored))
         out[key + "_ci"] = None if ci is None else list(ci)
+    out["reach_episodes"] = sum(e.get("reached") is not None for e in episodes)
     for key, high in (("survival", 1.0), ("survival_s", SURVIVAL_CAP_S), ("mpjpe_mm", None),
                       ("smoothness_mm", None), ("ref_jump_mm", None), ("jerk_rad_s3", None)):
         # (records resumed from before a metric existed lack it: left out of its mean)
@@ -230,12 +363,14 @@ def table(results: dict[str, Any]) -> str:
         return format(v, fmt) + ("" if ci is None else
                                  f" [{format(ci[0], fmt)}, {format(ci[1], fmt)}]")
 
-    lines = ["| system | episodes | success | falls | survival s | MPJPE mm | smoothness mm "
-             "| ref. jump mm | jerk rad/s³ |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| system | episodes | success | falls | reached | survival s | MPJPE mm "
+             "| smoothness mm | ref. jump mm | jerk rad/s³ |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, sysres in results["systems"].items():
         a = sysres["aggregate"]
         lines.append(f"| {name} | {a['episodes']} | {f(a, 'success_rate', '.0%')} | "
-                     f"{f(a, 'fall_rate', '.0%')} | {f(a, 'survival_s', '.1f')} | "
+                     f"{f(a, 'fall_rate', '.0%')} | {f(a, 'reach_rate', '.0%')} | "
+                     f"{f(a, 'survival_s', '.1f')} | "
                      f"{f(a, 'mpjpe_mm', '.1f')} | {f(a, 'smoothness_mm', '.1f')} | "
                      f"{f(a, 'ref_jump_mm', '.1f')} | {f(a, 'jerk_rad_s3', '.0f')} |")
     c = results["config"]
@@ -244,6 +379,8 @@ def table(results: dict[str, Any]) -> str:
               f"({c['engine']}); wall {results['wall_s']:.0f} s. Brackets: 95 % intervals, "
               "Wilson score for success and falls, Student's t over the episodes for the "
               "means (survival, MPJPE, smoothness, jump, jerk; clipped to the metric's range). "
+              "Reached: the target episodes' share with a hand within 0.15 m by 5 s (not "
+              "scored for open). "
               "Smoothness: the paper's replanning smoothness, the new plan's first executed "
               "frame against the previous plan's (root-relative MPJPE); ref. jump: the "
               "executed (ensembled) reference against the previous plan's at that tick."]

@@ -33,9 +33,11 @@ progress bar (stderr, only on a terminal) counts episodes, a running one by the 
 its duration stepped, and gives the ETA.
 
 Resumable: each episode's result is written to ``DIR/episodes/SYSTEM/NNN.json`` as soon as
-it ends, with the key it was run under (system, command, seed, push, duration, bundle,
-engine, batching, ensemble and replan settings); a later run into the same ``DIR`` skips
-every episode whose record has the same key, so a killed bench picks up where it stopped.
+it ends, with the key it was run under (system, prompt — kind, text, script, target —, seed,
+push, duration, bundle, engine, batching, ensemble and replan settings); a later run into
+the same ``DIR`` skips every episode whose record has the same key, so a killed bench picks
+up where it stopped. Episodes are drawn from the held-out prompt set the SDK ships
+(:data:`rbfm_sdk.bench.suite.PROMPTS`: texts, timed scripts, static and moving targets).
 
 Batching and equality: with the default batching an episode's float32 tracker calls are
 stacked with whichever episodes run beside it, and a batched matmul may round the last bit
@@ -154,7 +156,8 @@ def _key(job: dict[str, Any], system: str, case: Any) -> dict[str, Any]:
     base = "closed" if system in job["variants"] else system
     cfg = run_config(base, case, job["duration_s"], ref if system == "open" else None)
     bundle, engine = _bundle_of(job, system)
-    return {"system": system, "index": case.index, "text": case.text, "seed": case.seed,
+    return {"system": system, "index": case.index, "kind": case.kind, "text": case.text,
+            "script": case.script, "target": case.target, "seed": case.seed,
             "push": _push(case), "duration_s": job["duration_s"], "bundle": bundle,
             "engine": engine, "exact": job["exact"],
             "ensemble": repr(cfg.ensemble), "replan": repr(cfg.replan)}
@@ -244,6 +247,7 @@ def _run_share(job: dict[str, Any], tasks: list[tuple[str, int]],
     from rbfm_sdk.bench.suite import (
         episode_metrics,
         open_loop_reference,
+        reach_metrics,
         run_config,
         write_reference,
     )
@@ -276,7 +280,7 @@ def _run_share(job: dict[str, Any], tasks: list[tuple[str, int]],
             if system == "open":
                 server = engine._pool.server
                 frames = open_loop_reference(server.planner, server.encoder, engine.robot,
-                                             c.text, c.seed, job["duration_s"])
+                                             c, job["duration_s"])
                 ref = write_reference(out / "references", f"open_{c.index:03d}", frames)
             configs.append(run_config(base, c, job["duration_s"], ref))
         progress = _Progress(report, len(mine), job["duration_s"] / engine.robot.control_dt_s)
@@ -286,8 +290,10 @@ def _run_share(job: dict[str, Any], tasks: list[tuple[str, int]],
             c = mine[i]
             m = episode_metrics(ep.recorder.arrays(), ep.recorder.events, fk,
                                 job["duration_s"], engine.robot.control_dt_s, ep.seams)
-            row = {"index": c.index, "text": c.text, "seed": c.seed, "push": _push(c),
-                   "final_mode": ep.summary.get("final_mode"), **m}
+            row = {"index": c.index, "kind": c.kind, "text": c.text, "script": c.script,
+                   "target": c.target, "seed": c.seed, "push": _push(c),
+                   "final_mode": ep.summary.get("final_mode"), **m,
+                   **reach_metrics(ep.summary)}
             progress.done += 1
             progress.send(system=system, index=c.index,
                           record={"key": _key(job, system, c), "row": row})
