@@ -1,5 +1,10 @@
 """``rbfm-sdk bench``'s episodes, systems and metrics, on the batched engine.
 
+Episodes (:func:`cases`) cycle through the held-out prompt set the SDK ships
+(:data:`PROMPTS`, ``prompts.yaml``: text commands, timed command scripts, static and moving
+targets with their text, none verbatim a training text), each with its seed and, by
+default, one 100 N / 0.1 s push.
+
 Systems (each episode of one system pairs with the same episode of the others: same
 command, seed and push):
 
