@@ -74,8 +74,8 @@ def pick_engine(path: str | Path, engine: str = "auto") -> str:
     parity-checked ONNX models (``export`` checks them against TorchScript) of this SDK's
     ONNX format version and onnxruntime is installed, else TorchScript (every bundle has
     it). Measured on this project's 2-core machine, ``rbfm-sdk inspect BUNDLE --engine
-    torchscript|onnx`` on the demo models, one thread: tracker step p50 3.06 → 2.02 ms, p99 5.25 → 2.37 ms; planner chunk p50 51.5 →
-    41.8 ms."""
+    torchscript|onnx`` on the demo models, one thread: tracker step p50 3.06 → 2.02 ms,
+    p99 5.25 → 2.37 ms; planner chunk p50 51.5 → 41.8 ms."""
     if engine not in ENGINES:
         raise ConfigError(f"engine = {engine!r}: valid: {', '.join(ENGINES)}")
     if engine != "auto":
