@@ -49,10 +49,14 @@ def scripted_run(robot, models, tmp_path_factory):
 def _rewrite(src: Path, dst: Path, *, config=None, keep_bytes: int | None = None) -> None:
     """Copy the run directory ``src`` to ``dst`` with its run.mcap rewritten through mcap's
     own writer, the recorded RunConfig dict passed through ``config`` (edits in place), or
-    the file cut to its first ``keep_bytes`` (a crash)."""
+    in 16 KB chunks and then cut to its first ``keep_bytes`` (a crash). The recorder closes
+    its chunks by wall time, so a cut of the file as recorded may fall inside its first
+    chunk and keep no tick (a fresh-clone CI run: 0 ticks at 2/3 of the file)."""
     dst.mkdir(parents=True)
     if keep_bytes is not None:
-        (dst / "run.mcap").write_bytes((src / "run.mcap").read_bytes()[:keep_bytes])
+        rewrite_recording(src / "run.mcap", dst / "whole.mcap", chunk_size=16 * 1024)
+        (dst / "run.mcap").write_bytes((dst / "whole.mcap").read_bytes()[:keep_bytes])
+        (dst / "whole.mcap").unlink()
         return
 
     def edit(name: str, data: dict[str, str]) -> None:
