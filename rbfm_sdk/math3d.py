@@ -196,3 +196,8 @@ def frames_from_heading(frames_h: FloatArray, origin_w: FloatArray, yaw_rad: flo
 def point_to_heading(p_w: FloatArray, origin_w: FloatArray, yaw_rad: float) -> FloatArray:
     """Move point(s) ``(..., 3)`` from the world into a heading frame."""
     return rotate(from_yaw(-yaw_rad), np.asarray(p_w, dtype=np.float64) - origin_w)
+
+
+def point_from_heading(p_h: FloatArray, origin_w: FloatArray, yaw_rad: float) -> FloatArray:
+    """Inverse of :func:`point_to_heading`."""
+    return rotate(from_yaw(yaw_rad), np.asarray(p_h, dtype=np.float64)) + origin_w

@@ -95,3 +95,14 @@ def test_bad_planner_output_is_a_planner_error(robot):
 
     with pytest.raises(PlannerError, match="non-finite"):
         plan_world(Broken(), walking_prefix(robot, 0.0, 0.0), None, None)
+
+
+@given(yaw=st.floats(-np.pi, np.pi), x=st.floats(-3, 3), y=st.floats(-3, 3))
+@settings(max_examples=50, deadline=None)
+def test_a_point_goes_into_the_heading_frame_and_back(yaw, x, y):
+    origin = np.array([x, y, 0.0])
+    p = np.array([1.0 + x, -0.5, 0.9])
+    h = math3d.point_to_heading(p, origin, yaw)
+    np.testing.assert_allclose(math3d.point_from_heading(h, origin, yaw), p, atol=1e-12)
+    ahead = math3d.point_from_heading(np.array([1.0, 0.0, 0.0]), origin, yaw)
+    np.testing.assert_allclose(ahead[:2] - origin[:2], [np.cos(yaw), np.sin(yaw)], atol=1e-12)

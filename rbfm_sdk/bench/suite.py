@@ -215,13 +215,13 @@ def open_loop_reference(planner: Any, encoder: Any, robot: RobotConfig, case: Ca
     time: the open loop knows the script and the target's path in advance, but never
     where the robot is)."""
     from rbfm_sdk.localization.targets import parse_target_spec
-    from rbfm_sdk.math3d import yaw
+    from rbfm_sdk.math3d import heading_frame, point_from_heading
 
     stand = np.concatenate([robot.initial_root_pos_m, robot.initial_root_quat_wxyz,
                             robot.default_q])
     motion = np.tile(stand, (PREFIX_LEN, 1))
     # the robot world (targets' frame) in the world: the initial footprint and heading
-    c0, s0 = math.cos(float(yaw(stand[3:7]))), math.sin(float(yaw(stand[3:7])))
+    origin, yaw0 = heading_frame(stand[0:3], stand[3:7])
     n = PREFIX_LEN + int(math.ceil(duration_s * FPS))
     i = 0
     embs: dict[str, np.ndarray] = {}
@@ -235,9 +235,7 @@ def open_loop_reference(planner: Any, encoder: Any, robot: RobotConfig, case: Ca
                 emb = embs[text] = np.asarray(encoder.encode(text), dtype=np.float32)
         target = None
         if spec is not None:
-            p = parse_target_spec(spec).position_at(t_s)
-            target = np.array([stand[0] + c0 * p[0] - s0 * p[1],
-                               stand[1] + s0 * p[0] + c0 * p[1], p[2]])
+            target = point_from_heading(parse_target_spec(spec).position_at(t_s), origin, yaw0)
         chunk = plan_world(planner, motion[-PREFIX_LEN:], emb, target, case.seed + i)
         motion = np.concatenate([motion, chunk])
         i += 1

@@ -293,12 +293,11 @@ class ExpertRecorder:
         hold = np.zeros(3)
         q_expert = self.policy.default_q
         for k in range(n):
-            state = backend.read_state()
+            state = self._measure(backend, frames[k])
+            if state is None:
+                return None
             root = state.root
             assert root is not None
-            if root.pos_m[2] < c.fall_height_m:
-                return None
-            frames[k, 0:3], frames[k, 3:7], frames[k, 7:] = root.pos_m, root.quat_wxyz, state.q_rad
             if commands is not None:
                 cmd = commands[k]
             else:
@@ -322,11 +321,8 @@ class ExpertRecorder:
                         frames, sent = frames[:k + 1], sent[:k + 1]
                         break
                     if reach is not None and j >= reach.settle:
-                        if arm is None:  # the reach begins from the expert's own arm targets
-                            palm0 = self._palm(frames[k], reach.side)
-                            cols = ARM_ONLY[reach.side]
-                            arm = (cols, q_expert[cols].copy())
-                            self._arm_seen = frames[k, 7:][cols]
+                        if arm is None:
+                            arm, palm0 = self._begin_reach(frames[k], reach.side, q_expert)
                         arm = self._arm_step(frames[k], reach, j, target_w, arm, palm0)
             sent[k] = cmd
             q_expert = self._act(backend, cmd, state, arm)
@@ -381,12 +377,11 @@ class ExpertRecorder:
         errors: list[float] = []
         q_expert = self.policy.default_q
         for k in range(n):
-            state = backend.read_state()
+            state = self._measure(backend, frames[k])
+            if state is None:
+                return None
             root = state.root
             assert root is not None
-            if root.pos_m[2] < c.fall_height_m:
-                return None
-            frames[k, 0:3], frames[k, 3:7], frames[k, 7:] = root.pos_m, root.quat_wxyz, state.q_rad
             cmd = np.zeros(3)
             if k >= pursue_from:
                 cmd = follow_command(root.pos_m[:2], float(math3d.yaw(root.quat_wxyz)),
@@ -405,12 +400,9 @@ class ExpertRecorder:
                 if j >= reach.settle:
                     origin, yaw = math3d.heading_frame(root.pos_m, root.quat_wxyz)
                     if arm is None:  # the reach starts where the palm is, body-relative
-                        palm0_h = math3d.point_to_heading(self._palm(frames[k], reach.side),
-                                                          origin, yaw)
-                        cols = ARM_ONLY[reach.side]
-                        arm = (cols, q_expert[cols].copy())
-                        self._arm_seen = frames[k, 7:][cols]
-                    palm0 = math3d.rotate(math3d.from_yaw(yaw), palm0_h) + origin
+                        arm, palm0 = self._begin_reach(frames[k], reach.side, q_expert)
+                        palm0_h = math3d.point_to_heading(palm0, origin, yaw)
+                    palm0 = math3d.point_from_heading(palm0_h, origin, yaw)
                     arm = self._arm_step(frames[k], reach, j, targets[k], arm, palm0)
                     if j >= reach.settle + reach.reach:
                         errors.append(float(np.linalg.norm(
@@ -420,6 +412,25 @@ class ExpertRecorder:
         if not errors or float(np.mean(errors)) > c.follow_tolerance_m:
             return None
         return frames, targets[:len(frames)], near_at
+
+    def _measure(self, backend, out: np.ndarray):  # noqa: ANN001, ANN202 (backend, state)
+        """The measured state, its 36-dim frame written into ``out``; ``None`` once the
+        pelvis is below ``fall_height_m`` (a fall: the clip is discarded)."""
+        state = backend.read_state()
+        root = state.root
+        assert root is not None
+        if root.pos_m[2] < self.cfg.fall_height_m:
+            return None
+        out[0:3], out[3:7], out[7:] = root.pos_m, root.quat_wxyz, state.q_rad
+        return state
+
+    def _begin_reach(self, frame: np.ndarray, side: int, q_expert: np.ndarray
+                     ) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
+        """A reach takes the arm over from the expert's own last targets: ``(arm, the palm's
+        start)``; the expert goes on seeing its arm where it left it."""
+        cols = ARM_ONLY[side]
+        self._arm_seen = frame[7:][cols]
+        return (cols, q_expert[cols].copy()), self._palm(frame, side)
 
     def _palm(self, frame: np.ndarray, side: int) -> np.ndarray:
         kin = self._kinematics()
