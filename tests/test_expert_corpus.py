@@ -3,6 +3,8 @@ holosoma expert, starting and ending at a standstill, written and read back as a
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -146,3 +148,15 @@ def test_follow_and_reach_keeps_the_palm_on_a_moving_target(robot):
     assert all(s.end - s.start <= expert_corpus.FOLLOW_SEGMENT_TICKS for s in segs)
     moved = np.linalg.norm(np.subtract(segs[-1].target_w, segs[0].target_w))
     assert moved > 0.5  # relabelled as the target moved
+
+    # the same draw with its labels led 1 s (--follow-lead-s): the same target path (the
+    # motion may differ: the emulator is shared), each label ahead by the target's velocity
+    # (0.1-0.35 m/s) for 1 s, at the same height
+    led_rec = ExpertRecorder(robot, replace(rec.cfg, follow_lead_s=1.0))
+    led = expert_corpus._follow_clip(led_rec, 0, np.random.default_rng(4), 50, ("stand still",))
+    assert led is not None
+    n = min(len(led.segments), len(m.segments))
+    ahead = [np.subtract(a.target_w, b.target_w) for a, b in zip(
+        led.segments[10:n], m.segments[10:n], strict=True)]  # past the first 0.6 s of labels
+    assert len(ahead) > 20
+    assert all(0.05 < np.hypot(d[0], d[1]) < 0.4 and d[2] == 0.0 for d in ahead), ahead

@@ -31,6 +31,9 @@ class PlannerConfig:
     guidance_text: float = 2.5  # CFG weights; 1.0 = plain conditional, 0.0 = ignore
     guidance_target: float = 1.5
     dropout: float = 0.0
+    # a moving target is asked for where it will be this long after the request
+    # (runtime.replan.lead_point); the lead its follow clips were labelled with
+    target_lead_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("n_layers", "d_model", "n_heads", "ff_mult", "n_text_tokens", "text_dim",
@@ -49,6 +52,9 @@ class PlannerConfig:
             )
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"PlannerConfig.dropout = {self.dropout}: must be in [0, 1)")
+        if not 0.0 <= self.target_lead_s <= 3.0:
+            raise ValueError(f"PlannerConfig.target_lead_s = {self.target_lead_s}: must be in "
+                             f"[0, 3] s")
 
     @classmethod
     def demo(cls) -> PlannerConfig:

@@ -27,6 +27,31 @@ from rbfm_sdk.runtime.planner_worker import PlannerWorker, PlanReply, PlanReques
 #: planning frames of :class:`ReplanConfig` (see there)
 FRAMES = ("ego", "start")
 
+#: :func:`lead_point`'s velocity baseline in training (a replan's interval: 40 - 10 frames)
+LEAD_BASELINE_S = 0.6
+#: a target "moving" faster than this between two requests has jumped (a new command, a
+#: re-acquired track): no lead
+LEAD_MAX_SPEED_M_S = 1.0
+
+
+def lead_point(target_w: np.ndarray, earlier_w: np.ndarray, baseline_s: float,
+               lead_s: float) -> np.ndarray:
+    """Where a target moving in the plane will be ``lead_s`` from now: ``target_w`` plus
+    ``lead_s`` times its horizontal velocity over the last ``baseline_s`` (from
+    ``earlier_w``, where it was then); a copy of ``target_w`` if it moved faster than
+    :data:`LEAD_MAX_SPEED_M_S` (a jump, not a motion). Height is never extrapolated.
+
+    The planner plans toward a static target (the ego-centric reset makes a moving target a
+    sequence of static ones, §3.2), so it trails one that moves. A planner trained on follow
+    clips labelled with this point (``rbfm-sdk train corpus --follow-lead-s``) is told where
+    the target is going, and the runtime asks it with the same point
+    (``PlannerConfig.target_lead_s``)."""
+    out = np.array(target_w, dtype=np.float64)
+    v = (out[:2] - np.asarray(earlier_w, dtype=np.float64)[:2]) / baseline_s
+    if lead_s > 0.0 and float(np.hypot(v[0], v[1])) <= LEAD_MAX_SPEED_M_S:
+        out[:2] += lead_s * v
+    return out
+
 
 @dataclass(frozen=True, kw_only=True)
 class ReplanConfig:
@@ -102,11 +127,13 @@ class Replanner:
     """See the module docstring. ``lockstep`` selects the latency model."""
 
     def __init__(self, worker: PlannerWorker, config: ReplanConfig, *, dt_s: float,
-                 lockstep: bool) -> None:
+                 lockstep: bool, target_lead_s: float = 0.0) -> None:
         self.worker = worker
         self.config = config
         self.dt_s = dt_s
         self.lockstep = lockstep
+        self.target_lead_s = target_lead_s  # the planner's (PlannerConfig.target_lead_s)
+        self._last_target: tuple[int, np.ndarray, int] | None = None  # (k0, target, cmd seq)
         self.seq = 0
         self.requests = 0
         self.failures = 0
@@ -138,7 +165,7 @@ class Replanner:
         if self.config.frame == "start" and self._start_frame is None:
             self._start_frame = np.array(prefix_w[-1])
         req = PlanRequest(seq=self.seq, k0=k0, prefix_w=prefix_w, text=text,
-                          target_w=None if target_w is None else np.array(target_w),
+                          target_w=self._led(k0, target_w, cmd_seq),
                           cmd_seq=cmd_seq, seed=self.config.seed + self.seq,
                           frame_w=self._start_frame)
         self.worker.submit(req)
@@ -146,6 +173,22 @@ class Replanner:
         self._cmd_seq_planned = cmd_seq
         self._in_flight = (self.seq, k0, time.monotonic())
         return req
+
+    def _led(self, k0: int, target_w: np.ndarray | None, cmd_seq: int) -> np.ndarray | None:
+        """The request's target: with ``target_lead_s``, led by its velocity since the
+        previous request of the same command (:func:`lead_point`); the first request of a
+        command, or one more than 2 baselines after the last, is not led."""
+        if target_w is None:
+            self._last_target = None
+            return None
+        target = np.array(target_w, dtype=np.float64)
+        last, self._last_target = self._last_target, (k0, target, cmd_seq)
+        if self.target_lead_s <= 0.0 or last is None or last[2] != cmd_seq:
+            return target
+        gap_s = (k0 - last[0]) * self.dt_s
+        if not 0.0 < gap_s <= 2.0 * LEAD_BASELINE_S:
+            return target
+        return lead_point(target, last[1], gap_s, self.target_lead_s)
 
     def collect(self, k: int) -> tuple[Delivery | None, str | None]:
         """This tick's delivery (or ``None``) and failure (or ``None``)."""

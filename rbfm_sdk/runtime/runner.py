@@ -127,6 +127,16 @@ class BundleModels:
             encoder.encode("stand still")  # load it now, not on the first command
         return planner, encoder
 
+    @property
+    def target_lead_s(self) -> float:
+        """The planner's ``PlannerConfig.target_lead_s`` (the Replanner leads targets by it)."""
+        import json
+
+        from rbfm_sdk.models.configs import PlannerConfig
+
+        manifest = json.loads((Path(self.path) / "manifest.json").read_text())
+        return PlannerConfig.from_dict(manifest["planner"]["config"]).target_lead_s
+
     def load_tracker(self) -> Tracker:
         """In the control loop's process: the tracker only (the runtime warms it up)."""
         from rbfm_sdk.bundle import load_tracker
@@ -323,7 +333,8 @@ class Runtime:
         else:
             assert self.worker is not None
             replanner = Replanner(self.worker, c.replan, dt_s=r.control_dt_s,
-                                  lockstep=isinstance(clock, StepClock))
+                                  lockstep=isinstance(clock, StepClock),
+                                  target_lead_s=getattr(self.models, "target_lead_s", 0.0))
         reach = self._make_reach()
         self.loop = ControlLoop(
             r, self.backend, clock, tracker, replanner, sup, ChunkBuffer(c.ensemble),

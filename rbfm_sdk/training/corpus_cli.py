@@ -33,6 +33,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--moving-fraction", type=float, default=None, metavar="F",
                    help="with --expert: the share of the target clips whose target moves "
                         "(the robot follows it and reaches it while walking); default 0")
+    p.add_argument("--follow-lead-s", type=float, default=None, metavar="S",
+                   help="with --expert: label a moving target where it will be S seconds "
+                        "later at its velocity then (export the planner trained on it with "
+                        "the same target_lead_s); default 0")
     p.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
 
 
@@ -46,6 +50,11 @@ def _expert_overrides(args: argparse.Namespace) -> dict:
             flag = "--" + name.replace("_", "-")
             raise SystemExit(f"rbfm-sdk train corpus: {flag} {value} is outside [0, 1]")
         out[name] = value
+    if args.follow_lead_s is not None:
+        if not 0.0 <= args.follow_lead_s <= 3.0:
+            raise SystemExit(f"rbfm-sdk train corpus: --follow-lead-s {args.follow_lead_s} "
+                             f"is outside [0, 3] s")
+        out["follow_lead_s"] = args.follow_lead_s
     return out
 
 

@@ -26,7 +26,10 @@ that stops before it reaches never shows). Segments: ``stand`` before and after,
 action in between; a pushed clip labels the second after the push ``recover_balance``; a
 moving target is labelled in :data:`FOLLOW_SEGMENT_TICKS` segments, each with the target
 where it was when a chunk whose middle lies in the segment was planned (the planner's
-condition at a replan is the target's position then, §3.2).
+condition at a replan is the target's position then, §3.2) — or, with ``follow_lead_s``,
+where it was going then (:func:`~rbfm_sdk.runtime.replan.lead_point`: its position plus
+``follow_lead_s`` times its velocity), the point the runtime asks a planner trained so with
+(``PlannerConfig.target_lead_s``).
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ from rbfm_sdk import math3d
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.hal.types import JointCommand
 from rbfm_sdk.motion import CHUNK_LEN, FPS, FRAME_DIM
+from rbfm_sdk.runtime.replan import LEAD_BASELINE_S, lead_point
 from rbfm_sdk.training.actions import LOCOMOTION_TEXTS, _speed_words, _texts, reach_texts
 from rbfm_sdk.training.corpus import Motion, Segment, write_corpus
 from rbfm_sdk.training.tracker_bc import cached_emulator
@@ -103,6 +107,7 @@ class ExpertCorpusConfig:
     moving_fraction: float = 0.0  # of the target clips: follow a moving target, reach it
     follow_standoff_m: float = 0.36  # pelvis to target (xy) while following
     follow_tolerance_m: float = 0.1  # a kept clip's mean palm error while it follows
+    follow_lead_s: float = 0.0  # a moving target's label: led this far (replan.lead_point)
     fall_height_m: float = 0.5
 
 
@@ -470,6 +475,27 @@ def _seg(start: int, end: int, action: str, texts: tuple[str, ...],
                                                          float(target[2])))
 
 
+def corpus_follow_lead_s(corpora: list[str] | tuple[str, ...]) -> float:
+    """The ``follow_lead_s`` the expert corpora among ``corpora`` labelled their moving
+    targets with (0 without any): the ``PlannerConfig.target_lead_s`` of a planner trained
+    on them. Corpora with follow clips labelled with different leads are refused."""
+    import json
+
+    leads: dict[float, str] = {}
+    for c in corpora:
+        card = Path(c) / "card.json"
+        if not card.is_file():
+            continue
+        cur = json.loads(card.read_text()).get("curation") or {}
+        rand = cur.get("randomisation") or {}
+        if cur.get("generator") == "expert" and rand.get("moving_fraction", 0.0) > 0.0:
+            leads.setdefault(float(rand.get("follow_lead_s", 0.0)), str(c))
+    if len(leads) > 1:
+        raise ValueError("corpora label moving targets with different leads: " + ", ".join(
+            f"{c} follow_lead_s={lead:g}" for lead, c in sorted(leads.items())))
+    return next(iter(leads), 0.0)
+
+
 def _follow_clip(rec: ExpertRecorder, i: int, rng: np.random.Generator, stand0: int,
                  stand_texts: tuple[str, ...]) -> Motion | None:
     """A follow clip: stand, then follow the moving target and reach it while walking; the
@@ -482,11 +508,15 @@ def _follow_clip(rec: ExpertRecorder, i: int, rng: np.random.Generator, stand0: 
     frames, targets, _ = out
     action = "reach_left" if reach.side == 0 else "reach_right"
     texts = reach_texts(reach.side, True, rng)
-    lead = CHUNK_LEN // 2  # a chunk's label is read at its middle frame, planned this earlier
+    before = CHUNK_LEN // 2  # a chunk's label is read at its middle frame, planned this earlier
+    baseline = int(round(LEAD_BASELINE_S * FPS))
     segs = [_seg(0, stand0, "stand", stand_texts)]
     for a in range(stand0, len(frames), FOLLOW_SEGMENT_TICKS):
         b = min(a + FOLLOW_SEGMENT_TICKS, len(frames))
-        segs.append(_seg(a, b, action, texts, targets[max(0, (a + b) // 2 - lead)]))
+        k = max(0, (a + b) // 2 - before)
+        label = lead_point(targets[k], targets[max(0, k - baseline)], LEAD_BASELINE_S,
+                           rec.cfg.follow_lead_s)
+        segs.append(_seg(a, b, action, texts, label))
     return Motion(name=f"expert_s{rec.cfg.seed}_follow_{i:05d}",
                   frames=frames.astype(np.float32), segments=tuple(segs),
                   source="expert:holosoma-loco")

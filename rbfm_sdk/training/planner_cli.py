@@ -91,6 +91,9 @@ def run(args: argparse.Namespace) -> int:
         from rbfm_sdk.training.dense import DENSE_DIM
 
         cfg = replace(cfg, frame_dim=DENSE_DIM)
+    from rbfm_sdk.training.expert_corpus import corpus_follow_lead_s
+
+    cfg = replace(cfg, target_lead_s=corpus_follow_lead_s(args.corpus))
     encoder = default_encoder() if args.text_encoder == "minilm" else hash_encoder()
     trainer = PlannerTrainer(args.corpus, out, recipe, cfg, encoder)
     if args.resume:

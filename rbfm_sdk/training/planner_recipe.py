@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -334,7 +334,10 @@ class PlannerTrainer:
         from rbfm_sdk.models.checkpoint import read_checkpoint
 
         cfg, state = read_checkpoint(checkpoint, "planner")
-        if PlannerConfig.from_dict(cfg) != self.cfg:
+        # the target lead is the corpus's labelling, not the network's shape: a fine-tune
+        # may change it
+        if replace(PlannerConfig.from_dict(cfg), target_lead_s=self.cfg.target_lead_s) \
+                != self.cfg:
             raise ValueError(f"{checkpoint}: its model config {cfg} differs from this run's "
                              f"{self.cfg.to_dict()}")
         self.net.load_state_dict(state)
