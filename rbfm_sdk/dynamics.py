@@ -162,8 +162,8 @@ class ReferenceDynamics:
         """Joint torques with the reaction on the feet by their sole ``height`` (2,) above
         the lower one: double support, single, or the blend between (module doc)."""
         lower = int(np.argmin(height))
-        w = float(np.clip((SUPPORT_FADE_M - height[1 - lower])
-                          / (SUPPORT_FADE_M - self.contact_height_m), 0.0, 1.0))
+        w = min(max(float(SUPPORT_FADE_M - height[1 - lower])
+                    / (SUPPORT_FADE_M - self.contact_height_m), 0.0), 1.0)
         if w == 1.0:
             return self.reaction((0, 1)).tau_nm
         single = self.reaction((lower,)).tau_nm

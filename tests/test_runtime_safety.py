@@ -177,6 +177,33 @@ def test_every_command_is_clamped_into_the_limits(robot):
     assert h.sup.clamped == robot.n_joints
 
 
+def test_the_clamp_equals_nan_to_num_and_clip_on_wild_commands(robot):
+    """The fast clamp (np.minimum / np.maximum) gives what np.clip(np.nan_to_num(x)) gives,
+    NaN and infinities included, and leaves the command's arrays as they were."""
+    sup = Supervisor(robot, SupervisorConfig())
+    rng = np.random.default_rng(0)
+    wild = np.array([np.nan, np.inf, -np.inf, 0.0])
+    for _ in range(50):
+        f = [rng.normal(0.0, 40.0, robot.n_joints) for _ in range(5)]
+        for x in f:
+            x[rng.integers(robot.n_joints, size=4)] = rng.choice(wild, size=4)
+        cmd = JointCommand(q_rad=f[0], dq_rad_s=f[1], kp_nm_per_rad=f[2], kd_nm_s_per_rad=f[3],
+                           tau_ff_nm=f[4])
+        before = [x.copy() for x in f]
+        out = sup.clamp(cmd)
+        np.testing.assert_array_equal(out.q_rad, np.clip(np.nan_to_num(f[0], nan=0.0),
+                                                         robot.q_min, robot.q_max))
+        np.testing.assert_array_equal(out.dq_rad_s, np.clip(np.nan_to_num(f[1]),
+                                                            -robot.dq_max, robot.dq_max))
+        np.testing.assert_array_equal(out.tau_ff_nm, np.clip(np.nan_to_num(f[4]),
+                                                             -robot.tau_max, robot.tau_max))
+        np.testing.assert_array_equal(out.kp_nm_per_rad, np.maximum(np.nan_to_num(f[2]), 0.0))
+        np.testing.assert_array_equal(out.kd_nm_s_per_rad, np.maximum(np.nan_to_num(f[3]), 0.0))
+        assert sup.clamped == int(np.count_nonzero(out.q_rad != f[0]))
+        for x, b in zip(f, before, strict=True):
+            np.testing.assert_array_equal(x, b)
+
+
 def test_fatal_flags_include_over_temperature(robot):
     h = Harness(robot)
     to_active(h)

@@ -51,6 +51,7 @@ bundles opt into the blend with a ``locomotion_expert`` entry in their manifest.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import cast
 
 import numpy as np
 
@@ -120,6 +121,8 @@ class GaitBlendTracker:
     def __init__(self, skills: Tracker, expert: PolicyTracker,
                  config: BlendConfig | None = None, *, feet: ReferenceDynamics) -> None:
         self.skills, self.expert, self._feet = skills, expert, feet
+        # once, not per tick: a runtime-checkable Protocol's isinstance walks its members
+        self._skills_staged = isinstance(skills, StagedTracker)
         self.config = config if config is not None else BlendConfig()
         for name, kp in (("tracker", skills.kp_nm_per_rad), ("expert", expert.kp_nm_per_rad)):
             if not np.all(np.asarray(kp) > 0):
@@ -227,7 +230,7 @@ class GaitBlendTracker:
     def _fade(self) -> None:
         target = 1.0 if self.walking else 0.0
         up = self._rescue_step if self.rescuing else self._step
-        self.alpha += float(np.clip(target - self.alpha, -self._step, up))
+        self.alpha += min(max(target - self.alpha, -self._step), up)  # (scalar: not np.clip)
 
     def _expert_view(self, state: RobotState) -> RobotState:
         """What the expert observes: with the arms held by the tracker, its own arm targets
@@ -256,9 +259,9 @@ class GaitBlendTracker:
         if self.config.arms == "tracker":
             np.take(q_e, self._arm_joints, out=self._arm_seen)
             self._seen_valid = True
-        if isinstance(self.skills, StagedTracker):
-            q_t = np.asarray((yield from self.skills.act_staged(state, root,
-                                                                self._skills_goals)))
+        if self._skills_staged:
+            staged = cast(StagedTracker, self.skills)
+            q_t = np.asarray((yield from staged.act_staged(state, root, self._skills_goals)))
         else:
             q_t = np.asarray(self.skills.act(state, root, self._skills_goals))
         self._update_alpha(root, stepping)

@@ -242,8 +242,8 @@ class OnnxPolicy:
         col = 0
         for name, _dim, scale, clip in self._layout:
             value = self._term(name, state, root, cmd) * scale
-            if clip is not None:
-                value = np.clip(value, -clip, clip)
+            if clip is not None:  # np.minimum / np.maximum: np.clip's overhead, per term
+                value = np.maximum(np.minimum(value, clip), -clip)
             h = self._hist[name]
             h[:-1] = h[1:]
             h[-1] = value
@@ -285,13 +285,13 @@ class OnnxPolicy:
 
     def step_staged(self, state: RobotState, root: RootPose | None, cmd: np.ndarray) -> Staged:
         """:meth:`step` split at its network call (:class:`~rbfm_sdk.interfaces.Infer`)."""
-        c = np.clip(cmd, self._cmd_lo, self._cmd_hi)
+        c = np.minimum(np.maximum(cmd, self._cmd_lo), self._cmd_hi)
         self._advance_phase(c)
         obs = self.observe(state, root, c)
         raw = yield Infer(self._session, self.infer, (obs,),
                           self.infer_batch if self._batches else None)
-        a = np.clip(np.asarray(raw, dtype=np.float64).reshape(-1), -self.spec.action_clip,
-                    self.spec.action_clip)
+        lim = self.spec.action_clip
+        a = np.maximum(np.minimum(np.asarray(raw, dtype=np.float64).reshape(-1), lim), -lim)
         scaled = a * self.spec.action_scale
         self._action[:] = a if self.spec.action_feedback == "clipped" else scaled
         self._q_out[self._idx] = self._q0 + scaled
