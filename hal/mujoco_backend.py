@@ -162,6 +162,13 @@ class MujocoBackend(RobotBackend):
         self._band_body = self._body_id(o.elastic_band.body) if o.elastic_band else -1
         self._passive_damping = self.robot.array("damping_nm_s_per_rad")
         self._kd = np.zeros(self.robot.n_joints)
+        # _clamp runs before every physics step: views into the model / data and a scratch
+        # row made once (each attribute read of an MjModel / MjData array makes a new view)
+        self._joint_qvel = self.data.qvel[6:]
+        self._force_lo = self.model.actuator_forcerange[:, 0]
+        self._force_hi = self.model.actuator_forcerange[:, 1]
+        self._tau_max = self.robot.tau_max
+        self._kdv = np.zeros(self.robot.n_joints)
         self._pelvis = self._body_id(ROOT_BODY)
         self._sole_geoms = np.array([i for i in range(self.model.ngeom)
                                      if "_sole_" in (self.model.geom(i).name or "")])
@@ -224,9 +231,9 @@ class MujocoBackend(RobotBackend):
     def _clamp(self) -> None:
         """Shift the actuator force range by the implicit damping torque ``kd·dq`` so that the
         total driver torque ``actuator − kd·dq`` stays within ``±tau_max`` (see g1_model)."""
-        kdv = self._kd * self.data.qvel[6:]
-        self.model.actuator_forcerange[:, 0] = kdv - self.robot.tau_max
-        self.model.actuator_forcerange[:, 1] = kdv + self.robot.tau_max
+        kdv = np.multiply(self._kd, self._joint_qvel, out=self._kdv)
+        np.subtract(kdv, self._tau_max, out=self._force_lo)
+        np.add(kdv, self._tau_max, out=self._force_hi)
 
     def _due_events(self) -> None:
         while self._pending and self._pending[0][0] <= self._steps:
@@ -502,6 +509,7 @@ def build_state(robot: RobotConfig, o: MujocoOptions, rng: np.random.Generator, 
     rot = np.zeros(9)
     mujoco.mju_quat2Mat(rot, qpos[3:7])
     hot = temp_c > robot.safety.motor_temp_enter_c
+    any_hot = bool(hot.any())
     return RobotState(
         timestamp_s=stamp_s,
         q_rad=sens[:n] + _noise(rng, o.q_noise_rad, n),
@@ -511,8 +519,8 @@ def build_state(robot: RobotConfig, o: MujocoOptions, rng: np.random.Generator, 
         gyro_rad_s=sens[3 * n + 4:3 * n + 7] + _noise(rng, o.gyro_noise_rad_s, 3),
         accel_m_s2=sens[3 * n + 7:3 * n + 10] + _noise(rng, o.accel_noise_m_s2, 3),
         motor_temp_c=temp_c,
-        faults=Fault.OVER_TEMPERATURE if hot.any() else Fault.NONE,
-        fault_joints=tuple(int(i) for i in np.flatnonzero(hot)),
+        faults=Fault.OVER_TEMPERATURE if any_hot else Fault.NONE,
+        fault_joints=tuple(np.flatnonzero(hot).tolist()) if any_hot else (),
         root=RootPose(pos_m=qpos[:3].copy(), quat_wxyz=qpos[3:7].copy(),
                       lin_vel_m_s=qvel[:3].copy(),
                       ang_vel_rad_s=rot.reshape(3, 3) @ qvel[3:6], ground_truth=True),

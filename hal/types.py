@@ -73,6 +73,27 @@ class RobotState:
         )
 
 
+#: the fields :meth:`JointCommand.validate` checks, in the order it reports them
+_COMMAND_FIELDS = ("q_rad", "dq_rad_s", "kp_nm_per_rad", "kd_nm_s_per_rad", "tau_ff_nm")
+_LIMITS: dict[int, tuple[RobotConfig, np.ndarray, np.ndarray]] = {}
+
+
+def _command_limits(robot: RobotConfig) -> tuple[np.ndarray, np.ndarray]:
+    """``(lo, hi)``, each ``(5, n)``: the limits of :data:`_COMMAND_FIELDS` for ``robot``
+    (cached by identity; the entry holds the config, so its id is not reused). A limit that
+    is not finite is NaN here, so that the fast check of :meth:`JointCommand.validate`,
+    which relies on finite limits to refuse +-inf, fails and the exact check decides."""
+    entry = _LIMITS.get(id(robot))
+    if entry is None or entry[0] is not robot:
+        n = robot.n_joints
+        lo = np.array([robot.q_min, -robot.dq_max, np.zeros(n), np.zeros(n), -robot.tau_max])
+        hi = np.array([robot.q_max, robot.dq_max, robot.kp_max, robot.kd_max, robot.tau_max])
+        lo[~np.isfinite(lo)] = np.nan
+        hi[~np.isfinite(hi)] = np.nan
+        entry = _LIMITS[id(robot)] = (robot, lo, hi)
+    return entry[1], entry[2]
+
+
 @dataclass(frozen=True, kw_only=True)
 class JointCommand:
     """Per-joint MIT-style targets: ``tau = kp·(q − q_meas) + kd·(dq − dq_meas) + tau_ff``."""
@@ -120,8 +141,20 @@ class JointCommand:
     def validate(self, robot: RobotConfig) -> None:
         """Raise :class:`CommandError` naming the field, joint and valid range of the first
         bad value (wrong length, NaN/inf, position/velocity/torque outside limits, gains
-        outside ``[0, robot.kp_max / kd_max]``). A command that fails is never sent."""
+        outside ``[0, robot.kp_max / kd_max]``). A command that fails is never sent.
+
+        Every tick sends one: a command whose fields all have shape ``(n,)`` is checked in
+        one comparison of its stacked fields against the robot's stacked limits (made once
+        per robot); only a failing one is walked field by field for the message."""
         n = robot.n_joints
+        values = [np.asarray(getattr(self, f)) for f in _COMMAND_FIELDS]
+        if all(v.shape == (n,) and v.dtype.kind in "fiub" for v in values):
+            lo, hi = _command_limits(robot)
+            stacked = np.array(values, dtype=np.float64)
+            ok = stacked >= lo  # False for NaN; with finite limits also for +-inf
+            ok &= stacked <= hi
+            if ok.all():
+                return
         limits: dict[str, tuple[np.ndarray, np.ndarray]] = {
             "q_rad": (robot.q_min, robot.q_max),
             "dq_rad_s": (-robot.dq_max, robot.dq_max),

@@ -147,7 +147,9 @@ class _SharedModels:
 class EngineStats:
     """Counts of one :meth:`BatchedEngine.run`: ticks stepped, network calls made and the
     rows they carried (``rows / calls`` is the mean batch), planner requests, and seconds
-    spent in building the episodes, stepping, the tracker phase and the planner."""
+    spent in building the episodes, stepping, the tracker phase and the planner;
+    ``step_cpu_s``: the process's CPU seconds while stepping (on a shared machine the wall
+    time swings with other jobs' load, the CPU time much less)."""
 
     ticks: int = 0
     episode_ticks: int = 0
@@ -158,6 +160,7 @@ class EngineStats:
     step_s: float = 0.0
     tracker_s: float = 0.0
     planner_s: float = 0.0
+    step_cpu_s: float = 0.0
 
 
 #: one replanning seam: (tick, the new chunk's frame for it, the previous plan's), world
@@ -200,6 +203,8 @@ class BatchedEngine:
         self._proto: Tracker | None = None
         self.stats = EngineStats()
         self.batchable: dict[str, bool] = {}  # network → takes a batch (seen in a run)
+        # id(tracker) → its act_staged (None: not staged), for the running batch
+        self._staged: dict[int, Callable[..., Any] | None] = {}
 
     def _load(self, torch_threads: int) -> None:
         if self._pool is None:
@@ -229,6 +234,7 @@ class BatchedEngine:
                 raise ConfigError(f"BatchedEngine: episode {i} sets {', '.join(bad)}: the "
                                   "engine runs closed-loop lockstep episodes only")
         stats = self.stats = EngineStats()
+        self._staged = {}
         t0 = time.perf_counter()
         self._load(configs[0].torch_threads if configs else 1)
         assert self._pool is not None and self._proto is not None
@@ -247,9 +253,10 @@ class BatchedEngine:
                 rt.loop.clock.start()
                 rt.startup.mark("first_tick")
             stats.setup_s = time.perf_counter() - t0
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.process_time()
             self._step_all(runtimes, seams, on_episode, on_tick)
             stats.step_s = time.perf_counter() - t1
+            stats.step_cpu_s = time.process_time() - c1
         except BaseException as exc:
             for rt in runtimes:
                 if rt.loop is not None and not rt.loop.done:
@@ -302,13 +309,19 @@ class BatchedEngine:
         calls (one per network and round), the others one ``act`` each."""
         t0 = time.perf_counter()
         waiting: list[tuple[ControlLoop, Any, Infer]] = []
+        staged = self._staged
         for lp in loops:
-            if not isinstance(lp.tracker, StagedTracker):
+            key = id(lp.tracker)
+            if key not in staged:  # once per episode: a runtime-checkable Protocol's
+                tracker = lp.tracker  # isinstance takes ~10 us, every tick and episode
+                staged[key] = tracker.act_staged if isinstance(tracker, StagedTracker) \
+                    else None
+            act_staged = staged[key]
+            if act_staged is None:
                 lp.track_now()
                 continue
             assert lp.track_inputs is not None
-            self._advance(lp, lp.tracker.act_staged(*lp.track_inputs), None, None, t0,
-                          waiting)
+            self._advance(lp, act_staged(*lp.track_inputs), None, None, t0, waiting)
         while waiting:
             groups: dict[int, list[tuple[ControlLoop, Any, Infer]]] = {}
             for item in waiting:
