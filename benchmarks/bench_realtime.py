@@ -22,6 +22,14 @@ worker, the replies of this run; warm-up reply left out); starv = starvation eve
 want of a plan); falls; start_s = set-up to the first tick (s, Runtime construction on);
 phys = the emulator's real-time factor / physics step lateness p99 (ms).
 
+Beside (``--beside train``): the same rows again with a training run beside the robot's
+software — a process doing what ``rbfm-sdk train`` does to a CPU (a transformer's forward and
+backward passes on torch's 2 threads), unpinned, started before the run and stopped after it
+(paths ``…+train``). Scheduling (``--sched``): the runtime's default, the loop's thread at
+SCHED_FIFO ``DEFAULT_RT_PRIORITY`` where the OS permits it (``RunConfig.rt_priority``, how
+the loop protects itself from the rest of the machine), or ``normal`` (``rt_priority=None``:
+the old path, paths ``…[normal]``), or a row of each.
+
 Timings depend on what else runs on the machine: compare the rows of one invocation.
 """
 
@@ -29,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import sys
 import time
@@ -38,6 +47,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from rbfm_sdk.runtime.clock import DEFAULT_RT_PRIORITY  # noqa: E402
 from rbfm_sdk.runtime.runner import RunConfig, Runtime, resolve_bundle  # noqa: E402
 
 # gestures the demo bundle holds in lockstep (README); "raise both arms" and "squat down" make
@@ -52,15 +62,47 @@ def script(duration_s: float, every_s: float) -> str:
     return ";".join(f"{i * every_s:g}:{TEXTS[i % len(TEXTS)]}" for i in range(n))
 
 
+def train_load(stop: Any) -> None:
+    """A training run's load until ``stop`` is set: forward and backward passes of a small
+    transformer encoder (the planner's size) with Adam, on torch's 2 threads."""
+    import torch
+
+    torch.set_num_threads(2)
+    net = torch.nn.TransformerEncoder(torch.nn.TransformerEncoderLayer(
+        128, 4, 512, batch_first=True), 4)
+    opt = torch.optim.Adam(net.parameters(), 1e-4)
+    x = torch.randn(32, 60, 128)
+    while not stop.is_set():
+        loss = net(x).square().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+
 def run(name: str, *, process: bool, duration_s: float, every_s: float, pin: bool,
-        out: Path | None, engine: str = "auto") -> dict[str, Any]:
+        out: Path | None, engine: str = "auto", beside: bool = False,
+        rt_priority: int | None = None) -> dict[str, Any]:
     cfg = RunConfig(hal="mujoco", lockstep=False, duration_s=duration_s,
                     script=script(duration_s, every_s), hal_options={"process": process},
-                    pin_cpus=pin, profile=True,
+                    pin_cpus=pin, profile=True, rt_priority=rt_priority,
                     out_dir=None if out is None else str(out / name))
+    load = None
+    if beside:
+        ctx = multiprocessing.get_context("spawn")
+        stop = ctx.Event()
+        load = (ctx.Process(target=train_load, args=(stop,), daemon=True), stop)
+        load[0].start()
+        time.sleep(3.0)  # its imports done: the load is on when the robot starts
     t0 = time.monotonic()
-    with Runtime(cfg, resolve_bundle(None, engine=engine)) as rt:
-        s = rt.run()
+    try:
+        with Runtime(cfg, resolve_bundle(None, engine=engine)) as rt:
+            s = rt.run()
+    finally:
+        if load is not None:
+            load[1].set()
+            load[0].join(timeout=10.0)
+            if load[0].is_alive():
+                load[0].kill()
     s["wall_s"] = round(time.monotonic() - t0, 2)
     s["load_avg"] = os.getloadavg()
     return s
@@ -114,6 +156,12 @@ def main() -> int:
     ap.add_argument("--engine", default="auto",
                     help="inference engine(s), comma-separated: each path runs on each "
                          "(e.g. torchscript,onnx)")
+    ap.add_argument("--beside", choices=("none", "train", "both"), default="none",
+                    help="run each path with a training run beside it (train), without "
+                         "(none, default), or a row of each (both)")
+    ap.add_argument("--sched", choices=("fifo", "normal", "both"), default="fifo",
+                    help="the loop thread's scheduling: the runtime's default SCHED_FIFO "
+                         f"{DEFAULT_RT_PRIORITY} (fifo, default), normal, or a row of each")
     ap.add_argument("--out", default=None, help="run directories under this folder")
     ap.add_argument("--json", default=None, metavar="OUT", help="write rows and summaries")
     args = ap.parse_args()
@@ -136,10 +184,20 @@ def main() -> int:
                  for e in engines]
     else:
         paths = [(name, process, pin, engines[0]) for name, process, pin in paths]
+    loads: list[tuple[str, bool, int | None]] = []
+    for suffix, beside in (("", False), ("+train", True)):
+        if args.beside in ("both", "train" if beside else "none"):
+            if args.sched in ("fifo", "both"):
+                loads.append((suffix, beside, DEFAULT_RT_PRIORITY))
+            if args.sched in ("normal", "both"):
+                loads.append((suffix + "[normal]", beside, None))
     rows, summaries = [], {}
-    for name, process, pin, engine in paths:
+    for (base, process, pin, engine), (suffix, beside, prio) in (
+            (p, ld) for p in paths for ld in loads):
+        name = base + suffix
         s = run(name.replace("/", "_"), process=process, duration_s=args.duration,
-                every_s=args.every, pin=pin, out=out, engine=engine)
+                every_s=args.every, pin=pin, out=out, engine=engine, beside=beside,
+                rt_priority=prio)
         summaries[name] = s
         rows.append(row(name, s))
         s["path"] = name

@@ -279,6 +279,17 @@ def test_rt_priority_runs_the_loop_at_sched_fifo_and_gives_the_thread_back(robot
     assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
 
 
+def test_real_time_runs_ask_for_sched_fifo_by_default_and_refuse_a_bad_priority():
+    from rbfm_sdk.errors import ConfigError
+    from rbfm_sdk.runtime.clock import DEFAULT_RT_PRIORITY
+
+    assert RunConfig().rt_priority == DEFAULT_RT_PRIORITY
+    assert RunConfig(rt_priority=None).rt_priority is None  # normal scheduling
+    for bad in (0, 100, 1.5, "50"):
+        with pytest.raises(ConfigError, match=r"rt_priority = .*\[1, 99\]"):
+            RunConfig(rt_priority=bad)
+
+
 def test_killing_the_emulator_mid_run_ends_the_loop_in_damping(robot, models):
     cfg = RunConfig(hal="mujoco", lockstep=False, worker="thread", duration_s=4.0,
                     text="wave right hand")

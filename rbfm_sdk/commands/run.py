@@ -27,6 +27,7 @@ HELP = "run the closed loop (planner + tracker) on a backend, with text/target c
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from rbfm_sdk.runtime.clock import DEFAULT_RT_PRIORITY
     from rbfm_sdk.runtime.commands import DEFAULT_PORT
 
     add_hal_arguments(parser)
@@ -104,8 +105,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"live command port on 127.0.0.1 (default {DEFAULT_PORT}; 0: any)")
     parser.add_argument("--no-listen", action="store_true", help="no live command channel")
     parser.add_argument("--out", default=None, help="run directory (default runs/<time>)")
-    parser.add_argument("--rt-priority", type=int, default=None, metavar="N",
-                        help="real time: run the loop's thread under SCHED_FIFO priority N")
+    parser.add_argument("--rt-priority", type=int, default=DEFAULT_RT_PRIORITY, metavar="N",
+                        help="real time: the loop's thread under SCHED_FIFO priority N where "
+                             f"the OS permits it (default {DEFAULT_RT_PRIORITY}; 0: normal "
+                             "scheduling)")
     parser.add_argument("--view", nargs="?", type=int, const=8080, default=None,
                         metavar="PORT",
                         help="show the run in the browser on 127.0.0.1:PORT (default 8080; "
@@ -211,7 +214,7 @@ def build_config(args: argparse.Namespace) -> Any:
                             timeout_s=args.planner_timeout, seed=args.seed),
         pushes=tuple(parse_push(p) for p in args.push),
         port=None if args.no_listen else args.port, out_dir=out, video=args.video,
-        rt_priority=args.rt_priority, reference=args.reference, policy=args.policy,
+        rt_priority=args.rt_priority or None, reference=args.reference, policy=args.policy,
         cmd_vel=parse_cmd_vel(args.cmd_vel) if args.cmd_vel else (0.0, 0.0, 0.0),
         profile=args.profile)
 
@@ -332,6 +335,11 @@ def _print_summary(s: dict[str, Any], out_dir: str | None) -> None:
         kind = ("its own process" if s["emulator"] == "process"
                 else "a thread of the loop's process")
         print(f"  emulator physics in {kind}; {pins}")
+    if s.get("scheduling"):
+        sched = s["scheduling"]
+        print(f"  loop thread scheduling: {sched}" + (
+            " (the loop runs at normal priority: give the user CAP_SYS_NICE or an rtprio "
+            "limit, see the README)" if sched.startswith("refused") else ""))
     if s.get("reaching"):
         _print_reaching(s["reaching"])
     if out_dir:

@@ -40,7 +40,7 @@ from rbfm_sdk.hal.base import RobotBackend
 from rbfm_sdk.hal.types import RobotState, RootPose
 from rbfm_sdk.interfaces import Planner, TextEncoder, Tracker
 from rbfm_sdk.runtime.chunks import ChunkBuffer, EnsembleConfig
-from rbfm_sdk.runtime.clock import Clock, StepClock, WallClock
+from rbfm_sdk.runtime.clock import DEFAULT_RT_PRIORITY, Clock, StepClock, WallClock
 from rbfm_sdk.runtime.commands import CommandServer, CommandState, parse_script
 from rbfm_sdk.runtime.loop import ControlLoop
 from rbfm_sdk.runtime.planner_worker import PlannerWorker, make_worker
@@ -193,7 +193,9 @@ class RunConfig:
     port: int | None = None
     out_dir: str | None = None
     video: str | None = None
-    rt_priority: int | None = None  # real time: SCHED_FIFO priority of the loop's thread
+    # real time: SCHED_FIFO priority (1-99) of the loop's thread where the OS permits it
+    # (else normal scheduling, said in the summary's meta); None: normal scheduling
+    rt_priority: int | None = DEFAULT_RT_PRIORITY
     reference: str | None = None  # track this motion (.npz 'frames') open loop: no planner
     policy: str | None = None  # an RL velocity policy (spec name or YAML) instead of the pair
     cmd_vel: tuple[float, float, float] = (0.0, 0.0, 0.0)  # its command [vx, vy, wz]
@@ -201,6 +203,10 @@ class RunConfig:
     pin_cpus: bool = True  # real time, emulator process, >= 2 CPUs: pin the loop apart
 
     def __post_init__(self) -> None:
+        if self.rt_priority is not None and not (
+                isinstance(self.rt_priority, int) and 1 <= self.rt_priority <= 99):
+            raise ConfigError(f"RunConfig.rt_priority = {self.rt_priority!r}: must be a "
+                              f"SCHED_FIFO priority in [1, 99], or None (normal scheduling)")
         if not isinstance(self.pin_cpus, bool):
             raise ConfigError(f"RunConfig.pin_cpus = {self.pin_cpus!r}: must be True or False")
         if not self.duration_s > 0:
@@ -556,6 +562,9 @@ class Runtime:
                      "commands_malformed": 0 if self.server is None else self.server.malformed}
         extra["emulator"] = _emulator_kind(self.backend)
         extra["placement"] = self.placement
+        # the loop thread's scheduling in real time: "SCHED_FIFO N", "refused: …" or normal
+        extra["scheduling"] = (None if self.config.lockstep else
+                               self.recorder.meta.get("rt_priority", "normal"))
         wd = self.watchdog
         extra["watchdog"] = None if wd is None else {
             "bound_s": wd.bound_s, "busy_bound_s": wd.busy_bound_s, "tripped": wd.tripped,
