@@ -274,6 +274,8 @@ def test_rt_priority_runs_the_loop_at_sched_fifo_and_gives_the_thread_back(robot
     assert s["final_mode"] == "DAMPING" and seen
     if said == "SCHED_FIFO 10":
         assert set(seen) == {os.SCHED_FIFO}
+        # the emulator's threads below the loop (a thread worker: no planner process)
+        assert s["scheduling"] == {"loop": "SCHED_FIFO 10", "emulator": "SCHED_FIFO 5"}
     else:  # not permitted: said so, and nothing changed
         assert said.startswith("refused") and set(seen) == {before[0]}
     assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before

@@ -337,9 +337,9 @@ def _print_summary(s: dict[str, Any], out_dir: str | None) -> None:
         print(f"  emulator physics in {kind}; {pins}")
     if s.get("scheduling"):
         sched = s["scheduling"]
-        print(f"  loop thread scheduling: {sched}" + (
+        print("  scheduling: " + ", ".join(f"{k} {v}" for k, v in sched.items()) + (
             " (the loop runs at normal priority: give the user CAP_SYS_NICE or an rtprio "
-            "limit, see the README)" if sched.startswith("refused") else ""))
+            "limit, see the README)" if sched["loop"].startswith("refused") else ""))
     if s.get("reaching"):
         _print_reaching(s["reaching"])
     if out_dir:

@@ -490,6 +490,10 @@ class Runtime:
             sched = os.sched_getscheduler(0), os.sched_getparam(0)
             self.recorder.meta["rt_priority"] = _set_fifo(self.config.rt_priority)
         restore = self._place_cpus() if realtime else None
+        prio = self.config.rt_priority
+        if (sched is not None and prio is not None
+                and self.recorder.meta["rt_priority"].startswith("SCHED_FIFO")):
+            self.recorder.meta["rt_priority_others"] = self._raise_others(prio)
         if realtime:  # set-up and warm-up objects out of the collector's way (collected in
             gc.freeze()  # _open): full collections on a tick traverse only the run's own
         if self.watchdog is not None:
@@ -550,6 +554,21 @@ class Runtime:
         self.placement = placed
         return before
 
+    def _raise_others(self, priority: int) -> dict[str, str]:
+        """With the loop's thread at SCHED_FIFO ``priority``: the emulator's threads at
+        ``priority - 5`` and the planner's at ``priority - 10``, so that on their shared CPU
+        the 500 Hz physics steps preempt a chunk's computation and both preempt whatever
+        else runs (a training run beside the robot's software), while the loop preempts all
+        three. The text encoder's process stays at nice 19. Each says what it got."""
+        got: dict[str, str] = {}
+        emulator = getattr(self.backend, "pid", None) if self.backend is not None else None
+        planner = getattr(getattr(self.worker, "_proc", None), "pid", None)
+        for name, pid, prio in (("emulator", emulator, max(1, priority - 5)),
+                                ("planner", planner, max(1, priority - 10))):
+            if isinstance(pid, int):
+                got[name] = _set_fifo(prio, pid, all_threads=True)
+        return got
+
     def _finish(self) -> dict[str, Any]:
         loop = self.loop
         extra: dict[str, Any] = {}
@@ -563,8 +582,9 @@ class Runtime:
         extra["emulator"] = _emulator_kind(self.backend)
         extra["placement"] = self.placement
         # the loop thread's scheduling in real time: "SCHED_FIFO N", "refused: …" or normal
-        extra["scheduling"] = (None if self.config.lockstep else
-                               self.recorder.meta.get("rt_priority", "normal"))
+        extra["scheduling"] = (None if self.config.lockstep else {
+            "loop": self.recorder.meta.get("rt_priority", "normal"),
+            **self.recorder.meta.get("rt_priority_others", {})})
         wd = self.watchdog
         extra["watchdog"] = None if wd is None else {
             "bound_s": wd.bound_s, "busy_bound_s": wd.busy_bound_s, "tripped": wd.tripped,
@@ -686,12 +706,21 @@ def _children(pid: int) -> list[int]:
     return found
 
 
-def _set_fifo(priority: int) -> str:
-    """Real-time scheduling for the calling thread (the loop's), as the paper isolates its
-    controller process; threads started earlier (physics, command server) keep theirs.
-    :meth:`Runtime.run` gives the thread its old scheduling back when the loop ends."""
+def _set_fifo(priority: int, pid: int = 0, *, all_threads: bool = False) -> str:
+    """Real-time scheduling for thread ``pid`` (0: the calling thread, the loop's), as the
+    paper isolates its controller process; with ``all_threads`` every thread of process
+    ``pid``. Threads started earlier in the loop's process (command server, recorder) keep
+    theirs. :meth:`Runtime.run` gives the loop's thread its old scheduling back when the
+    loop ends (the child processes end with the run)."""
+    tids = [pid]
+    if all_threads:
+        try:
+            tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        except OSError:
+            pass
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        for tid in tids:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
     except (OSError, AttributeError) as exc:
         return f"refused: {exc}"
     return f"SCHED_FIFO {priority}"
