@@ -125,6 +125,8 @@ def test_a_staged_tracker_is_called_once_per_tick_for_all_episodes(robot, models
     # the longest-tracking episode (they all start tracking at the same tick)
     assert st.tracker_calls["_JointsOf"] == max(tracked)
     assert st.tracker_calls["_JointsOf"] < 0.5 * st.tracker_rows["_JointsOf"]
+    assert 0.0 < st.step_cpu_s and st.episode_ticks == sum(
+        len(ep.recorder.arrays()["tick"]) for ep in episodes)
     # the warm-up calls (3 per episode, through act) carry one row each
     assert rows - calls == st.tracker_rows["_JointsOf"] - st.tracker_calls["_JointsOf"]
     _JointsOf.calls = _JointsOf.rows = 0

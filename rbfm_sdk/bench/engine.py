@@ -222,12 +222,12 @@ class BatchedEngine:
         ``on_tick(ticks)``: called after every tick with the ticks stepped so far (e.g. a
         progress bar; all episodes start on the same tick).
         Each config must be a lockstep run on a simulated backend with no live command
-        channel, video, real-time priority or policy (a ``reference`` motion is tracked
-        open loop: no planner, the episode's tracker as in the others)."""
+        channel, video or policy (a ``reference`` motion is tracked open loop: no planner,
+        the episode's tracker as in the others). ``rt_priority`` is inert here: the
+        runtime sets it only in real time (and its default is no longer ``None``)."""
         for i, c in enumerate(configs):
             bad = [name for name, on in (("lockstep=False", not c.lockstep),
                                          ("port", c.port is not None), ("video", c.video),
-                                         ("rt_priority", c.rt_priority is not None),
                                          ("policy", c.policy))
                    if on]
             if bad:
