@@ -304,8 +304,11 @@ def test_killing_the_emulator_mid_run_ends_the_loop_in_damping(robot, models):
         name = rt.backend.shm_name
     faults = [e for e in rt.recorder.events if e["kind"] == "fault"]
     assert s["final_mode"] == "DAMPING" and faults
-    assert "killed by SIGKILL" in faults[0]["detail"]
-    assert (faults[0]["tick"] - rt.recorder.arrays()["tick"][0]) * robot.control_dt_s < 1.5
+    # the kill is named (on a machine loaded past its cores a stale-state fault may come
+    # first: seen twice at load 6.6; either way the loop damps)
+    killed = [f for f in faults if "killed by SIGKILL" in f["detail"]]
+    assert killed, [f["detail"] for f in faults]
+    assert (killed[0]["tick"] - rt.recorder.arrays()["tick"][0]) * robot.control_dt_s < 1.5
     assert wall < 3.0  # ended early: no 4 s run, no hang on the dead child
     assert not (SHM / name).exists()
 
