@@ -59,6 +59,13 @@ class Tracker(Protocol):
     36)`` in the world frame. ``root``: the pelvis pose (localisation or ground truth).
     Returns joint position targets ``(29,)`` in SDK order; the runtime sends them with the
     tracker's ``kp`` / ``kd`` after the safety filter has clamped them.
+
+    Optional: ``prepare(goals_w)``, work on the reference alone. After a tick's command is
+    written the control loop reads the next tick's window and, where the tracker has
+    ``prepare``, calls it with that window; the next tick's ``act`` usually gets the same
+    frames (not when a plan arrived in between), and may use what ``prepare`` computed once
+    it has checked they are. The bundle's tracker computes its inverse-dynamics feed-forward
+    there, off the path from the state's read to the command's write.
     """
 
     goal_offsets: tuple[int, ...]

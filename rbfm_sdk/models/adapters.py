@@ -92,6 +92,10 @@ class ModelTracker:
                                   if o in self.goal_offsets])
         self._goals = np.zeros((len(self._goal_rows), FRAME_DIM))
         self._ff_frames = np.zeros((len(self._ff_rows), FRAME_DIM))
+        # the feed-forward is a function of its frames alone: kept with the frames it was
+        # computed for (prepare() computes it ahead of the tick that uses it)
+        self._ff = np.zeros(len(kp_nm_per_rad))
+        self._ff_of = np.full_like(self._ff_frames, np.nan)  # NaN: equal to no frames
         self.kp_nm_per_rad = np.array(kp_nm_per_rad, dtype=np.float64)
         self.kd_nm_s_per_rad = np.array(kd_nm_s_per_rad, dtype=np.float64)
         self.kp_nm_per_rad.flags.writeable = False
@@ -120,9 +124,25 @@ class ModelTracker:
         :attr:`goal_offsets` (zeros without the inverse-dynamics feed-forward)."""
         if self._dynamics is None:
             return np.zeros_like(self.kp_nm_per_rad)
-        np.take(np.asarray(goals_w, dtype=np.float64), self._ff_rows, axis=0,
-                out=self._ff_frames)
-        return self._dynamics.torques(self._ff_frames) / self.kp_nm_per_rad
+        return self._feedforward(goals_w).copy()
+
+    def prepare(self, goals_w: np.ndarray) -> None:
+        """Work that depends on the reference alone, done ahead of the tick whose window
+        ``goals_w`` is (:class:`~rbfm_sdk.interfaces.Tracker`): the inverse-dynamics
+        feed-forward. :meth:`act` uses it when it is given the same frames."""
+        if self._dynamics is not None:
+            self._feedforward(goals_w)
+
+    def _feedforward(self, goals_w: np.ndarray) -> np.ndarray:
+        """``tau_ff / kp`` in a reused buffer, computed only for frames it was not
+        computed for last (one comparison of three frames, ~2 µs, against ~0.3 ms)."""
+        assert self._dynamics is not None
+        frames = self._ff_frames
+        np.take(np.asarray(goals_w, dtype=np.float64), self._ff_rows, axis=0, out=frames)
+        if not np.array_equal(frames, self._ff_of):
+            np.divide(self._dynamics.torques(frames), self.kp_nm_per_rad, out=self._ff)
+            self._ff_of[:] = frames
+        return self._ff
 
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
         """Joint targets ``(n,)`` rad for reference frames ``goals_w`` ``(N, 36)`` (world)
@@ -150,7 +170,7 @@ class ModelTracker:
         if laps is not None:
             laps.lap_infer()
         if self._dynamics is not None:
-            q += self.feedforward(goals_w)
+            q += self._feedforward(goals_w)
             if laps is not None:
                 laps.lap_feedforward()
         return q

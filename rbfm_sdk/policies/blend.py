@@ -169,6 +169,14 @@ class GaitBlendTracker:
         self._seen_valid = False  # _arm_seen holds a tick's targets (not right after a reset)
         self._view_q = np.zeros_like(self.kp_nm_per_rad)  # the expert's view, reused per tick
         self._view_dq = np.zeros_like(self.kp_nm_per_rad)
+        # prepare(): the skills tracker's own, and the planned soles' lift kept with the
+        # frames it was read from (NaN: equal to no frames)
+        prepare = getattr(skills, "prepare", None)
+        self._skills_prepare = prepare if callable(prepare) else None
+        self._prepared_goals = np.zeros_like(self._skills_goals)
+        self._lift_frames = np.zeros_like(self._expert_goals)
+        self._lift_of = np.full_like(self._expert_goals, np.nan)
+        self._lifted = False
 
     @classmethod
     def with_expert(cls, skills: Tracker, policy: str, robot: RobotConfig,
@@ -190,12 +198,29 @@ class GaitBlendTracker:
         self._ticks, self.rescuing, self._speed, self._stepped = 0, False, 0.0, 0
         self._seen_valid = False
 
-    def _steps(self, goals_w: np.ndarray) -> bool:
-        """Whether the reference has lifted a foot within the last ``step_hold_s`` (its soles
-        read at the expert's goals: now and ``TWIST_WINDOW`` ahead)."""
-        lifted = False
-        for i in self._expert_rows:  # two FK calls, no per-tick allocation
-            lifted = lifted or self._feet.sole_lift_m(goals_w[i]) > self.config.step_on_m
+    def prepare(self, goals_w: np.ndarray) -> None:
+        """The reference-only work of the tick whose window ``goals_w`` is, ahead of it
+        (:class:`~rbfm_sdk.interfaces.Tracker`): the skills tracker's (its feed-forward) and
+        whether the planned soles lift."""
+        if self._skills_prepare is not None:
+            np.take(goals_w, self._skills_rows, axis=0, out=self._prepared_goals)
+            self._skills_prepare(self._prepared_goals)
+        np.take(goals_w, self._expert_rows, axis=0, out=self._lift_frames)
+        self._lifts(self._lift_frames)
+
+    def _lifts(self, frames: np.ndarray) -> bool:
+        """Whether the reference lifts a foot in ``frames`` (the expert's goals: now and
+        ``TWIST_WINDOW`` ahead); two FK calls for frames it was not asked about last."""
+        if not np.array_equal(frames, self._lift_of):
+            self._lifted = any(self._feet.sole_lift_m(f) > self.config.step_on_m
+                               for f in frames)
+            self._lift_of[:] = frames
+        return self._lifted
+
+    def _steps(self) -> bool:
+        """Whether the reference has lifted a foot within the last ``step_hold_s`` (read on
+        this tick's expert goals)."""
+        lifted = self._lifts(self._expert_goals)
         self._stepped = self._step_hold if lifted else max(0, self._stepped - 1)
         return self._stepped > 0
 
@@ -252,7 +277,7 @@ class GaitBlendTracker:
         tracker's (where it is staged; else its plain ``act``)."""
         np.take(goals_w, self._expert_rows, axis=0, out=self._expert_goals)
         np.take(goals_w, self._skills_rows, axis=0, out=self._skills_goals)
-        stepping = self._steps(goals_w)
+        stepping = self._steps()
         self.expert.reference_steps = stepping
         q_e = yield from self.expert.act_staged(self._expert_view(state), root,
                                                 self._expert_goals)

@@ -99,7 +99,9 @@ class ChunkBuffer:
 
     ``capacity`` ticks of ring storage must exceed the chunk length plus the tracker's
     look-ahead. ``executed`` is the last tick whose reference was taken; inserts never
-    touch it or anything before it.
+    touch it or anything before it. ``revision`` changes with every insert and clear, and
+    only then: a window read twice at one revision is the same frames (the control loop
+    reads the next tick's window ahead, after a tick's command is written).
     """
 
     def __init__(self, config: EnsembleConfig | None = None, *, capacity: int = 256) -> None:
@@ -119,6 +121,7 @@ class ChunkBuffer:
         self.executed = -1
         self.used_tag = -1  # tag of the newest prediction in the last frame() result
         self.used_n = 0  # predictions blended in the last frame() result
+        self.revision = 0  # counts inserts and clears: equal revisions, equal frames
         # on_seam(tick, new_frame, previous_frame): see the module docstring; the arrays are
         # the caller's chunk row and a scratch row of this buffer (copy what you keep)
         self.on_seam: Callable[[int, np.ndarray, np.ndarray], None] | None = None
@@ -131,6 +134,7 @@ class ChunkBuffer:
         """Store ``frames_w`` ``(T, 36)`` for ticks ``first_tick …``; frames for ticks
         before ``now_tick`` (already executed, or being executed) are dropped."""
         frames_w = np.asarray(frames_w, dtype=np.float64)
+        self.revision += 1
         if frames_w.ndim != 2 or frames_w.shape[1] != FRAME_DIM:
             raise ValueError(f"chunk: shape {frames_w.shape}, expected (T, {FRAME_DIM})")
         if frames_w.shape[0] + 1 >= self.capacity:
@@ -173,6 +177,7 @@ class ChunkBuffer:
         self._slot_tick[:] = -1
         self._n[:] = 0
         self.last_tick = self.executed
+        self.revision += 1
 
     def _new_serial(self, start: int, tag: int) -> int:
         self._serial += 1

@@ -41,6 +41,7 @@ from rbfm_sdk.runtime.profile import (
     HOUSEKEEPING,
     MEASURE,
     NULL_PROFILER,
+    PREPARE,
     READ,
     RECEIVE,
     REFERENCE,
@@ -154,6 +155,13 @@ class ControlLoop:
         supervisor.on_hold = buffer.clear
         self._offsets = tuple(int(o) for o in tracker.goal_offsets)
         self._goals = np.zeros((len(self._offsets), FRAME_DIM))
+        # the next tick's window, read after this tick's write, and the buffer revision and
+        # tick it was read at (see end_tick); the tracker's prepare() works on it
+        prepare = getattr(tracker, "prepare", None)
+        self._prepare: Callable[[np.ndarray], None] | None = prepare if callable(prepare) \
+            else None
+        self._next_goals = np.zeros_like(self._goals)
+        self._next_key = (-1, -1)
         self._ramp_start: tuple[int, np.ndarray, float] | None = None  # serial, q0, z0
         self._ref = np.zeros(FRAME_DIM)
         self._frame = np.zeros(FRAME_DIM)
@@ -312,6 +320,8 @@ class ControlLoop:
                 self.replanner.submit(k, self.history.snapshot(), self.commands.text, target,
                                       self.commands.seq)
         prof.lap(REPLAN)
+        self._prepare_next(k)
+        prof.lap(PREPARE)
         self.rec.record(tick=k, t_wall_s=self._t_wall, mode=int(sup.mode),
                         lateness_s=self.clock.lateness_s,
                         compute_s=time.perf_counter() - self._t0, tracker_s=self._tracker_s,
@@ -328,6 +338,18 @@ class ControlLoop:
         if wd is not None:
             wd.beat(k)
         prof.end(HOUSEKEEPING)
+
+    def _prepare_next(self, k: int) -> None:
+        """After the command is written: the window of tick ``k + 1`` and the tracker's
+        reference-only work on it (its ``prepare``), off the path from the state's read to
+        the command's write. Tick ``k + 1`` uses the window if no plan arrived in between
+        (the buffer's revision); the tracker checks that its goals are the frames it
+        prepared. Nothing is done while the loop does not track the plan."""
+        if self.sup.mode is Mode.ACTIVE and self.buffer.window(k + 1, self._offsets,
+                                                               self._next_goals):
+            self._next_key = (k + 1, self.buffer.revision)
+            if self._prepare is not None:
+                self._prepare(self._next_goals)
 
     def _housekeeping(self, k: int, now_s: float, duration_s: float | None) -> None:
         while self._pushes and self._pushes[0][0] <= now_s:
@@ -410,6 +432,8 @@ class ControlLoop:
             self.tracker.reset(state, root)
         if ramp:
             self._ramp_goals(root)
+        elif self._next_key == (self.tick, self.buffer.revision):
+            np.copyto(self._goals, self._next_goals)  # read after the last tick's write
         else:
             self.buffer.window(self.tick, self._offsets, self._goals)
         self.profiler.lap(REFERENCE)

@@ -49,11 +49,12 @@ STAGES: tuple[str, ...] = (
     "safety",         # supervisor: mode logic, clamps, the joint command
     "write",          # HAL write_command
     "replan",         # replan rule, state-history snapshot, request posted to the planner
+    "prepare",        # the next tick's window and the tracker's reference-only work on it
     "telemetry",      # the run recorder's row
     "hooks",          # on_tick hooks: video frames, the reaching session
 )
 (HOUSEKEEPING, READ, MEASURE, RECEIVE, REFERENCE, TRACKER_OTHER, OBSERVE, INFER, FEEDFORWARD,
- SAFETY, WRITE, REPLAN, TELEMETRY, HOOKS) = range(len(STAGES))
+ SAFETY, WRITE, REPLAN, PREPARE, TELEMETRY, HOOKS) = range(len(STAGES))
 
 _TOTAL, _TICK = len(STAGES), len(STAGES) + 1  # the columns after the stages
 
@@ -64,6 +65,9 @@ STAGE_DOC = {
     "tracker_other": "the tracker call outside observe / infer / feedforward: all of it for a "
                      "tracker that does not split its call (an RL policy, a fixture); with a "
                      "bundle's locomotion expert, the expert policy and the torque blend",
+    "prepare": "after the command is written: the next tick's reference window and the "
+               "tracker's work on the reference alone (its prepare: the feed-forward, the "
+               "planned soles); the next tick uses them unless a plan arrives in between",
 }
 
 
