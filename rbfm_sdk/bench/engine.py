@@ -115,6 +115,8 @@ class PlanHandle(PlannerWorker):
         self.pool.pending.append((self, req))
 
     def poll(self, timeout_s: float = 0.0) -> PlanReply | None:
+        if not self.inbox and any(h is self for h, _ in self.pool.pending):
+            self.pool.serve()  # asked for before the tick's end (a latency of one tick)
         if not self.inbox:
             return None
         return replace(self.inbox.pop(0), received_s=time.monotonic())

@@ -3,13 +3,20 @@
 One tick::
 
     read HAL → measured 36-dim frame into the state history
-             → replies from the planner into the chunk buffer
              → reference for tick k + the tracker's goal window (tracker.goal_offsets)
              → tracker → safety filter → HAL write
-             → post a replan request if due → telemetry
+             → post a replan request if due
+             → replies from the planner into the chunk buffer, for tick k + 1 on
+             → the window of tick k + 1 and the tracker's reference-only work on it
+             → telemetry
 
-The loop never waits for the planner (in lockstep it waits only for a reply whose modelled
-arrival tick has come — simulated time stands still meanwhile). Buffers on this path are
+Between the read and the write the tick does only what depends on the measured state: a
+plan is taken into the buffer, and the next tick's reference prepared, after the write
+(a reply that arrives while the loop waits for its next tick is taken at the end of that
+tick, one tick later than at its start would be; in lockstep the reply whose modelled
+arrival is tick k + 1 is taken at the end of tick k, for the same tick as before). The loop
+never waits for the planner (in lockstep it waits only for a reply whose modelled arrival
+tick has come — simulated time stands still meanwhile). Buffers on this path are
 preallocated; the only per-tick allocations are the small command arrays the HAL keeps.
 No string formatting or logging happens per tick; rare things become telemetry events.
 
@@ -242,8 +249,8 @@ class ControlLoop:
 
     def begin_tick(self, duration_s: float | None = None) -> bool:
         """The tick up to the tracker: wait for the tick (lockstep: physics advances),
-        housekeeping, read, measure, planner replies, this tick's reference and the
-        tracker's goal window. Returns whether the tracker is to run this tick; then its
+        housekeeping, read, measure, this tick's reference and the tracker's goal
+        window. Returns whether the tracker is to run this tick; then its
         inputs are :attr:`track_inputs` and its result goes to :meth:`finish_track`."""
         k = self.clock.wait()
         prof = self.profiler
@@ -270,8 +277,6 @@ class ControlLoop:
             if sup.mode is Mode.PASSIVE and self.auto_engage and self._stop_reason is None:
                 sup.engage(state)
         prof.lap(MEASURE)
-        self._receive(k, state)
-        prof.lap(RECEIVE)
         self._have_ref = self.buffer.take(k, self._ref)
         sup.update_reference(self._have_ref, state)
         prof.lap(REFERENCE)
@@ -303,7 +308,8 @@ class ControlLoop:
 
     def end_tick(self) -> None:
         """The tick after the tracker: safety filter, HAL write, a replan request if due,
-        telemetry, hooks, the end check and the watchdog's beat."""
+        the planner's reply for the next tick, the next tick's window prepared, telemetry,
+        hooks, the end check and the watchdog's beat."""
         k, prof, sup = self.tick, self.profiler, self.sup
         state, fresh, have_ref = self._tick_state, self._fresh, self._have_ref
         cmd = sup.command(state, fresh, self._q_track, self.tracker.kp_nm_per_rad,
@@ -320,6 +326,8 @@ class ControlLoop:
                 self.replanner.submit(k, self.history.snapshot(), self.commands.text, target,
                                       self.commands.seq)
         prof.lap(REPLAN)
+        self._receive(k + 1, state)
+        prof.lap(RECEIVE)
         self._prepare_next(k)
         prof.lap(PREPARE)
         self.rec.record(tick=k, t_wall_s=self._t_wall, mode=int(sup.mode),
@@ -401,6 +409,8 @@ class ControlLoop:
         self._frame[JOINTS] = state.q_rad
 
     def _receive(self, k: int, state: RobotState | None) -> None:
+        """The planner's reply due by tick ``k`` (called at the end of tick ``k − 1``)
+        into the buffer, or its failure to the supervisor."""
         delivery, failure = self.replanner.collect(k)
         if failure is not None:
             self.sup.planner_failed(failure, state)

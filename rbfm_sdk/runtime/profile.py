@@ -40,7 +40,6 @@ STAGES: tuple[str, ...] = (
     "housekeeping",   # pushes, command schedule / socket poll, stop checks; end-of-run check
     "read",           # HAL read_state
     "measure",        # state checks (staleness, faults), measured frame, state history
-    "receive",        # planner replies → chunk buffer (lockstep: with the wait for a reply)
     "reference",      # this tick's reference from the chunk buffer, the tracker's goal window
     "tracker_other",  # the tracker call outside the three stages below (see STAGE_DOC)
     "observe",        # the tracker's observation (proprioception history, goals)
@@ -49,18 +48,20 @@ STAGES: tuple[str, ...] = (
     "safety",         # supervisor: mode logic, clamps, the joint command
     "write",          # HAL write_command
     "replan",         # replan rule, state-history snapshot, request posted to the planner
+    "receive",        # planner replies for the next tick → chunk buffer (lockstep: the wait)
     "prepare",        # the next tick's window and the tracker's reference-only work on it
     "telemetry",      # the run recorder's row
     "hooks",          # on_tick hooks: video frames, the reaching session
 )
-(HOUSEKEEPING, READ, MEASURE, RECEIVE, REFERENCE, TRACKER_OTHER, OBSERVE, INFER, FEEDFORWARD,
- SAFETY, WRITE, REPLAN, PREPARE, TELEMETRY, HOOKS) = range(len(STAGES))
+(HOUSEKEEPING, READ, MEASURE, REFERENCE, TRACKER_OTHER, OBSERVE, INFER, FEEDFORWARD, SAFETY,
+ WRITE, REPLAN, RECEIVE, PREPARE, TELEMETRY, HOOKS) = range(len(STAGES))
 
 _TOTAL, _TICK = len(STAGES), len(STAGES) + 1  # the columns after the stages
 
 STAGE_DOC = {
-    "receive": "planner replies into the chunk buffer; in lockstep this includes waiting for "
-               "the reply whose modelled arrival tick has come (simulated time stands still "
+    "receive": "after the write, planner replies into the chunk buffer for the next tick on; "
+               "in lockstep this includes waiting for the reply whose modelled arrival tick "
+               "is the next one (simulated time stands still "
                "meanwhile), so it measures the planner, not the loop",
     "tracker_other": "the tracker call outside observe / infer / feedforward: all of it for a "
                      "tracker that does not split its call (an RL policy, a fixture); with a "
