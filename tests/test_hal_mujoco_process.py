@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -244,11 +245,25 @@ def models(robot, tmp_path_factory):
 
 
 def test_a_real_time_closed_loop_runs_on_the_emulator_process(robot, models):
+    """Also the placement: the loop's thread apart from the emulator, and the process's
+    other threads (here one started before the run, as the command server and the
+    recorder are) on the loop's CPU while it runs — they share its interpreter lock — and
+    both given their CPUs back afterwards."""
     cfg = RunConfig(hal="mujoco", lockstep=False, worker="thread", duration_s=2.0,
                     text="wave right hand")
-    with Runtime(cfg, models, robot=robot) as rt:
-        s = rt.run()
-        name = rt.backend.shm_name
+    stop = threading.Event()
+    helper = threading.Thread(target=stop.wait, daemon=True)
+    helper.start()
+    before = os.sched_getaffinity(helper.native_id)
+    seen: list[set[int]] = []
+    try:
+        with Runtime(cfg, models, robot=robot) as rt:
+            rt.loop.on_tick = lambda k: seen.append(os.sched_getaffinity(helper.native_id))
+            s = rt.run()
+            name = rt.backend.shm_name
+        after = os.sched_getaffinity(helper.native_id)
+    finally:
+        stop.set()
     assert s["emulator"] == "process" and s["final_mode"] == "DAMPING"
     assert s["falls"] == 0 and s["replans"] >= 1
     assert s["emulator_realtime"]["steps"] > 500
@@ -256,6 +271,9 @@ def test_a_real_time_closed_loop_runs_on_the_emulator_process(robot, models):
     if len(os.sched_getaffinity(0)) >= 2:
         assert p["pinned"] and not set(p["loop"]) & set(p["emulator"])
         assert os.sched_getaffinity(0) == set(p["cpus"])  # the loop's thread is given back
+        assert seen and all(cpus == set(p["loop"]) for cpus in seen)
+        assert p["loop_process_threads"][helper.native_id] == p["loop"]
+        assert after == before
     assert not (SHM / name).exists()
 
 

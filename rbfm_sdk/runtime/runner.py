@@ -26,6 +26,7 @@ import dataclasses
 import gc
 import os
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -518,18 +519,25 @@ class Runtime:
                 self.watchdog.stop()
             if realtime:
                 gc.unfreeze()
-            if restore is not None:
-                _set_affinity(0, restore)
+            for tid, cpus in (restore or {}).items():
+                _set_affinity(tid, cpus)  # a thread that ended meanwhile: refused, ignored
             if sched is not None:  # not FIFO for the write-out, nor for a next run
                 os.sched_setscheduler(0, *sched)
             self.summary = self._finish()
         return self.summary
 
-    def _place_cpus(self) -> set[int] | None:
+    def _place_cpus(self) -> dict[int, set[int]] | None:
         """Pin the loop's thread to one CPU and the emulator process (and the planner
         process with it) to the others, so that physics (500 steps/s) never takes the loop's
         core; only where the emulator is a process and this process may use >= 2 CPUs.
-        Returns the loop thread's previous CPU set (restored after the run), if pinned."""
+
+        The other threads of this process (command server, recorder, console) go to the
+        loop's CPU too: they share the interpreter lock with the loop, and on the others
+        a real-time chunk computation preempted one that held it for the whole chunk — the
+        loop waited 28 ms for the lock in its replan stage (a deadline miss, 30 s walk).
+        On the loop's CPU only the loop itself preempts them, and it gets the lock back
+        at their next switch. Returns each pinned thread's previous CPU set (``0``: the
+        loop's), restored after the run; ``None`` if nothing was pinned."""
         emulator = getattr(self.backend, "pid", None) if self.backend is not None else None
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
         why = ("RunConfig.pin_cpus = False" if not self.config.pin_cpus
@@ -540,9 +548,18 @@ class Runtime:
             return None
         # the last CPU for the loop (CPU 0 takes most interrupts), the rest for the others
         loop_cpus, other = {cpus[-1]}, set(cpus[:-1])
-        before = os.sched_getaffinity(0)
+        before = {0: os.sched_getaffinity(0)}
         placed: dict[str, Any] = {"pinned": True, "cpus": cpus}
         placed["loop"] = _set_affinity(0, loop_cpus)
+        me = threading.get_native_id()
+        for tid in _threads(os.getpid()):
+            if tid != me:
+                try:
+                    before[tid] = os.sched_getaffinity(tid)
+                except OSError:  # ended meanwhile
+                    continue
+                placed.setdefault("loop_process_threads", {})[tid] = _set_affinity(
+                    tid, loop_cpus)
         placed["emulator"] = _set_affinity(emulator, other, all_threads=True)
         planner = getattr(self.worker, "_proc", None)  # planner_worker exposes no pid (yet)
         pid = getattr(planner, "pid", None)
@@ -691,6 +708,15 @@ def _set_affinity(pid: int, cpus: set[int], *, all_threads: bool = False) -> lis
     except (OSError, AttributeError) as exc:
         return f"refused: {exc}"
     return sorted(cpus)
+
+
+def _threads(pid: int) -> list[int]:
+    """The thread ids of process ``pid`` (Linux ``/proc/PID/task``; ``[]`` where
+    unreadable)."""
+    try:
+        return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return []
 
 
 def _children(pid: int) -> list[int]:
