@@ -247,8 +247,8 @@ def models(robot, tmp_path_factory):
 def test_a_real_time_closed_loop_runs_on_the_emulator_process(robot, models):
     """Also the placement: the loop's thread apart from the emulator, and the process's
     other threads (here one started before the run, as the command server and the
-    recorder are) on the loop's CPU while it runs — they share its interpreter lock — and
-    both given their CPUs back afterwards."""
+    recorder are) with the emulator while it runs, off the loop's CPU, and both given their
+    CPUs back afterwards."""
     cfg = RunConfig(hal="mujoco", lockstep=False, worker="thread", duration_s=2.0,
                     text="wave right hand")
     stop = threading.Event()
@@ -271,8 +271,8 @@ def test_a_real_time_closed_loop_runs_on_the_emulator_process(robot, models):
     if len(os.sched_getaffinity(0)) >= 2:
         assert p["pinned"] and not set(p["loop"]) & set(p["emulator"])
         assert os.sched_getaffinity(0) == set(p["cpus"])  # the loop's thread is given back
-        assert seen and all(cpus == set(p["loop"]) for cpus in seen)
-        assert p["loop_process_threads"][helper.native_id] == p["loop"]
+        assert seen and all(cpus == set(p["emulator"]) for cpus in seen)
+        assert p["loop_process_threads"][helper.native_id] == p["emulator"]
         assert after == before
     assert not (SHM / name).exists()
 
@@ -284,19 +284,32 @@ def test_rt_priority_runs_the_loop_at_sched_fifo_and_gives_the_thread_back(robot
     before = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
     cfg = RunConfig(hal="mujoco", lockstep=False, worker="thread", duration_s=1.0,
                     text="wave right hand", rt_priority=10)
-    with Runtime(cfg, models, robot=robot) as rt:
-        seen = []
-        rt.loop.on_tick = lambda k: seen.append(os.sched_getscheduler(0))
-        s = rt.run()
-        said = rt.recorder.meta["rt_priority"]  # also in summary.json's "meta"
+    stop = threading.Event()
+    helper = threading.Thread(target=stop.wait, daemon=True)  # as the command server
+    helper.start()
+    try:
+        with Runtime(cfg, models, robot=robot) as rt:
+            seen, helper_seen = [], []
+            rt.loop.on_tick = lambda k: (seen.append(os.sched_getscheduler(0)),
+                                         helper_seen.append(os.sched_getscheduler(
+                                             helper.native_id)))
+            s = rt.run()
+            said = rt.recorder.meta["rt_priority"]  # also in summary.json's "meta"
+        helper_after = os.sched_getscheduler(helper.native_id)
+    finally:
+        stop.set()
     assert s["final_mode"] == "DAMPING" and seen
     if said == "SCHED_FIFO 10":
         assert set(seen) == {os.SCHED_FIFO}
-        # the emulator's threads below the loop (a thread worker: no planner process)
-        assert s["scheduling"] == {"loop": "SCHED_FIFO 10", "emulator": "SCHED_FIFO 5"}
+        # the emulator's threads below the loop, the loop process's other threads below
+        # them (a thread worker: no planner process)
+        assert s["scheduling"] == {"loop": "SCHED_FIFO 10", "emulator": "SCHED_FIFO 5",
+                                   "loop_process_threads": "SCHED_FIFO 2"}
+        assert set(helper_seen) == {os.SCHED_FIFO}
     else:  # not permitted: said so, and nothing changed
         assert said.startswith("refused") and set(seen) == {before[0]}
     assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+    assert helper_after == before[0]
 
 
 def test_real_time_runs_ask_for_sched_fifo_by_default_and_refuse_a_bad_priority():

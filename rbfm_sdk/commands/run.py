@@ -332,8 +332,8 @@ def _print_summary(s: dict[str, Any], out_dir: str | None) -> None:
         helpers = where.get("loop_process_threads") or {}
         pins = (", ".join(f"{k} on CPU {v}" for k, v in where.items()
                           if k in ("loop", "emulator", "planner"))
-                + (f" ({len(helpers)} other threads of the loop's process with the loop)"
-                   if helpers else "")
+                + (f" ({len(helpers)} other threads of the loop's process on CPU "
+                   f"{next(iter(helpers.values()))})" if helpers else "")
                 if where.get("pinned") else f"not pinned ({where.get('reason')})")
         kind = ("its own process" if s["emulator"] == "process"
                 else "a thread of the loop's process")

@@ -268,6 +268,8 @@ class Runtime:
         self.profiler = TickProfiler(capacity) if config.profile else None
         self.summary: dict[str, Any] | None = None
         self.placement: dict[str, Any] = {"pinned": False, "reason": "not started"}
+        # the loop process's other threads' scheduling before the run (_raise_others)
+        self._helper_sched: dict[int, tuple[int, os.sched_param]] = {}
         self._video: Any = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -523,6 +525,12 @@ class Runtime:
                 _set_affinity(tid, cpus)  # a thread that ended meanwhile: refused, ignored
             if sched is not None:  # not FIFO for the write-out, nor for a next run
                 os.sched_setscheduler(0, *sched)
+            for tid, old in self._helper_sched.items():
+                try:
+                    os.sched_setscheduler(tid, *old)
+                except OSError:  # ended meanwhile
+                    pass
+            self._helper_sched.clear()
             self.summary = self._finish()
         return self.summary
 
@@ -531,13 +539,15 @@ class Runtime:
         process with it) to the others, so that physics (500 steps/s) never takes the loop's
         core; only where the emulator is a process and this process may use >= 2 CPUs.
 
-        The other threads of this process (command server, recorder, console) go to the
-        loop's CPU too: they share the interpreter lock with the loop, and on the others
-        a real-time chunk computation preempted one that held it for the whole chunk — the
-        loop waited 28 ms for the lock in its replan stage (a deadline miss, 30 s walk).
-        On the loop's CPU only the loop itself preempts them, and it gets the lock back
-        at their next switch. Returns each pinned thread's previous CPU set (``0``: the
-        loop's), restored after the run; ``None`` if nothing was pinned."""
+        The other threads of this process (command server, recorder, console) go with
+        the emulator and the planner, and under SCHED_FIFO above the planner
+        (:meth:`_raise_others`): they share the interpreter lock with the loop, and,
+        floating, one that held it was preempted by the real-time planner for a whole
+        chunk — the loop waited 28 ms for the lock in its replan stage (a deadline miss in
+        a 30 s walk). On the loop's CPU instead they cost its ticks ~10 % (their work
+        between ticks evicts its caches: tick p50 3.30 / 3.04 against 2.96 / 2.58 ms,
+        alternating). Returns each pinned thread's previous CPU set (``0``: the loop's),
+        restored after the run; ``None`` if nothing was pinned."""
         emulator = getattr(self.backend, "pid", None) if self.backend is not None else None
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
         why = ("RunConfig.pin_cpus = False" if not self.config.pin_cpus
@@ -559,7 +569,7 @@ class Runtime:
                 except OSError:  # ended meanwhile
                     continue
                 placed.setdefault("loop_process_threads", {})[tid] = _set_affinity(
-                    tid, loop_cpus)
+                    tid, other)
         placed["emulator"] = _set_affinity(emulator, other, all_threads=True)
         planner = getattr(self.worker, "_proc", None)  # planner_worker exposes no pid (yet)
         pid = getattr(planner, "pid", None)
@@ -573,13 +583,25 @@ class Runtime:
 
     def _raise_others(self, priority: int) -> dict[str, str]:
         """With the loop's thread at SCHED_FIFO ``priority``: the emulator's threads at
-        ``priority - 5`` and the planner's at ``priority - 10``, so that on their shared CPU
-        the 500 Hz physics steps preempt a chunk's computation and both preempt whatever
-        else runs (a training run beside the robot's software), while the loop preempts all
-        three. The text encoder's process stays at nice 19. Each says what it got."""
+        ``priority - 5``, the loop process's other threads at ``priority - 8`` and the
+        planner's at ``priority - 10``, so that on their shared CPU the 500 Hz physics steps
+        preempt a chunk's computation, a thread holding the loop's interpreter lock is not
+        preempted by the planner, and all of them preempt whatever else runs (a training run
+        beside the robot's software), while the loop preempts them all. The text encoder's
+        process stays at nice 19. Each says what it got (the loop process's threads get
+        their old scheduling back after the run: :meth:`run`)."""
         got: dict[str, str] = {}
         emulator = getattr(self.backend, "pid", None) if self.backend is not None else None
         planner = getattr(getattr(self.worker, "_proc", None), "pid", None)
+        helpers = (self.placement or {}).get("loop_process_threads", {})
+        for tid in helpers:
+            try:
+                self._helper_sched[tid] = os.sched_getscheduler(tid), os.sched_getparam(tid)
+            except OSError:  # ended meanwhile
+                pass
+        said = {_set_fifo(max(1, priority - 8), tid) for tid in self._helper_sched}
+        if said:
+            got["loop_process_threads"] = " / ".join(sorted(said))
         for name, pid, prio in (("emulator", emulator, max(1, priority - 5)),
                                 ("planner", planner, max(1, priority - 10))):
             if isinstance(pid, int):
