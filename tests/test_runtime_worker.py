@@ -4,6 +4,7 @@ ticking in real time while the planner computes."""
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -98,3 +99,21 @@ def test_lockstep_latency_can_be_measured_instead_of_fixed(robot, models):
         assert e["latency_ticks"] >= 5  # ceil(0.1 s / 0.02 s) at least
         assert e["latency_ticks"] == max(1, int(np.ceil(e["compute_s"] / 0.02)))
         assert e["dropped"] == e["latency_ticks"] - 1
+
+
+@pytest.mark.parametrize("kind", [ProcessPlannerWorker, ThreadPlannerWorker])
+def test_stop_lets_the_worker_end_without_waiting_and_close_then_joins(kind, models):
+    """``stop()`` (what the runtime calls before it writes the run directory) returns at
+    once and the worker ends by itself; a second ``stop()`` and ``close()`` after it are
+    harmless."""
+    worker = kind(models)
+    worker.start()
+    worker.wait_ready(60.0)
+    assert worker.alive
+    worker.stop()
+    worker.stop()
+    deadline = time.monotonic() + 10.0
+    while worker.alive and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert not worker.alive  # ended on its own, before any close()
+    worker.close()

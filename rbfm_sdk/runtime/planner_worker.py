@@ -117,7 +117,9 @@ class _Server:
 
 
 class PlannerWorker(abc.ABC):
-    """Loop-side handle. ``start()`` then any number of ``submit``/``poll``, ``close()``."""
+    """Loop-side handle. ``start()`` then any number of ``submit``/``poll``, ``close()``;
+    ``stop()`` before ``close()`` lets the worker wind down while the caller does other
+    things (the runtime writes its run directory meanwhile)."""
 
     kind = "base"
 
@@ -143,6 +145,11 @@ class PlannerWorker(abc.ABC):
 
     @abc.abstractmethod
     def close(self) -> None: ...
+
+    def stop(self) -> None:
+        """Ask the worker to end, without waiting for it (:meth:`close` waits); no more
+        requests after it. Nothing to do for a worker that holds nothing."""
+        return None
 
     def wait_ready(self, timeout_s: float) -> None:
         """Block until the planner has loaded; :class:`PlannerError` if it failed to load,
@@ -238,6 +245,7 @@ class ProcessPlannerWorker(PlannerWorker):
         self._proc: Any = None
         self._conn: Connection | None = None
         self._broken = False
+        self._stopping = False
 
     def start(self) -> None:
         ctx = mp.get_context("spawn")
@@ -282,12 +290,16 @@ class ProcessPlannerWorker(PlannerWorker):
         self._proc.join(timeout=0.5)  # reap it, if it is going
         return self._proc.exitcode
 
-    def close(self) -> None:
-        if self._conn is not None:
+    def stop(self) -> None:
+        if self._conn is not None and not self._stopping:
+            self._stopping = True
             try:
-                self._conn.send(None)
+                self._conn.send(None)  # the process's end: its interpreter's exit ~0.6 s
             except (OSError, ValueError):
                 pass
+
+    def close(self) -> None:
+        self.stop()
         if self._proc is not None:
             self._proc.join(timeout=2.0)
             if self._proc.is_alive():
@@ -310,6 +322,7 @@ class ThreadPlannerWorker(PlannerWorker):
         self._inbox: queue.Queue[PlanRequest | None] = queue.Queue()
         self._outbox: queue.Queue[tuple[str, Any]] = queue.Queue()
         self._thread: threading.Thread | None = None
+        self._stopping = False
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self._main, name="rbfm-planner", daemon=True)
@@ -349,9 +362,14 @@ class ThreadPlannerWorker(PlannerWorker):
     def alive(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
-    def close(self) -> None:
-        if self._thread is not None:
+    def stop(self) -> None:
+        if self._thread is not None and not self._stopping:
+            self._stopping = True
             self._inbox.put(None)
+
+    def close(self) -> None:
+        self.stop()
+        if self._thread is not None:
             self._thread.join(timeout=2.0)
 
 

@@ -531,6 +531,8 @@ class Runtime:
                 except OSError:  # ended meanwhile
                     pass
             self._helper_sched.clear()
+            if self.worker is not None:  # its exit overlaps the write-out; close() joins it
+                self.worker.stop()
             self.summary = self._finish()
         return self.summary
 
