@@ -175,3 +175,27 @@ def test_the_open_loop_rollout_follows_the_script_and_the_target_path(robot):
         # the heading frame of the standing pose is the robot world here (yaw 0, x = y = 0)
         want = path.position_at(0.8 * i) - np.array([*robot.initial_root_pos_m[:2], 0.0])
         np.testing.assert_allclose(target_h, want, atol=1e-9)
+
+
+def test_the_episodes_texts_are_encoded_once_for_every_worker():
+    """``encode_texts``: every text the episodes command (their texts and their scripts'),
+    encoded with the bundle's encoder; a worker's models given them (``BundleModels.texts``)
+    answer each from the table, with no model loaded and no encoder process started."""
+    from dataclasses import replace
+
+    from rbfm_sdk.commands.bench import encode_texts
+    from rbfm_sdk.runtime.commands import parse_script
+    from rbfm_sdk.runtime.runner import resolve_bundle
+
+    todo = cases(12, 0, pushes=False, duration_s=3.0)
+    wanted = {c.text for c in todo if c.text} | {
+        cmd.text for c in todo if c.script for _, cmd in parse_script(c.script) if cmd.text}
+    models = resolve_bundle(None, engine="onnx")
+    texts = encode_texts(models, todo)
+    assert set(texts) == wanted and len(wanted) >= 3
+    worker = replace(resolve_bundle(None, engine="onnx", preload_text=False),
+                     texts={t: np.asarray(e, dtype=np.float32) for t, e in texts.items()})
+    _, encoder = worker.load_planner()
+    for t, e in texts.items():
+        np.testing.assert_array_equal(encoder.encode(t), np.asarray(e, dtype=np.float32))
+    assert encoder.misses == 0 and encoder.load_s is None and encoder._server is None

@@ -140,6 +140,31 @@ def check_bundle(name: str, path: str, engine: str) -> tuple[str, str]:
     return models.path, models.engine
 
 
+def encode_texts(models: Any, todo: list[Any]) -> dict[str, list[float]]:
+    """Every text the episodes ``todo`` command (texts and scripts), encoded once here
+    with ``models``' encoder (its bundle's table answers the texts it knows), so that no
+    worker loads the text encoder itself (~10 CPU-s each); plain lists, for the job."""
+    from dataclasses import replace
+
+    from rbfm_sdk.runtime.commands import parse_script
+
+    texts: set[str] = set()
+    for c in todo:
+        if c.text:
+            texts.add(c.text)
+        if c.script:
+            texts.update(cmd.text for _, cmd in parse_script(c.script) if cmd.text)
+    if not texts:
+        return {}
+    _, encoder = replace(models, preload_text=False).load_planner()
+    try:
+        return {t: [float(v) for v in encoder.encode(t)] for t in sorted(texts)}
+    finally:
+        close = getattr(encoder, "close", None)
+        if callable(close):
+            close()
+
+
 def _bundle_of(job: dict[str, Any], system: str) -> tuple[str, str]:
     """The bundle path and engine that ``system`` runs on."""
     v = job["variants"].get(system)
@@ -240,7 +265,10 @@ def _run_share(job: dict[str, Any], tasks: list[tuple[str, int]],
     run, wall seconds, tracker calls and rows)."""
     import os
     import time
+    from dataclasses import replace
     from pathlib import Path
+
+    import numpy as np
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     from rbfm_sdk.bench.engine import BatchedEngine, Episode
@@ -266,8 +294,10 @@ def _run_share(job: dict[str, Any], tasks: list[tuple[str, int]],
     for system in dict.fromkeys(s for s, _ in tasks):
         bundle, engine_name = _bundle_of(job, system)
         engine = engines.get((bundle, engine_name))
-        if engine is None:
-            models = resolve_bundle(bundle, engine=engine_name)
+        if engine is None:  # the texts come encoded (job["texts"]): no encoder loads here
+            models = replace(resolve_bundle(bundle, engine=engine_name, preload_text=False),
+                             texts={t: np.asarray(e, dtype=np.float32)
+                                    for t, e in job["texts"].items()})
             engine = engines[(bundle, engine_name)] = BatchedEngine(
                 models, batch_models=not job["exact"])
             engine._load(1)
@@ -516,6 +546,8 @@ def run(args: argparse.Namespace) -> int:
     if skipped:
         print(f"{skipped} episodes already recorded in {out / 'episodes'}: skipped",
               flush=True)
+    waiting = {i for _, i in pending}
+    job["texts"] = encode_texts(models, [c for c in todo if c.index in waiting])
     shares = _execute(job, pending, args.workers, args.ray) if pending else []
     for system in systems:
         ran = [sh[system] for sh in shares if system in sh]

@@ -101,12 +101,15 @@ def pick_engine(path: str | Path, engine: str = "auto") -> str:
 class BundleModels:
     """The planner, tracker and text encoder of a bundle directory. ``preload_text``:
     load the text encoder with the planner (else on the first text command). ``engine``:
-    ``auto`` (default) is resolved here, once, by :func:`pick_engine`."""
+    ``auto`` (default) is resolved here, once, by :func:`pick_engine`. ``texts``:
+    embeddings computed elsewhere, added to the bundle's table (``rbfm-sdk bench`` encodes
+    its episodes' texts once for all its workers)."""
 
     path: str
     robot: str = "g1_29dof"
     engine: str = "auto"
     preload_text: bool = True
+    texts: dict[str, np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "engine", pick_engine(self.path, self.engine))
@@ -121,7 +124,7 @@ class BundleModels:
         if name != MODEL_NAME:
             raise BundleError(f"bundle {self.path}: text encoder {name!r} is not available "
                               f"here (this SDK ships {MODEL_NAME})")
-        encoder = MiniLMTextEncoder(known=load_text_table(manifest))
+        encoder = MiniLMTextEncoder(known={**load_text_table(manifest), **(self.texts or {})})
         if self.preload_text and encoder.known:
             encoder.serve_from_process()  # the table answers the trained texts meanwhile
         elif self.preload_text:
