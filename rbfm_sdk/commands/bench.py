@@ -144,8 +144,6 @@ def encode_texts(models: Any, todo: list[Any]) -> dict[str, list[float]]:
     """Every text the episodes ``todo`` command (texts and scripts), encoded once here
     with ``models``' encoder (its bundle's table answers the texts it knows), so that no
     worker loads the text encoder itself (~10 CPU-s each); plain lists, for the job."""
-    from dataclasses import replace
-
     from rbfm_sdk.runtime.commands import parse_script
 
     texts: set[str] = set()
@@ -156,7 +154,7 @@ def encode_texts(models: Any, todo: list[Any]) -> dict[str, list[float]]:
             texts.update(cmd.text for _, cmd in parse_script(c.script) if cmd.text)
     if not texts:
         return {}
-    _, encoder = replace(models, preload_text=False).load_planner()
+    encoder = models.text_encoder()  # the encoder only: no planner loaded for this
     try:
         return {t: [float(v) for v in encoder.encode(t)] for t in sorted(texts)}
     finally:

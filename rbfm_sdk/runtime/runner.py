@@ -54,6 +54,7 @@ from rbfm_sdk.runtime.telemetry import RunRecorder
 
 if TYPE_CHECKING:
     from rbfm_sdk.runtime.reaching import ReachingConfig, ReachSession
+    from rbfm_sdk.text import MiniLMTextEncoder
 
 DEMO_BUNDLE = Path(__file__).resolve().parent.parent / "bundles" / "demo"
 
@@ -116,20 +117,30 @@ class BundleModels:
 
     def load_planner(self) -> tuple[Planner, TextEncoder | None]:
         """In the planner's process: the planner only (no tracker, no feed-forward model)."""
-        from rbfm_sdk.bundle import load_planner, load_text_table
-        from rbfm_sdk.text import MODEL_NAME, MiniLMTextEncoder
+        from rbfm_sdk.bundle import load_planner
 
         planner, manifest = load_planner(self.path, load_robot_config(self.robot), self.engine)
-        name = manifest.text_encoder.get("name")
-        if name != MODEL_NAME:
-            raise BundleError(f"bundle {self.path}: text encoder {name!r} is not available "
-                              f"here (this SDK ships {MODEL_NAME})")
-        encoder = MiniLMTextEncoder(known={**load_text_table(manifest), **(self.texts or {})})
+        encoder = self.text_encoder(manifest)
         if self.preload_text and encoder.known:
             encoder.serve_from_process()  # the table answers the trained texts meanwhile
         elif self.preload_text:
             encoder.encode("stand still")  # load it now, not on the first command
         return planner, encoder
+
+    def text_encoder(self, manifest: Any = None) -> MiniLMTextEncoder:
+        """The bundle's text encoder, not loaded: its table (the bundle's texts and
+        :attr:`texts`) answers what it knows; the model loads on the first other text.
+        ``manifest``: the bundle's, if already read."""
+        from rbfm_sdk.bundle import load_text_table, read_manifest
+        from rbfm_sdk.text import MODEL_NAME, MiniLMTextEncoder
+
+        if manifest is None:
+            manifest = read_manifest(self.path, load_robot_config(self.robot))
+        name = manifest.text_encoder.get("name")
+        if name != MODEL_NAME:
+            raise BundleError(f"bundle {self.path}: text encoder {name!r} is not available "
+                              f"here (this SDK ships {MODEL_NAME})")
+        return MiniLMTextEncoder(known={**load_text_table(manifest), **(self.texts or {})})
 
     @property
     def target_lead_s(self) -> float:
@@ -546,13 +557,14 @@ class Runtime:
 
         The other threads of this process (command server, recorder, console) go with
         the emulator and the planner, and under SCHED_FIFO above the planner
-        (:meth:`_raise_others`): they share the interpreter lock with the loop, and,
-        floating, one that held it was preempted by the real-time planner for a whole
-        chunk — the loop waited 28 ms for the lock in its replan stage (a deadline miss in
-        a 30 s walk). On the loop's CPU instead they cost its ticks ~10 % (their work
-        between ticks evicts its caches: tick p50 3.30 / 3.04 against 2.96 / 2.58 ms,
-        alternating). Returns each pinned thread's previous CPU set (``0``: the loop's),
-        restored after the run; ``None`` if nothing was pinned."""
+        (:meth:`_raise_others`): they share the interpreter lock with the loop, and while
+        they floated the loop's replan stage once took 28 ms, as long as the chunk its
+        request had just started (a deadline miss in a 30 s walk; as we read it, one of
+        them held the lock and the real-time planner preempted it). On the loop's CPU
+        instead they cost its ticks ~10 % (their work between ticks evicts its caches:
+        tick p50 3.30 / 3.04 against 2.96 / 2.58 ms, alternating). Returns each pinned
+        thread's previous CPU set (``0``: the loop's), restored after the run; ``None`` if
+        nothing was pinned."""
         emulator = getattr(self.backend, "pid", None) if self.backend is not None else None
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
         why = ("RunConfig.pin_cpus = False" if not self.config.pin_cpus
@@ -598,7 +610,7 @@ class Runtime:
         got: dict[str, str] = {}
         emulator = getattr(self.backend, "pid", None) if self.backend is not None else None
         planner = getattr(getattr(self.worker, "_proc", None), "pid", None)
-        helpers = (self.placement or {}).get("loop_process_threads", {})
+        helpers = self.placement.get("loop_process_threads", {})
         for tid in helpers:
             try:
                 self._helper_sched[tid] = os.sched_getscheduler(tid), os.sched_getparam(tid)
@@ -723,12 +735,7 @@ def _set_affinity(pid: int, cpus: set[int], *, all_threads: bool = False) -> lis
     """``sched_setaffinity`` of ``pid`` (0: the calling thread), with ``all_threads`` of
     every thread of that process (Linux sets one thread's; ``/proc/PID/task`` lists them).
     Returns the CPUs set, or why not."""
-    tids = [pid]
-    if all_threads:
-        try:
-            tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-        except OSError:
-            pass
+    tids = (_threads(pid) or [pid]) if all_threads else [pid]
     try:
         for tid in tids:
             os.sched_setaffinity(tid, cpus)
@@ -751,7 +758,7 @@ def _children(pid: int) -> list[int]:
     unreadable)."""
     found: list[int] = []
     try:
-        for tid in os.listdir(f"/proc/{pid}/task"):
+        for tid in _threads(pid):
             with open(f"/proc/{pid}/task/{tid}/children") as f:
                 found += [int(c) for c in f.read().split()]
     except (OSError, ValueError):
@@ -762,15 +769,10 @@ def _children(pid: int) -> list[int]:
 def _set_fifo(priority: int, pid: int = 0, *, all_threads: bool = False) -> str:
     """Real-time scheduling for thread ``pid`` (0: the calling thread, the loop's), as the
     paper isolates its controller process; with ``all_threads`` every thread of process
-    ``pid``. Threads started earlier in the loop's process (command server, recorder) keep
-    theirs. :meth:`Runtime.run` gives the loop's thread its old scheduling back when the
-    loop ends (the child processes end with the run)."""
-    tids = [pid]
-    if all_threads:
-        try:
-            tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-        except OSError:
-            pass
+    ``pid``. :meth:`Runtime.run` gives the loop's thread, and the other threads of its
+    process (:meth:`Runtime._raise_others`), their old scheduling back when the loop ends
+    (the child processes end with the run)."""
+    tids = (_threads(pid) or [pid]) if all_threads else [pid]
     try:
         for tid in tids:
             os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
