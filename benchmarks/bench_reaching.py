@@ -49,6 +49,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from rbfm_sdk.config import load_robot_config  # noqa: E402
 from rbfm_sdk.localization.emulator import Dropout  # noqa: E402
+from rbfm_sdk.runtime.reach_refine import ReachRefineConfig  # noqa: E402
 from rbfm_sdk.runtime.reaching import ReachingConfig  # noqa: E402
 from rbfm_sdk.runtime.replan import ReplanConfig  # noqa: E402
 from rbfm_sdk.runtime.runner import RunConfig, Runtime, resolve_bundle  # noqa: E402
@@ -62,6 +63,7 @@ def one_run(args: argparse.Namespace, models: Any, robot: Any, seed: int, target
         radius_m=args.radius, within_s=args.within)
     cfg = RunConfig(hal="mujoco", lockstep=True, duration_s=args.duration, text=args.text,
                     worker=args.worker, reaching=reaching, replan=ReplanConfig(seed=1000 * seed),
+                    reach_refine=None if args.no_reach_refine else ReachRefineConfig(),
                     out_dir=None if args.out is None else
                     str(Path(args.out) / f"{'loc' if localised else 'gt'}_{seed}"))
     t0 = time.monotonic()
@@ -151,6 +153,8 @@ def main() -> None:
     ap.add_argument("--worker", choices=("thread", "process"), default="thread",
                     help="planner worker (lockstep: the latency is modelled either way)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the ground-truth runs")
+    ap.add_argument("--no-reach-refine", action="store_true",
+                    help="runs without the reach refinement (rbfm_sdk.runtime.reach_refine)")
     ap.add_argument("--out", default=None, help="write each run directory under OUT")
     ap.add_argument("--json", default=None, help="write all rows and aggregates here")
     args = ap.parse_args()

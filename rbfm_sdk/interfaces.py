@@ -66,6 +66,17 @@ class Tracker(Protocol):
     frames (not when a plan arrived in between), and may use what ``prepare`` computed once
     it has checked they are. The bundle's tracker computes its inverse-dynamics feed-forward
     there, off the path from the state's read to the command's write.
+
+    Optional: ``free_arm_share() -> float`` in [0, 1], the share of the robot's balance held
+    now by a controller that keeps it while an arm is driven from outside. The runtime's
+    reach refinement (:mod:`rbfm_sdk.runtime.reach_refine`) drives the reaching arm only to
+    that share, and leaves the arms of a tracker without it as planned. The gait blend
+    answers its RL expert's share: the demo BFM alone lost its balance when its arm was
+    driven (a stationary reach stepped off and fell), the expert, whose corpus reaches were
+    recorded that way, does not.
+
+    Optional: ``set_target(active: bool)``, called with each planner request posted: whether
+    it carries a target (the gait blend then sends its expert the planned turn whole).
     """
 
     goal_offsets: tuple[int, ...]

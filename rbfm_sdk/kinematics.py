@@ -5,11 +5,15 @@ and an ``MjData``; :meth:`~G1ForwardKinematics.set_frame` writes a pose into tha
 instance is not thread-safe. Poses are 36-dim frames (root pos, root quat wxyz, 29 joints SDK
 order), world z up.
 
-The runtime uses it to score reaching (:mod:`rbfm_sdk.runtime.reach_score`); the motion
-generators' inverse kinematics (:class:`rbfm_sdk.training.ik.G1Kinematics`) build on it.
+The runtime uses it to score reaching (:mod:`rbfm_sdk.runtime.reach_score`) and, with the
+hand IK of :class:`G1HandKinematics`, to refine reaches (:mod:`rbfm_sdk.runtime.reach_refine`);
+the motion generators' inverse kinematics (:class:`rbfm_sdk.training.ik.G1Kinematics`) build
+on it.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -18,6 +22,8 @@ from rbfm_sdk.config import RobotConfig
 FEET = ("left_ankle_roll_link", "right_ankle_roll_link")
 HANDS = ("left_wrist_yaw_link", "right_wrist_yaw_link")
 HAND_POINT_M = np.array([0.08, 0.0, 0.0])  # palm, in the wrist-yaw link frame
+# hand IK joints per side (0 left, 1 right): the waist yaw / pitch and the arm's shoulder and elbow
+ARM_JOINTS = {0: np.array([12, 14, 15, 16, 17, 18]), 1: np.array([12, 14, 22, 23, 24, 25])}
 # BeyondMimic's tracked bodies for the G1 (flat_env_cfg.py), by name: the tracking metrics'
 TRACKED_BODIES = (
     "pelvis", "left_hip_roll_link", "right_hip_roll_link", "left_knee_link", "right_knee_link",
@@ -92,3 +98,44 @@ class G1ForwardKinematics:
             for k in range(4):
                 out[side, k] = self.data.geom(f"{prefix}_sole_{k}").xpos
         return out
+
+
+@dataclass(frozen=True, kw_only=True)
+class IkResult:
+    q: np.ndarray  # (29,) joints, SDK order
+    err_m: float  # worst position error
+    err_rad: float  # worst orientation error (legs only; 0 for hands)
+
+
+class G1HandKinematics(G1ForwardKinematics):
+    """FK / CoM and hand IK (the runtime's reach refinement, the motion generators)."""
+
+    def __init__(self, robot: RobotConfig) -> None:
+        super().__init__(robot)
+        self.q_min = np.array(robot.q_min)
+        self.q_max = np.array(robot.q_max)
+        self._jacp = np.zeros((3, self.model.nv))
+        self._jacr = np.zeros((3, self.model.nv))
+
+    def solve_hand(self, frame: np.ndarray, side: int, target_w: np.ndarray,
+                   posture: np.ndarray, iters: int = 8, reg: float = 0.02,
+                   joints: np.ndarray | None = None) -> IkResult:
+        """Joints of ``frame`` moving hand ``side`` (0 left, 1 right) toward ``target_w``:
+        the waist and that arm (:data:`ARM_JOINTS`), or only ``joints``."""
+        cols_q = ARM_JOINTS[side] if joints is None else joints
+        f = np.array(frame, dtype=np.float64)
+        err = 0.0
+        for _ in range(iters):
+            self.set_frame(f)
+            e = target_w - self.hand_pos(side)
+            err = float(np.linalg.norm(e))
+            if err < 1e-3:
+                break
+            self._mj.mj_jac(self.model, self.data, self._jacp, self._jacr,
+                            self.hand_pos(side), self._hand_ids[side])
+            j = self._jacp[:, 6 + cols_q]
+            pull = reg * (posture[cols_q] - f[7 + cols_q])
+            h = j.T @ j + reg * np.eye(cols_q.size)
+            step = np.linalg.solve(h, j.T @ e + reg * pull)
+            f[7 + cols_q] = np.clip(f[7 + cols_q] + step, self.q_min[cols_q], self.q_max[cols_q])
+        return IkResult(q=f[7:].copy(), err_m=err, err_rad=0.0)

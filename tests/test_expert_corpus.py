@@ -160,3 +160,19 @@ def test_follow_and_reach_keeps_the_palm_on_a_moving_target(robot):
         led.segments[10:n], m.segments[10:n], strict=True)]  # past the first 0.6 s of labels
     assert len(ahead) > 20
     assert all(0.05 < np.hypot(d[0], d[1]) < 0.4 and d[2] == 0.0 for d in ahead), ahead
+
+
+def test_follow_targets_start_at_any_bearing_and_some_within_arms_reach():
+    """Follow clips' targets: ahead only taught a planner to let a target that passed it go,
+    and walking targets only to walk into one within reach."""
+    rng = np.random.default_rng(0)
+    starts = np.array([expert_corpus.moving_target(rng)(0.0) for _ in range(300)])
+    bearing = np.arctan2(starts[:, 1], starts[:, 0])
+    dist = np.hypot(starts[:, 0], starts[:, 1])
+    assert np.mean(np.abs(bearing) > 2.0) > 0.1  # behind the robot
+    near = dist < 0.65
+    assert 0.15 < np.mean(near) < 0.45
+    speeds = [np.linalg.norm(expert_corpus.moving_target(np.random.default_rng(s))(1.0)
+                             - expert_corpus.moving_target(np.random.default_rng(s))(0.9)) / 0.1
+              for s in range(100)]
+    assert min(speeds) > 0.02 and max(speeds) < 0.5

@@ -221,10 +221,37 @@ def test_the_blend_asks_the_expert_for_its_turn_follow_share_of_a_turn(robot):
     expert = PolicyTracker.load("holosoma-loco", robot)
     gain = np.array(expert.policy.spec.follow_gain)
     np.testing.assert_array_equal(expert.follow, gain)  # alone: the spec's calibration
-    GaitBlendTracker(expert, expert, BlendConfig(turn_follow=0.5), feet=ReferenceDynamics(robot))
+    blend = GaitBlendTracker(expert, expert, BlendConfig(turn_follow=0.5, turn_follow_target=0.9),
+                             feet=ReferenceDynamics(robot))
+    np.testing.assert_allclose(expert.follow, gain * [1.0, 1.0, 0.5])
+    blend.set_target(True)  # a target's bearing closes the turn: the larger share
+    np.testing.assert_allclose(expert.follow, gain * [1.0, 1.0, 0.9])
+    blend.set_target(False)
     np.testing.assert_allclose(expert.follow, gain * [1.0, 1.0, 0.5])
     with pytest.raises(ConfigError, match=r"turn_follow = 1.5: must be in \(0, 1\]"):
         BlendConfig(turn_follow=1.5)
+    with pytest.raises(ConfigError, match=r"turn_follow_target = 0: must be in \(0, 1\]"):
+        BlendConfig(turn_follow_target=0)
+
+
+def test_the_loop_tells_the_blend_whether_its_requests_have_a_target(robot):
+    """``Tracker.set_target`` (optional) is called with every request the loop posts: the
+    demo bundle's gait blend sends its expert the planned turn whole while the planner is
+    given a target, and its ``turn_follow`` share otherwise."""
+    pytest.importorskip("onnxruntime")
+    from rbfm_sdk.policies.blend import BlendConfig
+    from rbfm_sdk.runtime.runner import RunConfig, Runtime
+
+    gain = np.array(load_spec("holosoma-loco").follow_gain)
+    share = {}
+    for target in (None, (0.4, -0.2, 1.0)):
+        with Runtime(RunConfig(hal="mujoco", lockstep=True, duration_s=1.5,
+                               text="reach the target", target_w=target)) as rt:
+            summary = rt.run()
+            share[target is not None] = rt.loop.tracker.expert.follow[2] / gain[2]
+        assert summary["planner_requests"] >= 2
+    assert share[False] == pytest.approx(BlendConfig().turn_follow)
+    assert share[True] == pytest.approx(BlendConfig().turn_follow_target)
 
 
 @pytest.mark.slow

@@ -66,6 +66,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dropout", action="append", default=[], metavar="START:DURATION",
                         help="emulated localisation: both trackers silent from START s for "
                              "DURATION s; repeatable")
+    parser.add_argument("--no-reach-refine", action="store_true",
+                        help="leave the planned arm as planned near a target (default: arm IK "
+                             "from the measured body closes a reach in range; "
+                             "rbfm_sdk.runtime.reach_refine)")
     parser.add_argument("--reach-radius", type=float, default=None, metavar="M",
                         help="reaching success: palm within M of the target (default 0.15)")
     parser.add_argument("--reach-within", type=float, default=None, metavar="S",
@@ -191,6 +195,7 @@ def build_config(args: argparse.Namespace) -> Any:
     from rbfm_sdk.errors import ConfigError
     from rbfm_sdk.runtime.chunks import EnsembleConfig
     from rbfm_sdk.runtime.commands import parse_cmd_vel
+    from rbfm_sdk.runtime.reach_refine import ReachRefineConfig
     from rbfm_sdk.runtime.replan import ReplanConfig
     from rbfm_sdk.runtime.runner import RunConfig
 
@@ -216,7 +221,8 @@ def build_config(args: argparse.Namespace) -> Any:
         port=None if args.no_listen else args.port, out_dir=out, video=args.video,
         rt_priority=args.rt_priority or None, reference=args.reference, policy=args.policy,
         cmd_vel=parse_cmd_vel(args.cmd_vel) if args.cmd_vel else (0.0, 0.0, 0.0),
-        profile=args.profile)
+        profile=args.profile,
+        reach_refine=None if args.no_reach_refine else ReachRefineConfig())
 
 
 def run(args: argparse.Namespace) -> int:

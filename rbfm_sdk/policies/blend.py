@@ -97,6 +97,11 @@ class BlendConfig:
     # ±60° cone in 1 of 3 runs). Measured, `benchmarks/bench_closed_loop.py`: 0.6 turns the
     # robot at ~0.6 of the reference and every walk and turn moved as asked (15/15).
     turn_follow: float = 0.6
+    # The share while the planner is given a target. The target's bearing closes the turn
+    # (the planner turns to where the target is, not on from its prefix), so the expert is
+    # sent the planned turn whole. Measured on the 1 m circle (`benchmarks/bench_reaching.py`,
+    # 10 runs, the demo planner): 0.6 trailed the target by more than the arm reaches.
+    turn_follow_target: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("walk_on_m_s", "turn_on_rad_s", "fade_s", "engage_s", "settle_s",
@@ -107,9 +112,10 @@ class BlendConfig:
                 raise ConfigError(f"locomotion_expert.{name} = {v!r}: must be a number > 0")
         if not 0 < self.off < 1:
             raise ConfigError(f"locomotion_expert.off = {self.off!r}: must be in (0, 1)")
-        if not (isinstance(self.turn_follow, int | float) and 0 < self.turn_follow <= 1):
-            raise ConfigError(f"locomotion_expert.turn_follow = {self.turn_follow!r}: must be "
-                              "in (0, 1]")
+        for name in ("turn_follow", "turn_follow_target"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and 0 < v <= 1):
+                raise ConfigError(f"locomotion_expert.{name} = {v!r}: must be in (0, 1]")
         if self.arms not in ("expert", "tracker"):
             raise ConfigError(f"locomotion_expert.arms = {self.arms!r}: must be 'expert' or "
                               "'tracker'")
@@ -155,7 +161,10 @@ class GaitBlendTracker:
         self._still = 0  # consecutive ticks with reference and robot still
         c = self.config
         expert.stand_below = (c.off * c.walk_on_m_s, c.off * c.turn_on_rad_s)
-        expert.follow = np.array(expert.policy.spec.follow_gain) * [1.0, 1.0, c.turn_follow]
+        self._follow = {active: np.array(expert.policy.spec.follow_gain)
+                        * [1.0, 1.0, c.turn_follow_target if active else c.turn_follow]
+                        for active in (False, True)}
+        expert.follow = self._follow[False].copy()
         # the expert's share per joint: the arms stay with the tracker when configured so
         names = expert.policy.robot.joint_names
         self._arm_joints = np.array([i for i, n in enumerate(names)
@@ -268,6 +277,16 @@ class GaitBlendTracker:
         np.copyto(dq, state.dq_rad_s)
         q[self._arm_joints], dq[self._arm_joints] = self._arm_seen, 0.0
         return replace(state, q_rad=q, dq_rad_s=dq)
+
+    def set_target(self, active: bool) -> None:
+        """Whether the planner is now given a target (:class:`~rbfm_sdk.interfaces.Tracker`'s
+        optional method): the expert's turn share is then ``turn_follow_target``."""
+        np.copyto(self.expert.follow, self._follow[bool(active)])
+
+    def free_arm_share(self) -> float:
+        """The expert's share α (:class:`~rbfm_sdk.interfaces.Tracker`'s optional method):
+        it balances with an arm driven from outside, the skills tracker does not."""
+        return self.alpha
 
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
         return run_staged(self.act_staged(state, root, goals_w))

@@ -60,6 +60,7 @@ from rbfm_sdk.runtime.profile import (
     Profiler,
     attach_tracker,
 )
+from rbfm_sdk.runtime.reach_refine import ReachRefiner
 from rbfm_sdk.runtime.replan import Delivery, PlanSource
 from rbfm_sdk.runtime.safety import Mode, Supervisor, Watchdog
 from rbfm_sdk.runtime.telemetry import RunRecorder
@@ -122,7 +123,9 @@ class ControlLoop:
     ``profiler``: splits every tick into stages (:mod:`rbfm_sdk.runtime.profile`); it is
     also handed to the tracker, whose own stages it marks where the tracker splits its
     call. ``watchdog``: beaten at the end of every tick; :meth:`run` starts and stops it
-    (:class:`~rbfm_sdk.runtime.safety.Watchdog`: it damps when ticks stop)."""
+    (:class:`~rbfm_sdk.runtime.safety.Watchdog`: it damps when ticks stop). ``refiner``:
+    closes a reach by arm IK on the goal window
+    (:class:`~rbfm_sdk.runtime.reach_refine.ReachRefiner`), updated after each write."""
 
     def __init__(
         self,
@@ -144,6 +147,7 @@ class ControlLoop:
         stop_timeout_s: float = 5.0,
         profiler: Profiler | None = None,
         watchdog: Watchdog | None = None,
+        refiner: ReachRefiner | None = None,
     ) -> None:
         self.robot, self.backend, self.clock = robot, backend, clock
         self.tracker, self.replanner, self.sup = tracker, replanner, supervisor
@@ -156,6 +160,7 @@ class ControlLoop:
         self.stop_timeout_s = stop_timeout_s
         self.profiler: Profiler = NULL_PROFILER if profiler is None else profiler
         self.watchdog = watchdog  # beaten at the end of every tick (started by the caller)
+        self.refiner = refiner
         if self.profiler.enabled:
             attach_tracker(tracker, self.profiler)
         self.history = StateHistory(PREFIX_LEN)
@@ -169,6 +174,9 @@ class ControlLoop:
             else None
         self._next_goals = np.zeros_like(self._goals)
         self._next_key = (-1, -1)
+        set_target = getattr(tracker, "set_target", None)  # told whether a request has a target
+        self._set_target: Callable[[bool], None] | None = set_target if callable(set_target) \
+            else None
         self._ramp_start: tuple[int, np.ndarray, float] | None = None  # serial, q0, z0
         self._ref = np.zeros(FRAME_DIM)
         self._frame = np.zeros(FRAME_DIM)
@@ -304,6 +312,8 @@ class ControlLoop:
                      error: BaseException | None = None) -> None:
         """Take the tracker's output ``q`` (or the ``error`` it raised) for this tick."""
         self._q_track, self._tracker_s = self._checked_q(q, error), elapsed_s
+        if self.refiner is not None and self._q_track is not None:
+            self.refiner.command(self._q_track)
         self.profiler.lap(TRACKER_OTHER)
 
     def end_tick(self) -> None:
@@ -325,6 +335,8 @@ class ControlLoop:
                           else self.target_source(state))
                 self.replanner.submit(k, self.history.snapshot(), self.commands.text, target,
                                       self.commands.seq)
+                if self._set_target is not None:
+                    self._set_target(target is not None)
         prof.lap(REPLAN)
         self._receive(k + 1, state)
         prof.lap(RECEIVE)
@@ -348,14 +360,20 @@ class ControlLoop:
         prof.end(HOUSEKEEPING)
 
     def _prepare_next(self, k: int) -> None:
-        """After the command is written: the window of tick ``k + 1`` and the tracker's
+        """After the command is written: the reach refiner's update from this tick's
+        measurement, the window of tick ``k + 1`` (refined) and the tracker's
         reference-only work on it (its ``prepare``), off the path from the state's read to
         the command's write. Tick ``k + 1`` uses the window if no plan arrived in between
         (the buffer's revision); the tracker checks that its goals are the frames it
         prepared. Nothing is done while the loop does not track the plan."""
-        if self.sup.mode is Mode.ACTIVE and self.buffer.window(k + 1, self._offsets,
-                                                               self._next_goals):
+        active = self.sup.mode is Mode.ACTIVE
+        refiner = self.refiner
+        if refiner is not None and active and self._fresh and self._tick_state is not None:
+            refiner.update(self._tick_state, self._frame)
+        if active and self.buffer.window(k + 1, self._offsets, self._next_goals):
             self._next_key = (k + 1, self.buffer.revision)
+            if refiner is not None:
+                refiner.apply(self._next_goals)
             if self._prepare is not None:
                 self._prepare(self._next_goals)
 
@@ -444,8 +462,8 @@ class ControlLoop:
             self._ramp_goals(root)
         elif self._next_key == (self.tick, self.buffer.revision):
             np.copyto(self._goals, self._next_goals)  # read after the last tick's write
-        else:
-            self.buffer.window(self.tick, self._offsets, self._goals)
+        elif self.buffer.window(self.tick, self._offsets, self._goals) and self.refiner is not None:
+            self.refiner.apply(self._goals)
         self.profiler.lap(REFERENCE)
         return state, root, self._goals
 

@@ -283,11 +283,15 @@ class ReachSession:
 
     def target_source(self, state: RobotState) -> np.ndarray | None:
         """``ControlLoop(target_source=...)``: the target of the request posted now (world)."""
-        t_run = self._run_time(state)
-        target = (self.loc.target_at(state.timestamp_s) if self.loc is not None
-                  else self._true_target_w(t_run))
-        self.requests.append((t_run, target is not None))
+        target = self.target_now(state)
+        self.requests.append((self._run_time(state), target is not None))
         return target
+
+    def target_now(self, state: RobotState) -> np.ndarray | None:
+        """The target seen at ``state`` (world): the filtered hand tracker's with
+        localisation on, else the scripted one; ``None`` while the stream is lost."""
+        return (self.loc.target_at(state.timestamp_s) if self.loc is not None
+                else self._true_target_w(self._run_time(state)))
 
     def on_tick(self, tick: int) -> None:
         """Score this tick (after its command went out): hands, true and seen target."""

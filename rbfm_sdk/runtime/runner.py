@@ -46,6 +46,7 @@ from rbfm_sdk.runtime.commands import CommandServer, CommandState, parse_script
 from rbfm_sdk.runtime.loop import ControlLoop
 from rbfm_sdk.runtime.planner_worker import PlannerWorker, make_worker
 from rbfm_sdk.runtime.profile import StartupTimer, TickProfiler
+from rbfm_sdk.runtime.reach_refine import ReachRefineConfig, ReachRefiner
 from rbfm_sdk.runtime.recording import bundle_hashes
 from rbfm_sdk.runtime.reference import ReferencePlayer, VelocityReference, load_reference
 from rbfm_sdk.runtime.replan import PlanSource, ReplanConfig, Replanner
@@ -216,6 +217,9 @@ class RunConfig:
     cmd_vel: tuple[float, float, float] = (0.0, 0.0, 0.0)  # its command [vx, vy, wz]
     profile: bool = False  # time every tick's stages (summary "profile", profile.npz)
     pin_cpus: bool = True  # real time, emulator process, >= 2 CPUs: pin the loop apart
+    # close a reach in range by arm IK from the measured body (rbfm_sdk.runtime.reach_refine);
+    # None: off
+    reach_refine: ReachRefineConfig | None = field(default_factory=ReachRefineConfig)
 
     def __post_init__(self) -> None:
         if self.rt_priority is not None and not (
@@ -359,11 +363,14 @@ class Runtime:
                                   lockstep=isinstance(clock, StepClock),
                                   target_lead_s=getattr(self.models, "target_lead_s", 0.0))
         reach = self._make_reach()
+        replanner_is_planner = isinstance(replanner, Replanner)
         self.loop = ControlLoop(
             r, self.backend, clock, tracker, replanner, sup, ChunkBuffer(c.ensemble),
             self.recorder, commands, root_source=None if reach is None else reach.root_source,
             target_source=reach.target_source if reach and reach.provides_target else None,
-            plan_gate=None if reach is None else reach.plan_gate, profiler=self.profiler)
+            plan_gate=None if reach is None else reach.plan_gate, profiler=self.profiler,
+            refiner=self._make_refiner(reach, commands, tracker) if replanner_is_planner
+            else None)
         sc = c.supervisor
         if sc.watchdog_ticks > 0 and (not c.lockstep or sc.watchdog_in_lockstep):
             self.watchdog = Watchdog(self.backend, sc.watchdog_ticks * r.control_dt_s,
@@ -441,6 +448,22 @@ class Runtime:
         tracker.reset(state, root)
         for _ in range(3):
             tracker.act(state, root, goals)
+
+    def _make_refiner(self, reach: ReachSession | None, commands: CommandState,
+                      tracker: Tracker) -> ReachRefiner | None:
+        """The reach refiner of a planned run (:mod:`rbfm_sdk.runtime.reach_refine`): the
+        target seen now from the reaching session, else the command's target; none for a
+        tracker without ``free_arm_share``."""
+        cfg = self.config.reach_refine
+        share = getattr(tracker, "free_arm_share", None)
+        if cfg is None or not callable(share):
+            return None
+        if reach is not None and reach.provides_target:
+            target_now = reach.target_now
+        else:
+            def target_now(state: RobotState) -> np.ndarray | None:
+                return commands.target_w
+        return ReachRefiner(self.robot, cfg, target_now, share, self.robot.control_dt_s)
 
     def _make_reach(self) -> ReachSession | None:
         if self.config.reaching is None:
@@ -670,6 +693,9 @@ class Runtime:
                 self.recorder.out_dir.mkdir(parents=True, exist_ok=True)
                 np.savez_compressed(self.recorder.out_dir / "reaching.npz",
                                     **self.reach.arrays())  # type: ignore[arg-type]  # numpy stubs: ** may fill allow_pickle
+        refiner = self.loop.refiner if self.loop is not None else None
+        if refiner is not None and self.recorder.summary is None:
+            extra["reach_refine"] = {"max_share": round(refiner.max_weight, 3)}
         return self.recorder.finish(extra)
 
     def _active_after_s(self) -> float | None:

@@ -217,17 +217,26 @@ def follow_command(pos_xy: np.ndarray, yaw: float, target_xy: np.ndarray,
 def moving_target(rng: np.random.Generator) -> Callable[[float], np.ndarray]:
     """A follow clip's target, ``t_s -> (3,)`` in the robot world of the clip's start (robot
     at the origin facing +x): a circle around the start, either way round (radius 0.8–1.5
-    m, moving at 0.1–0.35 m/s), or a random walk 1–2 m away (0.1–0.3 m/s)."""
+    m, moving at 0.1–0.35 m/s), starting at any bearing (the robot turns to it first:
+    targets only ahead taught a planner to let a target that passed it go); a small circle
+    within arm's reach in front (centre 0.25–0.4 m ahead, radius 0.1–0.2 m, 0.03–0.1 m/s:
+    the robot keeps its standoff and reaches, as ``bench_reaching``'s in-reach case asks; a
+    planner that had only walking targets walked into it); or a random walk 1–2 m away
+    (0.1–0.3 m/s) at any bearing."""
     from rbfm_sdk.localization.targets import Circle, RandomWalk
 
     z = float(rng.uniform(0.8, 1.1))
-    if rng.uniform() < 0.6:
-        radius, speed = float(rng.uniform(0.8, 1.5)), float(rng.uniform(0.1, 0.35))
+    kind = rng.uniform()
+    if kind < 0.45 or kind >= 0.7:
+        near = kind >= 0.7
+        radius = float(rng.uniform(0.1, 0.2) if near else rng.uniform(0.8, 1.5))
+        speed = float(rng.uniform(0.03, 0.1) if near else rng.uniform(0.1, 0.35))
         circle = Circle(radius=radius, period=2.0 * np.pi * radius / speed, z=z,
-                        phase=float(rng.uniform(-1.0, 1.0)))
+                        cx=float(rng.uniform(0.25, 0.4)) if near else 0.0,
+                        phase=float(rng.uniform(-np.pi, np.pi)))
         sign = 1.0 if rng.uniform() < 0.5 else -1.0
         return lambda t_s: circle.position_at(sign * t_s)
-    dist, ang = rng.uniform(1.0, 2.0), rng.uniform(-1.2, 1.2)
+    dist, ang = rng.uniform(1.0, 2.0), rng.uniform(-np.pi, np.pi)
     return RandomWalk(speed=float(rng.uniform(0.1, 0.3)), radius=0.6, z=z,
                       cx=float(dist * np.cos(ang)), cy=float(dist * np.sin(ang)),
                       seed=int(rng.integers(2 ** 31))).position_at
@@ -501,7 +510,8 @@ def _follow_clip(rec: ExpertRecorder, i: int, rng: np.random.Generator, stand0: 
     """A follow clip: stand, then follow the moving target and reach it while walking; the
     target relabelled every :data:`FOLLOW_SEGMENT_TICKS` ticks (see the module docstring)."""
     reach = ReachPlan(side=int(rng.integers(2)), settle=int(rng.uniform(0.2, 0.4) * FPS),
-                      reach=int(rng.uniform(1.0, 1.5) * FPS), hold=int(rng.uniform(4.0, 8.0) * FPS))
+                      reach=int(rng.uniform(1.0, 1.5) * FPS),
+                      hold=int(rng.uniform(4.0, 12.0) * FPS))
     out = rec.record_follow(moving_target(rng), rng, pursue_from=stand0, reach=reach)
     if out is None:
         return None

@@ -1,7 +1,7 @@
 """Kinematics of the project's G1 model for the motion generators: FK, CoM, leg and hand IK.
 
-The forward pieces (FK, CoM, :data:`HANDS`, :data:`HAND_POINT_M`) live beside the robot
-model in :mod:`rbfm_sdk.kinematics`, which the runtime uses; they are re-exported here.
+The forward pieces (FK, CoM, :data:`HANDS`, :data:`HAND_POINT_M`) and the hand IK live beside
+the robot model in :mod:`rbfm_sdk.kinematics`, which the runtime uses; they are re-exported here.
 One :class:`G1Kinematics` owns an ``MjModel`` (from :func:`rbfm_sdk.g1_model.build_model`)
 and an ``MjData``; every solve writes the pose into that data, so calls are not thread-safe.
 Poses are 36-dim frames (root pos, root quat wxyz, 29 joints SDK order), world z up.
@@ -14,39 +14,21 @@ regularised toward a posture.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from rbfm_sdk import math3d
-from rbfm_sdk.config import RobotConfig
-from rbfm_sdk.kinematics import FEET, HAND_POINT_M, HANDS, G1ForwardKinematics
+from rbfm_sdk.kinematics import ARM_JOINTS, FEET, HAND_POINT_M, HANDS, G1HandKinematics, IkResult
 
 __all__ = ["ANKLE_HEIGHT_M", "ARM_JOINTS", "FEET", "HAND_POINT_M", "HANDS", "LEG_JOINTS",
            "G1Kinematics", "IkResult"]
 
 ANKLE_HEIGHT_M = 0.035  # ankle-roll origin above the floor with the sole flat (G1_FACTS §1.5)
 LEG_JOINTS = np.arange(12)
-ARM_JOINTS = {0: np.array([12, 14, 15, 16, 17, 18]), 1: np.array([12, 14, 22, 23, 24, 25])}
 
 
-@dataclass(frozen=True, kw_only=True)
-class IkResult:
-    q: np.ndarray  # (29,) joints, SDK order
-    err_m: float  # worst position error
-    err_rad: float  # worst orientation error (legs only; 0 for hands)
-
-
-class G1Kinematics(G1ForwardKinematics):
-    """FK / CoM (:class:`rbfm_sdk.kinematics.G1ForwardKinematics`) and IK on the project's
-    G1 MJCF."""
-
-    def __init__(self, robot: RobotConfig) -> None:
-        super().__init__(robot)
-        self.q_min = np.array(robot.q_min)
-        self.q_max = np.array(robot.q_max)
-        self._jacp = np.zeros((3, self.model.nv))
-        self._jacr = np.zeros((3, self.model.nv))
+class G1Kinematics(G1HandKinematics):
+    """FK / CoM / hand IK (:class:`rbfm_sdk.kinematics.G1HandKinematics`) and leg IK on the
+    project's G1 MJCF."""
 
     # ------------------------------------------------------------------ inverse
 
@@ -84,26 +66,3 @@ class G1Kinematics(G1ForwardKinematics):
             dq_legs = np.linalg.solve(j.T @ j + 1e-5 * np.eye(12), j.T @ e)
             q[LEG_JOINTS] = np.clip(q[LEG_JOINTS] + dq_legs, self.q_min[:12], self.q_max[:12])
         return IkResult(q=q, err_m=float(err_p), err_rad=float(err_r))
-
-    def solve_hand(self, frame: np.ndarray, side: int, target_w: np.ndarray,
-                   posture: np.ndarray, iters: int = 8, reg: float = 0.02,
-                   joints: np.ndarray | None = None) -> IkResult:
-        """Joints of ``frame`` moving hand ``side`` (0 left, 1 right) toward ``target_w``:
-        the waist and that arm (:data:`ARM_JOINTS`), or only ``joints``."""
-        cols_q = ARM_JOINTS[side] if joints is None else joints
-        f = np.array(frame, dtype=np.float64)
-        err = 0.0
-        for _ in range(iters):
-            self.set_frame(f)
-            e = target_w - self.hand_pos(side)
-            err = float(np.linalg.norm(e))
-            if err < 1e-3:
-                break
-            self._mj.mj_jac(self.model, self.data, self._jacp, self._jacr,
-                            self.hand_pos(side), self._hand_ids[side])
-            j = self._jacp[:, 6 + cols_q]
-            pull = reg * (posture[cols_q] - f[7 + cols_q])
-            h = j.T @ j + reg * np.eye(cols_q.size)
-            step = np.linalg.solve(h, j.T @ e + reg * pull)
-            f[7 + cols_q] = np.clip(f[7 + cols_q] + step, self.q_min[cols_q], self.q_max[cols_q])
-        return IkResult(q=f[7:].copy(), err_m=err, err_rad=0.0)
