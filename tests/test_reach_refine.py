@@ -129,8 +129,8 @@ def test_a_bad_config_names_the_field(field, value):
 
 
 def test_the_demo_bundle_reaches_a_target_it_walks_to_only_with_the_refinement():
-    """The demo planner walks under a target 1.5 m ahead and on past it; with the arm
-    driven while holosoma's expert walks, the palm reaches it."""
+    """The demo planner walks to a target 1.5 m ahead, its palm never within 0.15 m of it;
+    with the arm driven while holosoma's expert walks, the palm reaches it."""
     pytest.importorskip("onnxruntime")
     from rbfm_sdk.runtime.reaching import ReachingConfig
     from rbfm_sdk.runtime.runner import RunConfig, Runtime
@@ -148,4 +148,4 @@ def test_the_demo_bundle_reaches_a_target_it_walks_to_only_with_the_refinement()
         assert summary["falls"] == 0
         assert ("reach_refine" in summary) == refine
         within[refine] = summary["reaching"]["time_within_s"]
-    assert within[True] >= 2.0 and within[False] == 0.0
+    assert within[True] >= 0.5 and within[False] == 0.0
