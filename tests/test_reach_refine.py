@@ -105,6 +105,19 @@ def test_a_lost_target_lets_the_arm_go_at_the_weights_rate():
     assert refiner.weight == 0.0
 
 
+def test_a_released_arm_is_let_go_at_the_weights_rate():
+    """The loop releases the arm on ticks it does not track the plan (HOLD, STOPPING)."""
+    frame = _stand()
+    refiner, _, _ = _refiner(np.array([0.35, -0.25, 1.1]), rate_per_s=2.0)
+    _settle(refiner, frame, 40)
+    shares = []
+    for _ in range(30):
+        refiner.release()
+        shares.append(refiner.share)
+    assert shares[0] == pytest.approx(1.0 - 2.0 * DT) and shares[-1] == 0.0
+    assert np.all(np.diff(shares) >= -2.0 * DT - 1e-12)
+
+
 def test_the_nearer_hand_takes_over_only_after_the_other_let_go():
     frame = _stand()
     refiner, seen, _ = _refiner(np.array([0.35, -0.25, 1.1]))

@@ -368,7 +368,9 @@ class ControlLoop:
         prepared. Nothing is done while the loop does not track the plan."""
         active = self.sup.mode is Mode.ACTIVE
         refiner = self.refiner
-        if refiner is not None and active and self._fresh and self._tick_state is not None:
+        if refiner is not None and not active:
+            refiner.release()
+        elif refiner is not None and self._fresh and self._tick_state is not None:
             refiner.update(self._tick_state, self._frame)
         if active and self.buffer.window(k + 1, self._offsets, self._next_goals):
             self._next_key = (k + 1, self.buffer.revision)

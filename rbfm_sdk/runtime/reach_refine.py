@@ -147,6 +147,12 @@ class ReachRefiner:
                              -cfg.bias_max_rad, cfg.bias_max_rad)
         np.clip(self._q + self._bias, self._lo[cols], self._hi[cols], out=self._out)
 
+    def release(self) -> None:
+        """A tick the loop does not track the plan (HOLD, STOPPING): the arm is let go at the
+        weight's rate, never dropped in one tick."""
+        self.weight = max(0.0, self.weight - self._dw)
+        self.share = min(self.share, self.weight)
+
     def apply(self, goals: np.ndarray) -> None:
         """The goal window ``(n, 36)`` with the refined arm blended in (in place)."""
         if self.side < 0:
