@@ -365,7 +365,7 @@ class ControlLoop:
         reference-only work on it (its ``prepare``), off the path from the state's read to
         the command's write. Tick ``k + 1`` uses the window if no plan arrived in between
         (the buffer's revision); the tracker checks that its goals are the frames it
-        prepared. Nothing is done while the loop does not track the plan."""
+        prepared. While the loop does not track the plan only the refiner's arm is let go."""
         active = self.sup.mode is Mode.ACTIVE
         refiner = self.refiner
         if refiner is not None and not active:

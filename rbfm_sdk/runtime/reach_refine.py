@@ -1,8 +1,9 @@
 """Reach refinement: the last decimetres of a reach closed by arm IK from the measured body.
 
-The paper's planner alone brings the hand to the target (§3.2); the demo planner brings it
-near (its palm ends 0.1–0.3 m from a target in reach, and low). This stage is not in the
-paper. When the target is within ``reach_m + fade_m`` of a shoulder, it moves that arm's
+The paper's planner alone brings the hand to the target (§3.2); ours brings it near: on the
+1 m circle of ``bench_reaching`` a follow-tuned planner's palm came no nearer than
+0.23–0.26 m without this stage (4 runs). It is not in the paper. When the target is within
+``reach_m + fade_m`` of a shoulder, it moves that arm's
 joints in the tracker's goal window toward an inverse-kinematics solution that puts the palm
 (:data:`~rbfm_sdk.kinematics.HAND_POINT_M`) on the target, solved from the *measured* frame:
 the body the arm hangs from as it is, not as planned, so a walk that lags its plan still
@@ -50,7 +51,6 @@ class ReachRefineConfig:
     share of the measured arm's IK step integrated per tick into the command, and its bound
     (the arm's PD sags under gravity; the expert corpus's reaches are recorded the same way)."""
 
-    enabled: bool = True
     reach_m: float = 0.5
     fade_m: float = 0.2
     rate_per_s: float = 2.0
@@ -96,7 +96,8 @@ class ReachRefiner:
         self._out = np.zeros(ARM[0].size)  # the arm's command: solution + bias, in limits
         self._lo, self._hi = np.asarray(robot.q_min), np.asarray(robot.q_max)
         self._posture = np.zeros(ARM[0].size)  # the plan's arm, as last applied
-        self._f = np.zeros(FRAME_DIM)
+        self._f = np.zeros(FRAME_DIM)  # the measured frame with the solved arm
+        self._pull = np.zeros(FRAME_DIM - 7)  # the IK's posture: the measured joints, plan's arm
         self.max_weight = 0.0  # the run's largest applied share (the summary's)
 
     def update(self, state: RobotState, frame: np.ndarray) -> None:
@@ -136,7 +137,8 @@ class ReachRefiner:
         np.copyto(f, frame)
         cols = ARM[side]
         f[7:][cols] = self._q
-        posture = f[7:].copy()
+        posture = self._pull
+        np.copyto(posture, frame[7:])
         posture[cols] = self._posture
         q = kin.solve_hand(f, side, target, posture, iters=cfg.iters, joints=cols).q[cols]
         self._q += np.clip(q - self._q, -self._dq, self._dq)

@@ -363,14 +363,13 @@ class Runtime:
                                   lockstep=isinstance(clock, StepClock),
                                   target_lead_s=getattr(self.models, "target_lead_s", 0.0))
         reach = self._make_reach()
-        replanner_is_planner = isinstance(replanner, Replanner)
         self.loop = ControlLoop(
             r, self.backend, clock, tracker, replanner, sup, ChunkBuffer(c.ensemble),
             self.recorder, commands, root_source=None if reach is None else reach.root_source,
             target_source=reach.target_source if reach and reach.provides_target else None,
             plan_gate=None if reach is None else reach.plan_gate, profiler=self.profiler,
-            refiner=self._make_refiner(reach, commands, tracker) if replanner_is_planner
-            else None)
+            refiner=self._make_refiner(reach, commands, tracker)
+            if isinstance(replanner, Replanner) else None)
         sc = c.supervisor
         if sc.watchdog_ticks > 0 and (not c.lockstep or sc.watchdog_in_lockstep):
             self.watchdog = Watchdog(self.backend, sc.watchdog_ticks * r.control_dt_s,
