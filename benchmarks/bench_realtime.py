@@ -28,7 +28,11 @@ backward passes on torch's 2 threads), unpinned, started before the run and stop
 (paths ``…+train``). Scheduling (``--sched``): the runtime's default, the loop's thread at
 SCHED_FIFO ``DEFAULT_RT_PRIORITY`` where the OS permits it (``RunConfig.rt_priority``, how
 the loop protects itself from the rest of the machine), or ``normal`` (``rt_priority=None``:
-the old path, paths ``…[normal]``), or a row of each.
+the old path, paths ``…[normal]``), or a row of each. Idle (``--poll``): the runtime's
+default, the pinned loop polls the clock the last ``RunConfig.idle_poll_s`` before each
+deadline, or ``off`` (sleeps to the deadline: the old path, paths ``…[sleep]``), or a row of
+each. ``--repeat N`` runs the whole set of rows N times, alternating (host noise comes in
+bursts: an A/B needs its rows interleaved).
 
 Timings depend on what else runs on the machine: compare the rows of one invocation.
 """
@@ -81,10 +85,11 @@ def train_load(stop: Any) -> None:
 
 def run(name: str, *, process: bool, duration_s: float, every_s: float, pin: bool,
         out: Path | None, engine: str = "auto", beside: bool = False,
-        rt_priority: int | None = None) -> dict[str, Any]:
+        rt_priority: int | None = None, poll: bool = True) -> dict[str, Any]:
     cfg = RunConfig(hal="mujoco", lockstep=False, duration_s=duration_s,
                     script=script(duration_s, every_s), hal_options={"process": process},
                     pin_cpus=pin, profile=True, rt_priority=rt_priority,
+                    idle_poll_s=RunConfig.idle_poll_s if poll else 0.0,
                     out_dir=None if out is None else str(out / name))
     load = None
     if beside:
@@ -162,6 +167,12 @@ def main() -> int:
     ap.add_argument("--sched", choices=("fifo", "normal", "both"), default="fifo",
                     help="the loop thread's scheduling: the runtime's default SCHED_FIFO "
                          f"{DEFAULT_RT_PRIORITY} (fifo, default), normal, or a row of each")
+    ap.add_argument("--poll", choices=("on", "off", "both"), default="on",
+                    help="the pinned loop's idle: the runtime's default, polling the clock "
+                         "the last RunConfig.idle_poll_s before each deadline (on), sleeping "
+                         "to the deadline (off), or a row of each")
+    ap.add_argument("--repeat", type=int, default=1, metavar="N",
+                    help="run all rows N times, alternating (default 1)")
     ap.add_argument("--out", default=None, help="run directories under this folder")
     ap.add_argument("--json", default=None, metavar="OUT", help="write rows and summaries")
     args = ap.parse_args()
@@ -191,13 +202,16 @@ def main() -> int:
                 loads.append((suffix, beside, DEFAULT_RT_PRIORITY))
             if args.sched in ("normal", "both"):
                 loads.append((suffix + "[normal]", beside, None))
+    polls = [(sfx, on) for sfx, on in (("", True), ("[sleep]", False))
+             if args.poll in ("both", "on" if on else "off")]
     rows, summaries = [], {}
-    for (base, process, pin, engine), (suffix, beside, prio) in (
-            (p, ld) for p in paths for ld in loads):
-        name = base + suffix
-        s = run(name.replace("/", "_"), process=process, duration_s=args.duration,
-                every_s=args.every, pin=pin, out=out, engine=engine, beside=beside,
-                rt_priority=prio)
+    for rep, (base, process, pin, engine), (suffix, beside, prio), (psfx, poll) in (
+            (r, p, ld, pl) for r in range(args.repeat) for p in paths for ld in loads
+            for pl in polls):
+        name = base + suffix + psfx + (f" #{rep + 1}" if args.repeat > 1 else "")
+        s = run(name.replace("/", "_").replace(" #", "_"), process=process,
+                duration_s=args.duration, every_s=args.every, pin=pin, out=out,
+                engine=engine, beside=beside, rt_priority=prio, poll=poll)
         summaries[name] = s
         rows.append(row(name, s))
         s["path"] = name

@@ -261,6 +261,7 @@ def test_a_real_time_closed_loop_runs_on_the_emulator_process(robot, models):
             rt.loop.on_tick = lambda k: seen.append(os.sched_getaffinity(helper.native_id))
             s = rt.run()
             name = rt.backend.shm_name
+            poll_s = rt.loop.clock.poll_s
         after = os.sched_getaffinity(helper.native_id)
     finally:
         stop.set()
@@ -274,7 +275,21 @@ def test_a_real_time_closed_loop_runs_on_the_emulator_process(robot, models):
         assert seen and all(cpus == set(p["emulator"]) for cpus in seen)
         assert p["loop_process_threads"][helper.native_id] == p["emulator"]
         assert after == before
+        # the loop has its CPU to itself: it polls the end of each period
+        assert poll_s == p["idle_poll_s"] == cfg.idle_poll_s > 0
+        assert s["lateness_ms"]["p99"] < 5.0
     assert not (SHM / name).exists()
+
+
+def test_an_unpinned_loop_sleeps_to_its_deadlines(robot, models):
+    """Polling takes a CPU: a loop that does not have one to itself sleeps."""
+    cfg = RunConfig(hal="mujoco", lockstep=False, worker="thread", duration_s=0.5,
+                    text="wave right hand", pin_cpus=False)
+    with Runtime(cfg, models, robot=robot) as rt:
+        s = rt.run()
+        assert rt.loop.clock.poll_s == 0.0
+    assert not s["placement"]["pinned"] and "idle_poll_s" not in s["placement"]
+    assert s["ticks"] >= 20
 
 
 def test_rt_priority_runs_the_loop_at_sched_fifo_and_gives_the_thread_back(robot, models):

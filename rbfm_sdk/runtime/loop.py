@@ -173,7 +173,7 @@ class ControlLoop:
         self._prepare: Callable[[np.ndarray], None] | None = prepare if callable(prepare) \
             else None
         self._next_goals = np.zeros_like(self._goals)
-        self._next_key = (-1, -1)
+        self._next_key: tuple[int, str, int] = (-1, "", -1)  # (tick, "plan" | "ramp", rev.)
         set_target = getattr(tracker, "set_target", None)  # told whether a request has a target
         self._set_target: Callable[[bool], None] | None = set_target if callable(set_target) \
             else None
@@ -194,6 +194,7 @@ class ControlLoop:
         # this tick, between the phases of step() (begin_tick / finish_track / end_tick)
         self.track_inputs: tuple[RobotState, RootPose, np.ndarray] | None = None
         self._tick_state: RobotState | None = None
+        self._tick_root: RootPose | None = None  # the tracker's root this tick, if it ran
         self._fresh = False
         self._have_ref = False
         self._q_track: np.ndarray | None = None
@@ -290,7 +291,7 @@ class ControlLoop:
         prof.lap(REFERENCE)
         self._tick_state, self._fresh = state, fresh
         self._q_track, self._tracker_s = None, 0.0
-        self.track_inputs = None
+        self.track_inputs, self._tick_root = None, None
         if fresh and state is not None and (sup.mode is Mode.ACTIVE or sup.tracks_ramp):
             self.track_inputs = self._track_inputs(state, ramp=sup.mode is not Mode.ACTIVE)
             return True
@@ -365,19 +366,29 @@ class ControlLoop:
         reference-only work on it (its ``prepare``), off the path from the state's read to
         the command's write. Tick ``k + 1`` uses the window if no plan arrived in between
         (the buffer's revision); the tracker checks that its goals are the frames it
-        prepared. While the loop does not track the plan only the refiner's arm is let go."""
-        active = self.sup.mode is Mode.ACTIVE
+        prepared. While the loop does not track the plan the refiner's arm is let go, and
+        while the tracker balances a ramp (HOLD, STOPPING) the window prepared is the
+        ramp's stand-in-place goals at this tick's root (see :meth:`_ramp_goals`), used by
+        tick ``k + 1`` if the same ramp still runs then."""
+        sup = self.sup
+        active = sup.mode is Mode.ACTIVE
         refiner = self.refiner
         if refiner is not None and not active:
             refiner.release()
         elif refiner is not None and self._fresh and self._tick_state is not None:
             refiner.update(self._tick_state, self._frame)
         if active and self.buffer.window(k + 1, self._offsets, self._next_goals):
-            self._next_key = (k + 1, self.buffer.revision)
+            self._next_key = (k + 1, "plan", self.buffer.revision)
             if refiner is not None:
                 refiner.apply(self._next_goals)
-            if self._prepare is not None:
-                self._prepare(self._next_goals)
+        elif (sup.tracks_ramp and self._tick_root is not None and self._ramp_start is not None
+              and self._ramp_start[0] == sup.ramp_serial):
+            self._ramp_goals(self._tick_root, self._next_goals)
+            self._next_key = (k + 1, "ramp", sup.ramp_serial)
+        else:
+            return
+        if self._prepare is not None:
+            self._prepare(self._next_goals)
 
     def _housekeeping(self, k: int, now_s: float, duration_s: float | None) -> None:
         while self._pushes and self._pushes[0][0] <= now_s:
@@ -457,12 +468,15 @@ class ControlLoop:
         """The tracker's inputs on this tick's goal window: the planned reference, or with
         ``ramp`` a stand-in-place reference (measured xy and heading, upright, the ramp's
         joints); the tracker is reset first on the tick ACTIVE begins."""
-        root = self._root(state)
+        root = self._tick_root = self._root(state)
         if self.sup.entered_active:
             self.tracker.reset(state, root)
         if ramp:
-            self._ramp_goals(root)
-        elif self._next_key == (self.tick, self.buffer.revision):
+            if self._next_key == (self.tick, "ramp", self.sup.ramp_serial):
+                np.copyto(self._goals, self._next_goals)  # prepared after the last write
+            else:
+                self._ramp_goals(root, self._goals)
+        elif self._next_key == (self.tick, "plan", self.buffer.revision):
             np.copyto(self._goals, self._next_goals)  # read after the last tick's write
         elif self.buffer.window(self.tick, self._offsets, self._goals) and self.refiner is not None:
             self.refiner.apply(self._goals)
@@ -486,20 +500,22 @@ class ControlLoop:
             return None
         return q
 
-    def _ramp_goals(self, root: RootPose) -> None:
-        """Goals while the tracker balances HOLD / STOPPING: stand where you are, heading
-        kept, upright, holding the pose and pelvis height the ramp began from (the last
-        command). Feeding it the ramp's joints instead tipped the demo robot over during
-        STOPPING in 4 of 4 runs (the stand-in-place ramp is far from what it was trained on);
-        holding the pose kept all 4 upright until the ramp's duration ended in damping."""
+    def _ramp_goals(self, root: RootPose, out: np.ndarray) -> None:
+        """Goals while the tracker balances HOLD / STOPPING, into ``out``: stand where you
+        are (at ``root``: this tick's, or the last tick's where they were prepared after its
+        write), heading kept, upright, holding the pose and pelvis height the ramp began
+        from (the last command). Feeding it the ramp's joints instead tipped the demo robot
+        over during STOPPING in 4 of 4 runs (the stand-in-place ramp is far from what it was
+        trained on); holding the pose kept all 4 upright until the ramp's duration ended in
+        damping."""
         if self._ramp_start is None or self._ramp_start[0] != self.sup.ramp_serial:
             self._ramp_start = (self.sup.ramp_serial, self.sup.ramp_q.copy(),
                                 float(root.pos_m[2]))
         _, q0, z0 = self._ramp_start
-        self._goals[:, ROOT_POS] = root.pos_m
-        self._goals[:, 2] = z0
-        self._goals[:, ROOT_QUAT] = from_yaw(float(yaw(root.quat_wxyz)))
-        self._goals[:, JOINTS] = q0
+        out[:, ROOT_POS] = root.pos_m
+        out[:, 2] = z0
+        out[:, ROOT_QUAT] = from_yaw(float(yaw(root.quat_wxyz)))
+        out[:, JOINTS] = q0
 
     def _write(self, cmd: JointCommand, state: RobotState | None) -> None:
         try:

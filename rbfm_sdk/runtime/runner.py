@@ -217,6 +217,9 @@ class RunConfig:
     cmd_vel: tuple[float, float, float] = (0.0, 0.0, 0.0)  # its command [vx, vy, wz]
     profile: bool = False  # time every tick's stages (summary "profile", profile.npz)
     pin_cpus: bool = True  # real time, emulator process, >= 2 CPUs: pin the loop apart
+    # with the loop pinned to a CPU of its own: poll the clock the last idle_poll_s before
+    # each deadline instead of sleeping (rbfm_sdk.runtime.clock.WallClock); 0: sleep
+    idle_poll_s: float = 0.0125
     # close a reach in range by arm IK from the measured body (rbfm_sdk.runtime.reach_refine);
     # None: off
     reach_refine: ReachRefineConfig | None = field(default_factory=ReachRefineConfig)
@@ -228,6 +231,9 @@ class RunConfig:
                               f"SCHED_FIFO priority in [1, 99], or None (normal scheduling)")
         if not isinstance(self.pin_cpus, bool):
             raise ConfigError(f"RunConfig.pin_cpus = {self.pin_cpus!r}: must be True or False")
+        if not (isinstance(self.idle_poll_s, (int, float)) and 0 <= self.idle_poll_s <= 0.015):
+            raise ConfigError(f"RunConfig.idle_poll_s = {self.idle_poll_s!r}: must be in "
+                              f"[0, 0.015] s (0: sleep to the deadline)")
         if not self.duration_s > 0:
             raise ConfigError(f"RunConfig.duration_s = {self.duration_s}: must be > 0")
         if self.worker not in ("process", "thread"):
@@ -529,6 +535,9 @@ class Runtime:
             sched = os.sched_getscheduler(0), os.sched_getparam(0)
             self.recorder.meta["rt_priority"] = _set_fifo(self.config.rt_priority)
         restore = self._place_cpus() if realtime else None
+        if self.placement.get("pinned") and isinstance(loop.clock, WallClock):
+            loop.clock.set_poll(self.config.idle_poll_s)  # the CPU is the loop's alone
+            self.placement["idle_poll_s"] = self.config.idle_poll_s
         prio = self.config.rt_priority
         if (sched is not None and prio is not None
                 and self.recorder.meta["rt_priority"].startswith("SCHED_FIFO")):
