@@ -72,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--breakdown", action="store_true",
                     help="the largest B once more with stage timers (CPU ms per episode-tick)")
     a = ap.parse_args(argv)
+    if a.baseline < 1:
+        ap.error(f"--baseline {a.baseline}: must be >= 1 (the engine is compared with it)")
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
 

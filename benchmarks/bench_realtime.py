@@ -25,8 +25,9 @@ phys = the emulator's real-time factor / physics step lateness p99 (ms).
 Beside (``--beside train``): the same rows again with a training run beside the robot's
 software — a process doing what ``rbfm-sdk train`` does to a CPU (a transformer's forward and
 backward passes on torch's 2 threads), unpinned, started before the run and stopped after it
-(paths ``…+train``). Scheduling (``--sched``): the runtime's default, the loop's thread at
-SCHED_FIFO ``DEFAULT_RT_PRIORITY`` where the OS permits it (``RunConfig.rt_priority``, how
+(paths ``…+train``; ``train/s``: its optimiser steps per second while the robot ran, what
+the robot's software costs it). Scheduling (``--sched``): the runtime's default, the loop's
+thread at SCHED_FIFO ``DEFAULT_RT_PRIORITY`` where the OS permits it (``RunConfig.rt_priority``, how
 the loop protects itself from the rest of the machine), or ``normal`` (``rt_priority=None``:
 the old path, paths ``…[normal]``), or a row of each. Idle (``--poll``): the runtime's
 default, the pinned loop polls the clock the last ``RunConfig.idle_poll_s`` before each
@@ -66,9 +67,10 @@ def script(duration_s: float, every_s: float) -> str:
     return ";".join(f"{i * every_s:g}:{TEXTS[i % len(TEXTS)]}" for i in range(n))
 
 
-def train_load(stop: Any) -> None:
+def train_load(stop: Any, steps: Any) -> None:
     """A training run's load until ``stop`` is set: forward and backward passes of a small
-    transformer encoder (the planner's size) with Adam, on torch's 2 threads."""
+    transformer encoder (the planner's size) with Adam, on torch's 2 threads; counts its
+    optimiser steps in ``steps`` (what the robot's software costs it)."""
     import torch
 
     torch.set_num_threads(2)
@@ -81,6 +83,7 @@ def train_load(stop: Any) -> None:
         opt.zero_grad()
         loss.backward()
         opt.step()
+        steps.value += 1
 
 
 def run(name: str, *, process: bool, duration_s: float, every_s: float, pin: bool,
@@ -94,14 +97,18 @@ def run(name: str, *, process: bool, duration_s: float, every_s: float, pin: boo
     load = None
     if beside:
         ctx = multiprocessing.get_context("spawn")
-        stop = ctx.Event()
-        load = (ctx.Process(target=train_load, args=(stop,), daemon=True), stop)
+        stop, steps = ctx.Event(), ctx.Value("q", 0, lock=False)
+        load = (ctx.Process(target=train_load, args=(stop, steps), daemon=True), stop)
         load[0].start()
         time.sleep(3.0)  # its imports done: the load is on when the robot starts
     t0 = time.monotonic()
     try:
         with Runtime(cfg, resolve_bundle(None, engine=engine)) as rt:
+            n0, t_loop = (steps.value if load else 0), time.monotonic()
             s = rt.run()
+            if load is not None:  # the training run's rate while the robot ran
+                s["train_steps_per_s"] = round((steps.value - n0)
+                                               / (time.monotonic() - t_loop), 2)
     finally:
         if load is not None:
             load[1].set()
@@ -132,13 +139,13 @@ def row(name: str, s: dict[str, Any]) -> dict[str, Any]:
         "phys_factor": phys.get("factor"),
         "phys_late99": None if phys.get("late_p99_s") is None else 1e3 * phys["late_p99_s"],
         "final": s.get("final_mode"), "faults": ",".join(s["fault_kinds"]) or "-",
-        "ticks": s["ticks"],
+        "ticks": s["ticks"], "train/s": s.get("train_steps_per_s"),
     }
 
 
 COLUMNS = ("path", "run_s", "misses", "miss/10s", "tick50", "tick99", "late99", "lateMax",
            "read99", "trk99", "plan99", "starv", "falls", "start_s", "phys_factor",
-           "phys_late99", "final", "faults")
+           "phys_late99", "final", "faults", "train/s")
 
 
 def fmt(v: Any) -> str:

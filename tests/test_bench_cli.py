@@ -40,6 +40,7 @@ def test_bench_writes_results_and_a_table_for_each_system(tmp_path, capsys):
         for e in eps:
             assert 0.0 <= e["survival"] <= 1.0 and (e["fault"] or e["survival"] == 1.0)
             assert e["survival_s"] == (e["t_fault_s"] if e["fault"] else 3.0)  # (< 32 s)
+            assert e["horizon_s"] == 3.0
             assert e["fault"] == "fall" if e["fell"] else e["fault"] != "fall"
             if not e["fault"]:
                 assert e["tracked_ticks"] > 50, (name, e)
@@ -134,6 +135,7 @@ def test_ablations_run_on_the_same_episodes_with_intervals(exact_run):
                     "jerk_rad_s3"):
             lo, hi = a[key + "_ci"]
             assert lo <= a[key] <= hi
+        assert a["survival_s_ci"][1] <= 3.0  # not past the episodes' 3 s
     md = (exact_run / "table.md").read_text()
     assert "Wilson" in md and "Student's t" in md and "| smoothness mm |" in md
     # latest executes each seam's jump whole, crossfade blends it in

@@ -39,7 +39,9 @@ def wilson(successes: int, n: int, confidence: float = 0.95) -> tuple[float, flo
     p = successes / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # the interval holds p: clamped to it, as float rounding put the lower end of 0 / 125
+    # at 1.7e-18 (a negative error bar in the plot)
+    return min(max(0.0, centre - half), p), max(min(1.0, centre + half), p)
 
 
 def t_interval(values: Sequence[float], confidence: float = 0.95, *,

@@ -326,6 +326,7 @@ def episode_metrics(arrays: dict[str, np.ndarray], events: list[dict], fk: Track
             "t_fault_s": t_fault,
             "survival": 1.0 if t_fault is None else min(1.0, t_fault / duration_s),
             "survival_s": min(SURVIVAL_CAP_S, duration_s if t_fault is None else t_fault),
+            "horizon_s": min(SURVIVAL_CAP_S, duration_s),  # the most survival_s can be
             "mpjpe_mm": mpjpe, "max_mpjpe_mm": worst, "jerk_rad_s3": jerk,
             "tracked_ticks": int(len(idx)),
             **(seam_metrics(arrays, seams, fk, faults[0]["tick"] if faults else None)
@@ -347,7 +348,10 @@ def aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
         ci = wilson(k, len(scored))
         out[key + "_ci"] = None if ci is None else list(ci)
     out["reach_episodes"] = sum(e.get("reached") is not None for e in episodes)
-    for key, high in (("survival", 1.0), ("survival_s", SURVIVAL_CAP_S), ("mpjpe_mm", None),
+    # (records from before horizon_s existed: the cap)
+    horizon = max((float(e.get("horizon_s", SURVIVAL_CAP_S)) for e in episodes),
+                  default=SURVIVAL_CAP_S)
+    for key, high in (("survival", 1.0), ("survival_s", horizon), ("mpjpe_mm", None),
                       ("smoothness_mm", None), ("ref_jump_mm", None), ("jerk_rad_s3", None)):
         # (records resumed from before a metric existed lack it: left out of its mean)
         vals = [float(e[key]) for e in episodes if e.get(key) is not None]
