@@ -29,11 +29,11 @@ backward passes on torch's 2 threads), unpinned, started before the run and stop
 the robot's software costs it). Scheduling (``--sched``): the runtime's default, the loop's
 thread at SCHED_FIFO ``DEFAULT_RT_PRIORITY`` where the OS permits it (``RunConfig.rt_priority``, how
 the loop protects itself from the rest of the machine), or ``normal`` (``rt_priority=None``:
-the old path, paths ``…[normal]``), or a row of each. Idle (``--poll``): the runtime's
-default, the pinned loop polls the clock the last ``RunConfig.idle_poll_s`` before each
-deadline, or ``off`` (sleeps to the deadline: the old path, paths ``…[sleep]``), or a row of
-each. ``--repeat N`` runs the whole set of rows N times, alternating (host noise comes in
-bursts: an A/B needs its rows interleaved).
+the old path, paths ``…[normal]``), or a row of each. Idle (``--idle``): the runtime's
+default, a spinner process at SCHED_IDLE keeps the pinned loop's CPU busy between ticks
+(``RunConfig.idle_spinner``), or ``sleep`` (none: the CPU halts between ticks, the old
+path, paths ``…[sleep]``), or a row of each. ``--repeat N`` runs the whole set of rows N
+times, alternating (host noise comes in bursts: an A/B needs its rows interleaved).
 
 Timings depend on what else runs on the machine: compare the rows of one invocation.
 """
@@ -88,11 +88,11 @@ def train_load(stop: Any, steps: Any) -> None:
 
 def run(name: str, *, process: bool, duration_s: float, every_s: float, pin: bool,
         out: Path | None, engine: str = "auto", beside: bool = False,
-        rt_priority: int | None = None, poll: bool = True) -> dict[str, Any]:
+        rt_priority: int | None = None, spinner: bool = True) -> dict[str, Any]:
     cfg = RunConfig(hal="mujoco", lockstep=False, duration_s=duration_s,
                     script=script(duration_s, every_s), hal_options={"process": process},
                     pin_cpus=pin, profile=True, rt_priority=rt_priority,
-                    idle_poll_s=RunConfig.idle_poll_s if poll else 0.0,
+                    idle_spinner=spinner,
                     out_dir=None if out is None else str(out / name))
     load = None
     if beside:
@@ -174,10 +174,10 @@ def main() -> int:
     ap.add_argument("--sched", choices=("fifo", "normal", "both"), default="fifo",
                     help="the loop thread's scheduling: the runtime's default SCHED_FIFO "
                          f"{DEFAULT_RT_PRIORITY} (fifo, default), normal, or a row of each")
-    ap.add_argument("--poll", choices=("on", "off", "both"), default="on",
-                    help="the pinned loop's idle: the runtime's default, polling the clock "
-                         "the last RunConfig.idle_poll_s before each deadline (on), sleeping "
-                         "to the deadline (off), or a row of each")
+    ap.add_argument("--idle", choices=("spin", "sleep", "both"), default="spin",
+                    help="the pinned loop's CPU between ticks: kept busy by the runtime's "
+                         "SCHED_IDLE spinner (spin, default), left to halt (sleep), or a row "
+                         "of each")
     ap.add_argument("--repeat", type=int, default=1, metavar="N",
                     help="run all rows N times, alternating (default 1)")
     ap.add_argument("--out", default=None, help="run directories under this folder")
@@ -209,16 +209,16 @@ def main() -> int:
                 loads.append((suffix, beside, DEFAULT_RT_PRIORITY))
             if args.sched in ("normal", "both"):
                 loads.append((suffix + "[normal]", beside, None))
-    polls = [(sfx, on) for sfx, on in (("", True), ("[sleep]", False))
-             if args.poll in ("both", "on" if on else "off")]
+    idles = [(sfx, on) for sfx, on in (("", True), ("[sleep]", False))
+             if args.idle in ("both", "spin" if on else "sleep")]
     rows, summaries = [], {}
-    for rep, (base, process, pin, engine), (suffix, beside, prio), (psfx, poll) in (
-            (r, p, ld, pl) for r in range(args.repeat) for p in paths for ld in loads
-            for pl in polls):
-        name = base + suffix + psfx + (f" #{rep + 1}" if args.repeat > 1 else "")
+    for rep, (base, process, pin, engine), (suffix, beside, prio), (isfx, spinner) in (
+            (r, p, ld, i) for r in range(args.repeat) for p in paths for ld in loads
+            for i in idles):
+        name = base + suffix + isfx + (f" #{rep + 1}" if args.repeat > 1 else "")
         s = run(name.replace("/", "_").replace(" #", "_"), process=process,
                 duration_s=args.duration, every_s=args.every, pin=pin, out=out,
-                engine=engine, beside=beside, rt_priority=prio, poll=poll)
+                engine=engine, beside=beside, rt_priority=prio, spinner=spinner)
         summaries[name] = s
         rows.append(row(name, s))
         s["path"] = name

@@ -258,10 +258,17 @@ def test_a_real_time_closed_loop_runs_on_the_emulator_process(robot, models):
     seen: list[set[int]] = []
     try:
         with Runtime(cfg, models, robot=robot) as rt:
-            rt.loop.on_tick = lambda k: seen.append(os.sched_getaffinity(helper.native_id))
+            spinner: list[tuple[int, set[int]]] = []
+
+            def on_tick(k: int) -> None:
+                seen.append(os.sched_getaffinity(helper.native_id))
+                pid = rt.placement.get("idle_spinner")
+                if k == 60 and pid is not None:  # started 1.2 s before: set up by now
+                    spinner.append((os.sched_getscheduler(pid), os.sched_getaffinity(pid)))
+
+            rt.loop.on_tick = on_tick
             s = rt.run()
             name = rt.backend.shm_name
-            poll_s = rt.loop.clock.poll_s
         after = os.sched_getaffinity(helper.native_id)
     finally:
         stop.set()
@@ -275,21 +282,57 @@ def test_a_real_time_closed_loop_runs_on_the_emulator_process(robot, models):
         assert seen and all(cpus == set(p["emulator"]) for cpus in seen)
         assert p["loop_process_threads"][helper.native_id] == p["emulator"]
         assert after == before
-        # the loop has its CPU to itself: it polls the end of each period
-        assert poll_s == p["idle_poll_s"] == cfg.idle_poll_s > 0
+        # the loop has its CPU to itself: a spinner keeps it busy, below every other task,
+        # and is gone after the run
+        assert spinner == [(os.SCHED_IDLE, set(p["loop"]))]
+        assert not Path(f"/proc/{p['idle_spinner']}").exists()
         assert s["lateness_ms"]["p99"] < 5.0
     assert not (SHM / name).exists()
 
 
-def test_an_unpinned_loop_sleeps_to_its_deadlines(robot, models):
-    """Polling takes a CPU: a loop that does not have one to itself sleeps."""
+def test_an_unpinned_loop_runs_no_spinner(robot, models):
+    """The spinner is for a CPU that is the loop's alone: unpinned, there is none."""
     cfg = RunConfig(hal="mujoco", lockstep=False, worker="thread", duration_s=0.5,
                     text="wave right hand", pin_cpus=False)
     with Runtime(cfg, models, robot=robot) as rt:
         s = rt.run()
-        assert rt.loop.clock.poll_s == 0.0
-    assert not s["placement"]["pinned"] and "idle_poll_s" not in s["placement"]
+    assert not s["placement"]["pinned"] and "idle_spinner" not in s["placement"]
     assert s["ticks"] >= 20
+
+
+def test_the_spinner_ends_with_its_parent():
+    """A loop process killed outright (SIGKILL: no finally) leaves no spinner behind."""
+    from rbfm_sdk.runtime.runner import _spinner
+
+    code = ("import os, sys, time\n"
+            "sys.path.insert(0, sys.argv[1])\n"
+            "from rbfm_sdk.runtime.runner import _spinner\n"
+            "print(_spinner([os.sched_getaffinity(0).pop()]).pid, flush=True)\n"
+            "time.sleep(60)\n")
+    root = str(Path(__file__).resolve().parents[1])
+    parent = subprocess.Popen([sys.executable, "-c", code, root], stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        pid = int(parent.stdout.readline())
+        time.sleep(0.3)
+        assert Path(f"/proc/{pid}").exists()
+        assert os.sched_getscheduler(pid) == os.SCHED_IDLE
+    finally:
+        parent.kill()
+        parent.wait()
+        parent.stdout.close()
+
+    def spinning() -> bool:  # (an exited orphan may linger as a zombie until reaped)
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    deadline = time.monotonic() + 5.0
+    while spinning() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not spinning()
+    assert _spinner("refused") is None  # not pinned to one CPU: none
 
 
 def test_rt_priority_runs_the_loop_at_sched_fifo_and_gives_the_thread_back(robot, models):

@@ -163,3 +163,8 @@ def test_policy_run_on_the_mock_hal_sends_the_policy_gains_then_damps(robot, tmp
     kps = [c.kp_nm_per_rad[hip] for c in mock.commands]
     assert any(kp == pytest.approx(99.098427777) for kp in kps)  # the ONNX metadata's gain
     assert kps[-1] == 0.0 and mock.commands[-1].kd_nm_s_per_rad[hip] > 0  # damping
+
+
+def test_the_idle_spinner_is_on_unless_turned_off():
+    assert build_config(_args("--out", "")).idle_spinner is True
+    assert build_config(_args("--no-idle-spinner", "--out", "")).idle_spinner is False

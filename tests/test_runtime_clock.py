@@ -99,35 +99,3 @@ def test_step_clock_advances_the_backend_one_period_per_tick(robot):
         assert mock.clock_s() == pytest.approx(0.08)
         assert clock.now_s() == pytest.approx(0.08)
         assert clock.misses == 0 and clock.lateness_s == 0.0
-
-
-def test_poll_replaces_the_end_of_the_sleep_with_yields(monkeypatch):
-    import rbfm_sdk.runtime.clock as clock_mod
-
-    yields = []
-    monkeypatch.setattr(clock_mod.os, "sched_yield", lambda: yields.append(1))
-    for poll_s in (0.0, 0.0125):
-        ft = FakeTime()
-        clock = make_clock(ft, poll_s=poll_s)
-        clock.start()
-        yields.clear()
-        starts = []
-        for _ in range(50):
-            starts.append((clock.wait(), ft.t))
-            ft.work(0.003)
-        err = [t - (clock.t0_s + k * 0.02) for k, t in starts]
-        assert 0.0 <= min(err) and max(err) < 1e-4  # on the deadline either way
-        # after 3 ms of work the clock sleeps to poll_s + spin_s before the next deadline
-        assert max(ft.sleeps[1:]) == pytest.approx(0.02 - 0.003 - 0.0015 - poll_s, abs=1e-4)
-        if poll_s:  # one yield per reading of the fake clock, 10 us apart: ~1250 a tick
-            assert len(yields) > 49 * 1000
-        else:
-            assert len(yields) < 50
-
-
-def test_bad_polls_are_refused():
-    with pytest.raises(ValueError, match=r"poll_s = 0.019: must be in \[0, dt_s - spin_s"):
-        WallClock(0.02, poll_s=0.019)
-    clock = WallClock(0.02)
-    with pytest.raises(ValueError, match="poll_s"):
-        clock.set_poll(-0.001)

@@ -113,6 +113,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="real time: the loop's thread under SCHED_FIFO priority N where "
                              f"the OS permits it (default {DEFAULT_RT_PRIORITY}; 0: normal "
                              "scheduling)")
+    parser.add_argument("--no-idle-spinner", action="store_true",
+                        help="real time: let the loop's CPU halt between ticks (default: where "
+                             "the loop has a CPU to itself, a SCHED_IDLE spinner keeps it "
+                             "busy, below every other task; it costs that CPU's power)")
     parser.add_argument("--view", nargs="?", type=int, const=8080, default=None,
                         metavar="PORT",
                         help="show the run in the browser on 127.0.0.1:PORT (default 8080; "
@@ -221,7 +225,7 @@ def build_config(args: argparse.Namespace) -> Any:
         port=None if args.no_listen else args.port, out_dir=out, video=args.video,
         rt_priority=args.rt_priority or None, reference=args.reference, policy=args.policy,
         cmd_vel=parse_cmd_vel(args.cmd_vel) if args.cmd_vel else (0.0, 0.0, 0.0),
-        profile=args.profile,
+        profile=args.profile, idle_spinner=not args.no_idle_spinner,
         reach_refine=None if args.no_reach_refine else ReachRefineConfig())
 
 

@@ -12,7 +12,6 @@ tick is due and returns its index). Statistics are plain counters, readable at a
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable
 from typing import Protocol
@@ -50,9 +49,7 @@ class WallClock:
     """Absolute-deadline scheduler on ``time.monotonic`` (no drift: deadlines are
     ``t0 + k·dt_s``, never "previous wake + dt").
 
-    ``wait()`` sleeps until ``poll_s + spin_s`` before the deadline, then polls the clock
-    for ``poll_s``, yielding the CPU and the interpreter lock at every poll
-    (``os.sched_yield``), then spins to the deadline holding the lock. When the work
+    ``wait()`` sleeps until ``spin_s`` before the deadline, then spins to it. When the work
     of tick ``k`` overruns deadline ``k+1``, that is one miss; the clock does not run the
     late ticks back to back to catch up, it skips to the next deadline still in the future
     and counts the ticks it skipped.
@@ -61,15 +58,6 @@ class WallClock:
     sleeping, with the time from the previous tick to the next one (``dt_s``, or more after
     skipped ticks); a simulated backend paced in real time passes its ``advance`` here so
     simulated time keeps up with the wall clock.
-
-    Why poll: on this project's 2-core virtual machine a tick that follows ~17 ms of sleep
-    runs slower than one that follows a busy CPU (the idle CPU halts). Polling the last
-    12.5 ms before each deadline, ``benchmarks/bench_realtime.py --duration 45 --only
-    process --pin on``, two runs each, alternating: tick compute p50 2.40 / 2.41 ms against
-    3.04 / 2.88 ms sleeping, tracker p99 in ACTIVE 1.91 / 1.85 against 2.28 / 1.98 ms. It
-    costs a CPU: only for a loop that has its CPU to itself (``RunConfig.idle_poll_s``).
-    Under SCHED_FIFO a yield gives the CPU to no lower-priority thread; the sleep left
-    keeps the loop's CPU use under the kernel's real-time share (95 % by default).
     """
 
     def __init__(
@@ -77,7 +65,6 @@ class WallClock:
         dt_s: float = 0.02,
         *,
         spin_s: float = 0.0015,
-        poll_s: float = 0.0,
         on_tick: Callable[[float], None] | None = None,
         monotonic: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
@@ -88,8 +75,6 @@ class WallClock:
             raise ValueError(f"WallClock.spin_s = {spin_s}: must be in [0, dt_s = {dt_s})")
         self.dt_s = dt_s
         self.spin_s = spin_s
-        self.poll_s = 0.0
-        self.set_poll(poll_s)
         self._on_tick = on_tick
         self._monotonic = monotonic
         self._sleep = sleep
@@ -129,20 +114,10 @@ class WallClock:
             self.max_lateness_s = self.lateness_s
         return k
 
-    def set_poll(self, poll_s: float) -> None:
-        """Poll (instead of sleeping) the last ``poll_s`` before each deadline's spin."""
-        if not 0 <= poll_s < self.dt_s - self.spin_s:
-            raise ValueError(f"WallClock.poll_s = {poll_s}: must be in [0, dt_s - spin_s = "
-                             f"{self.dt_s - self.spin_s:g})")
-        self.poll_s = poll_s
-
     def _sleep_until(self, deadline: float) -> None:
-        spin_from = deadline - self.spin_s
-        remaining = spin_from - self.poll_s - self._monotonic()
-        if remaining > 0:
-            self._sleep(remaining)
-        while self._monotonic() < spin_from:
-            os.sched_yield()  # releases the interpreter lock
+        remaining = deadline - self._monotonic()
+        if remaining > self.spin_s:
+            self._sleep(remaining - self.spin_s)
         while self._monotonic() < deadline:
             pass
 

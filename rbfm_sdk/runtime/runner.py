@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import gc
 import os
+import subprocess
 import sys
 import threading
 import time
@@ -217,9 +218,9 @@ class RunConfig:
     cmd_vel: tuple[float, float, float] = (0.0, 0.0, 0.0)  # its command [vx, vy, wz]
     profile: bool = False  # time every tick's stages (summary "profile", profile.npz)
     pin_cpus: bool = True  # real time, emulator process, >= 2 CPUs: pin the loop apart
-    # with the loop pinned to a CPU of its own: poll the clock the last idle_poll_s before
-    # each deadline instead of sleeping (rbfm_sdk.runtime.clock.WallClock); 0: sleep
-    idle_poll_s: float = 0.0125
+    # with the loop pinned to a CPU of its own: keep that CPU from halting between ticks
+    # with a spinner process at SCHED_IDLE (it yields to every other task; see _spinner)
+    idle_spinner: bool = True
     # close a reach in range by arm IK from the measured body (rbfm_sdk.runtime.reach_refine);
     # None: off
     reach_refine: ReachRefineConfig | None = field(default_factory=ReachRefineConfig)
@@ -231,9 +232,9 @@ class RunConfig:
                               f"SCHED_FIFO priority in [1, 99], or None (normal scheduling)")
         if not isinstance(self.pin_cpus, bool):
             raise ConfigError(f"RunConfig.pin_cpus = {self.pin_cpus!r}: must be True or False")
-        if not (isinstance(self.idle_poll_s, (int, float)) and 0 <= self.idle_poll_s <= 0.015):
-            raise ConfigError(f"RunConfig.idle_poll_s = {self.idle_poll_s!r}: must be in "
-                              f"[0, 0.015] s (0: sleep to the deadline)")
+        if not isinstance(self.idle_spinner, bool):
+            raise ConfigError(f"RunConfig.idle_spinner = {self.idle_spinner!r}: must be True "
+                              f"or False")
         if not self.duration_s > 0:
             raise ConfigError(f"RunConfig.duration_s = {self.duration_s}: must be > 0")
         if self.worker not in ("process", "thread"):
@@ -535,9 +536,10 @@ class Runtime:
             sched = os.sched_getscheduler(0), os.sched_getparam(0)
             self.recorder.meta["rt_priority"] = _set_fifo(self.config.rt_priority)
         restore = self._place_cpus() if realtime else None
-        if self.placement.get("pinned") and isinstance(loop.clock, WallClock):
-            loop.clock.set_poll(self.config.idle_poll_s)  # the CPU is the loop's alone
-            self.placement["idle_poll_s"] = self.config.idle_poll_s
+        spinner = (_spinner(self.placement["loop"])
+                   if self.placement.get("pinned") and self.config.idle_spinner else None)
+        if spinner is not None:
+            self.placement["idle_spinner"] = spinner.pid
         prio = self.config.rt_priority
         if (sched is not None and prio is not None
                 and self.recorder.meta["rt_priority"].startswith("SCHED_FIFO")):
@@ -566,6 +568,9 @@ class Runtime:
                 self.watchdog.stop()
             if realtime:
                 gc.unfreeze()
+            if spinner is not None:
+                spinner.kill()
+                spinner.wait()
             for tid, cpus in (restore or {}).items():
                 _set_affinity(tid, cpus)  # a thread that ended meanwhile: refused, ignored
             if sched is not None:  # not FIFO for the write-out, nor for a next run
@@ -763,6 +768,38 @@ def _emulator_kind(backend: RobotBackend | None) -> str | None:
     if proc is not None and isinstance(backend, proc.MujocoProcessBackend):
         return "process"
     return None
+
+
+#: the spinner's whole program: on the given CPU at SCHED_IDLE, spin while its parent lives
+_SPIN = ("import os, sys\n"
+         "parent = int(sys.argv[2])\n"
+         "os.sched_setaffinity(0, {int(sys.argv[1])})\n"
+         "os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))\n"
+         "while os.getppid() == parent:\n"
+         "    pass\n")
+
+
+def _spinner(cpus: object) -> subprocess.Popen | None:
+    """A process that keeps the loop's CPU (``cpus``: the one it is pinned to) busy between
+    ticks at SCHED_IDLE, below every other task: any thread that wants the CPU preempts it
+    at once, and the CPU never halts. On this project's 2-core virtual machine a tick that
+    follows a halted CPU runs slower than one that follows a busy CPU (the loop was faster
+    beside a training run than quiet). ``python benchmarks/bench_realtime.py --duration 60
+    --only process --pin on --idle both --repeat 2``, quiet: tick compute p50 2.32 / 2.64 ms
+    with the spinner against 2.44 / 3.42 ms without, tracker p99 1.84 / 2.13 against 1.88 /
+    2.33 ms. Beside a training run the trainer kept its rate (2.95 optimiser steps/s; 0.80
+    when instead the loop's thread polled its CPU under SCHED_FIFO, which no normal task
+    preempts).
+    It ends with the run, or by itself when its parent is gone. ``None`` (the loop sleeps as
+    before) where it cannot start."""
+    if not (isinstance(cpus, list) and len(cpus) == 1 and hasattr(os, "SCHED_IDLE")):
+        return None
+    try:
+        return subprocess.Popen([sys.executable, "-S", "-c", _SPIN, str(cpus[0]),
+                                 str(os.getpid())], stdin=subprocess.DEVNULL,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    except OSError:
+        return None
 
 
 def _set_affinity(pid: int, cpus: set[int], *, all_threads: bool = False) -> list[int] | str:
