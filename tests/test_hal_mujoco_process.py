@@ -307,7 +307,7 @@ def test_the_spinner_ends_with_its_parent():
     code = ("import os, sys, time\n"
             "sys.path.insert(0, sys.argv[1])\n"
             "from rbfm_sdk.runtime.runner import _spinner\n"
-            "print(_spinner([os.sched_getaffinity(0).pop()]).pid, flush=True)\n"
+            "print(_spinner([os.sched_getaffinity(0).pop()]), flush=True)\n"
             "time.sleep(60)\n")
     root = str(Path(__file__).resolve().parents[1])
     parent = subprocess.Popen([sys.executable, "-c", code, root], stdout=subprocess.PIPE,

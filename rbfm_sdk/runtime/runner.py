@@ -25,7 +25,7 @@ from __future__ import annotations
 import dataclasses
 import gc
 import os
-import subprocess
+import signal
 import sys
 import threading
 import time
@@ -536,10 +536,6 @@ class Runtime:
             sched = os.sched_getscheduler(0), os.sched_getparam(0)
             self.recorder.meta["rt_priority"] = _set_fifo(self.config.rt_priority)
         restore = self._place_cpus() if realtime else None
-        spinner = (_spinner(self.placement["loop"])
-                   if self.placement.get("pinned") and self.config.idle_spinner else None)
-        if spinner is not None:
-            self.placement["idle_spinner"] = spinner.pid
         prio = self.config.rt_priority
         if (sched is not None and prio is not None
                 and self.recorder.meta["rt_priority"].startswith("SCHED_FIFO")):
@@ -548,6 +544,10 @@ class Runtime:
             gc.freeze()  # _open): full collections on a tick traverse only the run's own
         if self.watchdog is not None:
             self.watchdog.start()
+        spinner = (_spinner(self.placement["loop"])
+                   if self.placement.get("pinned") and self.config.idle_spinner else None)
+        if spinner is not None:
+            self.placement["idle_spinner"] = spinner
         loop.clock.start()
         self.startup.mark("first_tick")  # from the end of the set-up to the loop's start
         interrupted = False
@@ -569,8 +569,8 @@ class Runtime:
             if realtime:
                 gc.unfreeze()
             if spinner is not None:
-                spinner.kill()
-                spinner.wait()
+                os.kill(spinner, signal.SIGKILL)
+                os.waitpid(spinner, 0)
             for tid, cpus in (restore or {}).items():
                 _set_affinity(tid, cpus)  # a thread that ended meanwhile: refused, ignored
             if sched is not None:  # not FIFO for the write-out, nor for a next run
@@ -779,7 +779,7 @@ _SPIN = ("import os, sys\n"
          "    pass\n")
 
 
-def _spinner(cpus: object) -> subprocess.Popen | None:
+def _spinner(cpus: object) -> int | None:
     """A process that keeps the loop's CPU (``cpus``: the one it is pinned to) busy between
     ticks at SCHED_IDLE, below every other task: any thread that wants the CPU preempts it
     at once, and the CPU never halts. On this project's 2-core virtual machine a tick that
@@ -790,14 +790,20 @@ def _spinner(cpus: object) -> subprocess.Popen | None:
     2.33 ms. Beside a training run the trainer kept its rate (2.95 optimiser steps/s; 0.80
     when instead the loop's thread polled its CPU under SCHED_FIFO, which no normal task
     preempts).
-    It ends with the run, or by itself when its parent is gone. ``None`` (the loop sleeps as
-    before) where it cannot start."""
-    if not (isinstance(cpus, list) and len(cpus) == 1 and hasattr(os, "SCHED_IDLE")):
+    It is spawned under normal scheduling and drops itself to SCHED_IDLE (a child of the
+    loop's SCHED_FIFO thread would otherwise start its interpreter at the loop's priority, on
+    its CPU; ``posix_spawn`` refuses SCHED_IDLE itself), ends with the run, or by itself
+    when its parent is gone. Returns its pid; ``None`` (the CPU halts between ticks,
+    as before) where it cannot start."""
+    if not (isinstance(cpus, list) and len(cpus) == 1 and hasattr(os, "posix_spawn")
+            and hasattr(os, "SCHED_IDLE")):
         return None
     try:
-        return subprocess.Popen([sys.executable, "-S", "-c", _SPIN, str(cpus[0]),
-                                 str(os.getpid())], stdin=subprocess.DEVNULL,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        return os.posix_spawn(sys.executable, [sys.executable, "-S", "-c", _SPIN,
+                                               str(cpus[0]), str(os.getpid())], os.environ,
+                              scheduler=(os.SCHED_OTHER, os.sched_param(0)),
+                              file_actions=[(os.POSIX_SPAWN_OPEN, fd, os.devnull, os.O_RDWR, 0)
+                                            for fd in (0, 1, 2)])
     except OSError:
         return None
 
