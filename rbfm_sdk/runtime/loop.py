@@ -194,7 +194,6 @@ class ControlLoop:
         # this tick, between the phases of step() (begin_tick / finish_track / end_tick)
         self.track_inputs: tuple[RobotState, RootPose, np.ndarray] | None = None
         self._tick_state: RobotState | None = None
-        self._tick_root: RootPose | None = None  # the tracker's root this tick, if it ran
         self._fresh = False
         self._have_ref = False
         self._q_track: np.ndarray | None = None
@@ -291,7 +290,7 @@ class ControlLoop:
         prof.lap(REFERENCE)
         self._tick_state, self._fresh = state, fresh
         self._q_track, self._tracker_s = None, 0.0
-        self.track_inputs, self._tick_root = None, None
+        self.track_inputs = None
         if fresh and state is not None and (sup.mode is Mode.ACTIVE or sup.tracks_ramp):
             self.track_inputs = self._track_inputs(state, ramp=sup.mode is not Mode.ACTIVE)
             return True
@@ -381,9 +380,9 @@ class ControlLoop:
             self._next_key = (k + 1, "plan", self.buffer.revision)
             if refiner is not None:
                 refiner.apply(self._next_goals)
-        elif (sup.tracks_ramp and self._tick_root is not None and self._ramp_start is not None
-              and self._ramp_start[0] == sup.ramp_serial):
-            self._ramp_goals(self._tick_root, self._next_goals)
+        elif (sup.tracks_ramp and self.track_inputs is not None
+              and self._ramp_start is not None and self._ramp_start[0] == sup.ramp_serial):
+            self._ramp_goals(self.track_inputs[1], self._next_goals)  # this tick's root
             self._next_key = (k + 1, "ramp", sup.ramp_serial)
         else:
             return
@@ -468,7 +467,7 @@ class ControlLoop:
         """The tracker's inputs on this tick's goal window: the planned reference, or with
         ``ramp`` a stand-in-place reference (measured xy and heading, upright, the ramp's
         joints); the tracker is reset first on the tick ACTIVE begins."""
-        root = self._tick_root = self._root(state)
+        root = self._root(state)
         if self.sup.entered_active:
             self.tracker.reset(state, root)
         if ramp:
