@@ -83,7 +83,9 @@ def _cut_short(src: Path, dst: Path) -> None:
 def test_the_live_view_receives_every_tick_the_plan_and_draws_the_newest_state(live, robot):
     s, summary = live["stats"], live["summary"]
     assert summary["ticks"] >= 90 and summary["replans"] > 0
-    assert s.frames_drawn >= 5 and s.ticks_seen >= summary["ticks"] - 1
+    # how many frames a lockstep run leaves time to draw depends on the machine's speed;
+    # that the newest state is drawn (below) and every tick is seen does not
+    assert 1 <= s.frames_drawn <= summary["ticks"] and s.ticks_seen >= summary["ticks"] - 1
     assert s.chunks_drawn > 0  # the ghost had a plan to show
     assert s.events_seen > 0 and s.events_dropped == 0
     assert live["listeners"] == []  # closed: no longer on the recorder's path
@@ -106,7 +108,8 @@ def test_the_live_view_receives_every_tick_the_plan_and_draws_the_newest_state(l
 
 def test_in_real_time_the_view_draws_in_the_loops_idle_time(robot, models):
     """A real-time run (mock HAL, 1.5 s): the view draws from the idle gaps between ticks
-    (the scene at <= 20 Hz, so fewer frames than ticks) and reads every row for its plots."""
+    (the scene at <= 20 Hz, so fewer frames than ticks: at most 31 in 1.5 s plus the tail)
+    and reads every row for its plots. How many gaps a busy machine leaves is not asserted."""
     page = ViewPage(robot, 0)
     try:
         cfg = RunConfig(hal="mock", lockstep=False, worker="thread", duration_s=1.5,
@@ -117,7 +120,7 @@ def test_in_real_time_the_view_draws_in_the_loops_idle_time(robot, models):
             summary = rt.run()
             time.sleep(1.0)
             stats = view.close()
-        assert 5 <= stats.frames_drawn < summary["ticks"]
+        assert 1 <= stats.frames_drawn <= 20 * (1.5 + 1.0) + 1 < summary["ticks"]
         assert stats.ticks_seen >= summary["ticks"] - 1
     finally:
         page.close()

@@ -216,17 +216,23 @@ MILLI = 1000  # progress counts thousandths of an episode
 
 
 class _Progress:
-    """One engine batch's progress, sent through ``report`` at most every 0.5 s (and with
-    every finished episode's record): in episodes, an episode still running counted by
-    the share of its duration stepped (at most 0.99 until it ends), so the bar moves
-    between the batch's ends and its ETA is one of simulated time."""
+    """One engine batch's progress, sent through ``report`` with every finished episode's
+    record, and in between every tenth of an episode's ticks or every 0.5 s, whichever
+    comes first (so the number of updates does not depend on how fast the machine is): in
+    episodes, an episode still running counted by the share of its duration stepped (at
+    most 0.99 until it ends), so the bar moves between the batch's ends and its ETA is one
+    of simulated time."""
+
+    STEPS_PER_EPISODE = 10  # updates between an episode's start and its end, at least
 
     def __init__(self, report: Any, n: int, ticks_per_episode: float) -> None:
         import time
 
         self._time = time.monotonic
         self.report, self.n, self.tpe = report, n, max(1.0, ticks_per_episode)
+        self._every = max(1, int(self.tpe) // self.STEPS_PER_EPISODE)
         self.done, self.ticks, self.sent, self._last = 0, 0, 0, self._time()
+        self._last_tick = 0
 
     def value(self) -> int:
         """Progress in thousandths of an episode (integers: they add up exactly)."""
@@ -235,13 +241,13 @@ class _Progress:
 
     def tick(self, ticks: int) -> None:
         self.ticks = ticks
-        if self._time() - self._last >= 0.5:
+        if ticks - self._last_tick >= self._every or self._time() - self._last >= 0.5:
             self.send()
 
     def send(self, **msg: Any) -> None:
         v = self.value()
         self.report({"progress": v - self.sent, **msg})
-        self.sent, self._last = v, self._time()
+        self.sent, self._last, self._last_tick = v, self._time(), self.ticks
 
 
 _REPORT: Any = None  # a worker process's queue to the parent (set by _init_worker)
