@@ -29,239 +29,40 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rbfm_sdk.config import RobotConfig, load_robot_config
-from rbfm_sdk.errors import BundleError, ConfigError
+from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.hal import create_backend
 from rbfm_sdk.hal.base import RobotBackend
 from rbfm_sdk.hal.types import RobotState, RootPose
-from rbfm_sdk.interfaces import Planner, TextEncoder, Tracker
-from rbfm_sdk.runtime.chunks import ChunkBuffer, EnsembleConfig
-from rbfm_sdk.runtime.clock import DEFAULT_RT_PRIORITY, Clock, StepClock, WallClock
+from rbfm_sdk.interfaces import Tracker
+from rbfm_sdk.runtime.chunks import ChunkBuffer
+from rbfm_sdk.runtime.clock import Clock, StepClock, WallClock
 from rbfm_sdk.runtime.commands import CommandServer, CommandState, parse_script
 from rbfm_sdk.runtime.loop import ControlLoop
+from rbfm_sdk.runtime.models_source import (  # noqa: F401  (re-exported)
+    DEMO_BUNDLE,
+    ENGINES,
+    BundleModels,
+    ModelSource,
+    pick_engine,
+    resolve_bundle,
+)
 from rbfm_sdk.runtime.planner_worker import PlannerWorker, make_worker
 from rbfm_sdk.runtime.profile import StartupTimer, TickProfiler
-from rbfm_sdk.runtime.reach_refine import ReachRefineConfig, ReachRefiner
+from rbfm_sdk.runtime.reach_refine import ReachRefiner
 from rbfm_sdk.runtime.recording import bundle_hashes
 from rbfm_sdk.runtime.reference import ReferencePlayer, VelocityReference, load_reference
-from rbfm_sdk.runtime.replan import PlanSource, ReplanConfig, Replanner
-from rbfm_sdk.runtime.safety import Supervisor, SupervisorConfig, Watchdog
+from rbfm_sdk.runtime.replan import PlanSource, Replanner
+from rbfm_sdk.runtime.run_config import Push, RunConfig  # noqa: F401  (re-exported)
+from rbfm_sdk.runtime.safety import Supervisor, Watchdog
 from rbfm_sdk.runtime.telemetry import RunRecorder
 
 if TYPE_CHECKING:
-    from rbfm_sdk.runtime.reaching import ReachingConfig, ReachSession
-    from rbfm_sdk.text import MiniLMTextEncoder
-
-DEMO_BUNDLE = Path(__file__).resolve().parent.parent / "bundles" / "demo"
-
-
-class ModelSource(Protocol):
-    """Where the models come from. Picklable: ``load_planner`` runs in the planner worker
-    (its own process by default), ``load_tracker`` in the loop's process."""
-
-    def load_planner(self) -> tuple[Planner, TextEncoder | None]: ...
-
-    def load_tracker(self) -> Tracker: ...
-
-
-ENGINES = ("auto", "torchscript", "onnx")
-
-
-def pick_engine(path: str | Path, engine: str = "auto") -> str:
-    """The engine a bundle's models run on. ``auto``: ONNX Runtime where the bundle has
-    parity-checked ONNX models (``export`` checks them against TorchScript) of this SDK's
-    ONNX format version and onnxruntime is installed, else TorchScript (every bundle has
-    it). Measured on this project's 2-core machine, ``rbfm-sdk inspect BUNDLE --engine
-    torchscript|onnx`` on the demo models, one thread: tracker step p50 3.06 → 2.02 ms,
-    p99 5.25 → 2.37 ms; planner chunk p50 51.5 → 41.8 ms."""
-    if engine not in ENGINES:
-        raise ConfigError(f"engine = {engine!r}: valid: {', '.join(ENGINES)}")
-    if engine != "auto":
-        return engine
-    import importlib.util
-    import json
-
-    try:
-        engines = json.loads((Path(path) / "manifest.json").read_text()).get("engines") or {}
-    except (OSError, ValueError, AttributeError):  # AttributeError: not an object
-        return "torchscript"  # the bundle check on load names what is wrong
-    from rbfm_sdk.exporters.onnx import OnnxFormat
-
-    onnx = engines.get("onnx") if isinstance(engines, dict) else None
-    if (isinstance(onnx, dict) and onnx.get("format_version") == OnnxFormat.version
-            and importlib.util.find_spec("onnxruntime")):
-        return "onnx"
-    return "torchscript"  # an older exporter's ONNX files: ``--engine onnx`` says so
-
-
-@dataclass(frozen=True, kw_only=True)
-class BundleModels:
-    """The planner, tracker and text encoder of a bundle directory. ``preload_text``:
-    load the text encoder with the planner (else on the first text command). ``engine``:
-    ``auto`` (default) is resolved here, once, by :func:`pick_engine`. ``texts``:
-    embeddings computed elsewhere, added to the bundle's table (``rbfm-sdk bench`` encodes
-    its episodes' texts once for all its workers)."""
-
-    path: str
-    robot: str = "g1_29dof"
-    engine: str = "auto"
-    preload_text: bool = True
-    texts: dict[str, np.ndarray] | None = None
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "engine", pick_engine(self.path, self.engine))
-
-    def load_planner(self) -> tuple[Planner, TextEncoder | None]:
-        """In the planner's process: the planner only (no tracker, no feed-forward model)."""
-        from rbfm_sdk.bundle import load_planner
-
-        planner, manifest = load_planner(self.path, load_robot_config(self.robot), self.engine)
-        encoder = self.text_encoder(manifest)
-        if self.preload_text and encoder.known:
-            encoder.serve_from_process()  # the table answers the trained texts meanwhile
-        elif self.preload_text:
-            encoder.encode("stand still")  # load it now, not on the first command
-        return planner, encoder
-
-    def text_encoder(self, manifest: Any = None) -> MiniLMTextEncoder:
-        """The bundle's text encoder, not loaded: its table (the bundle's texts and
-        :attr:`texts`) answers what it knows; the model loads on the first other text.
-        ``manifest``: the bundle's, if already read."""
-        from rbfm_sdk.bundle import load_text_table, read_manifest
-        from rbfm_sdk.text import MODEL_NAME, MiniLMTextEncoder
-
-        if manifest is None:
-            manifest = read_manifest(self.path, load_robot_config(self.robot))
-        name = manifest.text_encoder.get("name")
-        if name != MODEL_NAME:
-            raise BundleError(f"bundle {self.path}: text encoder {name!r} is not available "
-                              f"here (this SDK ships {MODEL_NAME})")
-        return MiniLMTextEncoder(known={**load_text_table(manifest), **(self.texts or {})})
-
-    @property
-    def target_lead_s(self) -> float:
-        """The planner's ``PlannerConfig.target_lead_s`` (the Replanner leads targets by it)."""
-        import json
-
-        from rbfm_sdk.models.configs import PlannerConfig
-
-        manifest = json.loads((Path(self.path) / "manifest.json").read_text())
-        return PlannerConfig.from_dict(manifest["planner"]["config"]).target_lead_s
-
-    def load_tracker(self) -> Tracker:
-        """In the control loop's process: the tracker only (the runtime warms it up)."""
-        from rbfm_sdk.bundle import load_tracker
-
-        return load_tracker(self.path, load_robot_config(self.robot), self.engine,
-                            warmup=False)[0]
-
-
-def resolve_bundle(path: str | None, *, preload_text: bool = True,
-                   engine: str = "auto") -> BundleModels:
-    """The bundle at ``path`` or the shipped demo bundle, with a clear error if absent."""
-    p = Path(path) if path else DEMO_BUNDLE
-    if not (p / "manifest.json").is_file():
-        raise BundleError(
-            f"no model bundle at {p} (manifest.json missing). Make one with "
-            f"`rbfm-sdk export --planner CKPT --tracker CKPT --out {p}` "
-            f"or pass --bundle DIR")
-    return BundleModels(path=str(p), preload_text=preload_text, engine=engine)
-
-
-@dataclass(frozen=True, kw_only=True)
-class Push:
-    """A push at run time ``t_s``: ``force_n`` (world, N) on ``body`` for ``duration_s``."""
-
-    t_s: float
-    body: str = "torso_link"
-    force_n: tuple[float, float, float] = (100.0, 0.0, 0.0)
-    duration_s: float = 0.1
-
-
-@dataclass(frozen=True, kw_only=True)
-class RunConfig:
-    """Everything one run needs. ``port=None``: no live command channel; 0: any free port.
-    ``out_dir=None``: keep telemetry in memory only. ``reaching``: a scripted (moving)
-    target and localisation (:mod:`rbfm_sdk.runtime.reaching`); its target replaces
-    ``target_w`` and live target commands."""
-
-    hal: str = "mujoco"
-    hal_options: dict[str, Any] = field(default_factory=dict)
-    robot: str = "g1_29dof"
-    lockstep: bool = True
-    duration_s: float = 10.0
-    text: str | None = None
-    script: str | None = None
-    target_w: tuple[float, float, float] | None = None
-    reaching: ReachingConfig | None = None
-    worker: str = "process"
-    torch_threads: int = 1  # the planner's
-    loop_torch_threads: int = 1  # the tracker's, in the loop's process (0: leave as is)
-    ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)
-    replan: ReplanConfig = field(default_factory=ReplanConfig)
-    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
-    pushes: tuple[Push, ...] = ()
-    port: int | None = None
-    out_dir: str | None = None
-    video: str | None = None
-    # real time: SCHED_FIFO priority (1-99) of the loop's thread where the OS permits it
-    # (else normal scheduling, said in the summary's meta); None: normal scheduling
-    rt_priority: int | None = DEFAULT_RT_PRIORITY
-    reference: str | None = None  # track this motion (.npz 'frames') open loop: no planner
-    policy: str | None = None  # an RL velocity policy (spec name or YAML) instead of the pair
-    cmd_vel: tuple[float, float, float] = (0.0, 0.0, 0.0)  # its command [vx, vy, wz]
-    profile: bool = False  # time every tick's stages (summary "profile", profile.npz)
-    pin_cpus: bool = True  # real time, emulator process, >= 2 CPUs: pin the loop apart
-    # with the loop pinned to a CPU of its own: keep that CPU from halting between ticks
-    # with a spinner process at SCHED_IDLE (it yields to every other task; see _spinner)
-    idle_spinner: bool = True
-    # close a reach in range by arm IK from the measured body (rbfm_sdk.runtime.reach_refine);
-    # None: off
-    reach_refine: ReachRefineConfig | None = field(default_factory=ReachRefineConfig)
-
-    def __post_init__(self) -> None:
-        if self.rt_priority is not None and not (
-                isinstance(self.rt_priority, int) and 1 <= self.rt_priority <= 99):
-            raise ConfigError(f"RunConfig.rt_priority = {self.rt_priority!r}: must be a "
-                              f"SCHED_FIFO priority in [1, 99], or None (normal scheduling)")
-        if not isinstance(self.pin_cpus, bool):
-            raise ConfigError(f"RunConfig.pin_cpus = {self.pin_cpus!r}: must be True or False")
-        if not isinstance(self.idle_spinner, bool):
-            raise ConfigError(f"RunConfig.idle_spinner = {self.idle_spinner!r}: must be True "
-                              f"or False")
-        if not self.duration_s > 0:
-            raise ConfigError(f"RunConfig.duration_s = {self.duration_s}: must be > 0")
-        if self.worker not in ("process", "thread"):
-            raise ConfigError(f"RunConfig.worker = {self.worker!r}: valid: process, thread")
-        if self.reaching is not None:
-            if self.reaching.target is not None and self.target_w:
-                raise ConfigError("RunConfig: give the target either as target_w or as "
-                                  "reaching.target, not both")
-            if self.lockstep and self.reaching.resolved()[0] == "tcp":
-                raise ConfigError("--localization tcp:HOST:PORT is a wall-clock stream: use "
-                                  "it with --realtime (lockstep runs: --localization emulated)")
-        if self.reference and (self.text or self.script or self.target_w or self.reaching):
-            raise ConfigError("--reference tracks a given motion with no planner: it takes "
-                              "no --text, --script or --target")
-        if self.policy and (self.text or self.target_w or self.reaching or self.reference):
-            raise ConfigError("--policy drives a velocity policy: it takes --cmd-vel (and "
-                              "--script 'T:cmd_vel=VX,VY,WZ'), not --text, --target or "
-                              "--reference")
-        if self.script and self.policy is None and "cmd_vel=" in self.script:
-            raise ConfigError("--script cmd_vel=… entries command a velocity policy: add "
-                              "--policy NAME")
-        if any(v != 0.0 for v in self.cmd_vel) and self.policy is None:
-            raise ConfigError("--cmd-vel commands a velocity policy: add --policy NAME "
-                              "(e.g. holosoma-loco)")
-        if self.video and not self.lockstep:
-            raise ConfigError("--video renders ~60 ms a frame on this CPU: use it with "
-                              "--lockstep (a real-time run would miss its deadlines)")
+    from rbfm_sdk.runtime.reaching import ReachSession
 
 
 class Runtime:
