@@ -29,12 +29,12 @@ collects (:mod:`rbfm_sdk.bench.engine`). Only inserts (replans) do this, never a
 from __future__ import annotations
 
 import enum
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from rbfm_sdk import config_checks as check
 from rbfm_sdk import math3d
 from rbfm_sdk.motion import FRAME_DIM, JOINTS, ROOT_POS, ROOT_QUAT
 
@@ -43,6 +43,11 @@ class EnsembleMode(enum.StrEnum):
     ACT = "act"
     CROSSFADE = "crossfade"
     LATEST = "latest"
+
+
+#: bounds of :class:`EnsembleConfig` (``exp(ACT_M_MAX * (MAX_PREDICTIONS_MAX - 1))`` is finite)
+ACT_M_MAX = 10.0
+MAX_PREDICTIONS_MAX = 64
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -65,13 +70,14 @@ class EnsembleConfig:
     max_predictions: int = 4
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "mode", EnsembleMode(self.mode))
-        if not math.isfinite(self.act_m):
-            raise ValueError(f"EnsembleConfig.act_m = {self.act_m}: must be finite")
-        if self.crossfade_ticks < 1:
-            raise ValueError(f"EnsembleConfig.crossfade_ticks = {self.crossfade_ticks}: >= 1")
-        if self.max_predictions < 1:
-            raise ValueError(f"EnsembleConfig.max_predictions = {self.max_predictions}: >= 1")
+        name = "EnsembleConfig"
+        object.__setattr__(self, "mode", EnsembleMode(
+            check.choice(name, "mode", self.mode, tuple(m.value for m in EnsembleMode))))
+        # |m| and the predictions per tick bounded so that exp(|m|·i) stays finite
+        check.real(name, "act_m", self.act_m, lo=-ACT_M_MAX, hi=ACT_M_MAX)
+        check.integer(name, "crossfade_ticks", self.crossfade_ticks, lo=1)
+        check.integer(name, "max_predictions", self.max_predictions, lo=1,
+                      hi=MAX_PREDICTIONS_MAX)
 
 
 def act_weights(n: int, m: float, out: np.ndarray | None = None) -> np.ndarray:

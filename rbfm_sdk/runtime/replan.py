@@ -22,10 +22,13 @@ from typing import Protocol
 
 import numpy as np
 
+from rbfm_sdk import config_checks as check
 from rbfm_sdk.runtime.planner_worker import PlannerWorker, PlanReply, PlanRequest
 
 #: planning frames of :class:`ReplanConfig` (see there)
 FRAMES = ("ego", "start")
+#: the largest seed (the planner's noise hashes 64-bit seeds; each request adds its number)
+SEED_MAX = 2**32 - 1
 
 #: :func:`lead_point`'s velocity baseline in training (a replan's interval: 40 - 10 frames)
 LEAD_BASELINE_S = 0.6
@@ -82,19 +85,16 @@ class ReplanConfig:
     frame: str = "ego"
 
     def __post_init__(self) -> None:
-        if self.frame not in FRAMES:
-            raise ValueError(f"ReplanConfig.frame = {self.frame!r}: valid: "
-                             f"{', '.join(repr(f) for f in FRAMES)}")
-        if self.n_buf < 1:
-            raise ValueError(f"ReplanConfig.n_buf = {self.n_buf}: must be >= 1")
-        if self.lockstep_latency_ticks is not None and self.lockstep_latency_ticks < 1:
-            raise ValueError(f"ReplanConfig.lockstep_latency_ticks = "
-                             f"{self.lockstep_latency_ticks}: must be >= 1 (or None: measured)")
-        if not self.timeout_s > 0:
-            raise ValueError(f"ReplanConfig.timeout_s = {self.timeout_s}: must be > 0")
-        if not self.lockstep_timeout_s > 0:
-            raise ValueError(f"ReplanConfig.lockstep_timeout_s = {self.lockstep_timeout_s}: "
-                             f"must be > 0")
+        name = "ReplanConfig"
+        check.choice(name, "frame", self.frame, FRAMES)
+        check.integer(name, "n_buf", self.n_buf, lo=1)
+        if self.lockstep_latency_ticks is not None:
+            check.integer(name, "lockstep_latency_ticks", self.lockstep_latency_ticks, lo=1)
+        for field in ("timeout_s", "lockstep_timeout_s", "startup_timeout_s"):
+            check.real(name, field, getattr(self, field), lo=0.0, lo_open=True)
+        check.flag(name, "replan_on_command", self.replan_on_command)
+        check.integer(name, "retry_ticks", self.retry_ticks, lo=0)
+        check.integer(name, "seed", self.seed, lo=0, hi=SEED_MAX)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -44,6 +44,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from rbfm_sdk import config_checks as check
 from rbfm_sdk import math3d
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.hal.base import RobotBackend
@@ -129,17 +130,15 @@ class SupervisorConfig:
     watchdog_in_lockstep: bool = False
 
     def __post_init__(self) -> None:
-        if not self.starvation_damping_s > 0:
-            raise ValueError(
-                f"SupervisorConfig.starvation_damping_s = {self.starvation_damping_s}: > 0")
-        if not self.root_lost_damping_s > 0:
-            raise ValueError(
-                f"SupervisorConfig.root_lost_damping_s = {self.root_lost_damping_s}: > 0")
-        if not self.watchdog_busy_s > 0:
-            raise ValueError(f"SupervisorConfig.watchdog_busy_s = {self.watchdog_busy_s}: > 0")
-        if not (self.watchdog_ticks == 0 or self.watchdog_ticks >= 1):
-            raise ValueError(f"SupervisorConfig.watchdog_ticks = {self.watchdog_ticks}: "
-                             "0 (off) or >= 1")
+        name = "SupervisorConfig"
+        for field in ("starvation_damping_s", "root_lost_damping_s", "watchdog_busy_s"):
+            check.real(name, field, getattr(self, field), lo=0.0, lo_open=True)
+        if check.real(name, "watchdog_ticks", self.watchdog_ticks, lo=0.0) != 0.0:
+            if self.watchdog_ticks < 1:
+                raise check.FieldError(name, "watchdog_ticks", self.watchdog_ticks,
+                                       "must be 0 (off) or a finite number >= 1")
+        check.flag(name, "require_imu", self.require_imu)
+        check.flag(name, "watchdog_in_lockstep", self.watchdog_in_lockstep)
 
 
 def _default_ramp(robot: RobotConfig) -> JointRampLike:
