@@ -12,8 +12,8 @@ from rbfm_sdk import __version__
 from rbfm_sdk.errors import RbfmError
 
 # verb -> module in rbfm_sdk.commands (kept as names so --help imports no torch/mujoco)
-VERBS = ("stand", "run", "send", "export", "inspect", "bench", "train", "eval", "report",
-         "replay", "view")
+VERBS = ("stand", "run", "send", "teleop", "export", "inspect", "bench", "train", "eval",
+         "report", "replay", "view")
 
 
 def _available_verbs() -> list[str]:
