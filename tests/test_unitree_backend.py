@@ -246,3 +246,23 @@ def test_foreign_commander_option_is_checked(robot):
 
     with pytest.raises(ConfigError, match="foreign_commander = 'ignore': fault \\(damp\\) or warn"):
         unitree(robot, fresh_domain(), foreign_commander="ignore")
+
+
+def test_the_cli_flags_reach_the_dds_options():
+    """``--dds-interface`` / ``--dds-domain`` of ``stand`` and ``run`` become the backend's
+    options, and a domain out of range is refused naming the option before anything joins."""
+    from rbfm_sdk.cli import build_parser
+    from rbfm_sdk.commands._hal_args import backend_options
+    from rbfm_sdk.errors import ConfigError
+    from rbfm_sdk.hal import backend_class
+
+    for verb in ("stand", "run"):
+        args = build_parser().parse_args([verb, "--hal", "unitree", "--dds-interface", "lo",
+                                          "--dds-domain", "1"])
+        options = backend_options(args, {"lockstep": False})
+        assert options["network_interface"] == "lo" and options["domain_id"] == 1
+        assert "lockstep" not in options  # the real robot has no lockstep
+    Options = backend_class("unitree").Options
+    with pytest.raises(ConfigError, match="domain_id = 999"):
+        Options(**backend_options(build_parser().parse_args(
+            ["stand", "--hal", "unitree", "--dds-domain", "999"]), {}))

@@ -24,6 +24,12 @@ def add_hal_arguments(parser: argparse.ArgumentParser) -> None:
                         help="--hal can: python-can interface (virtual: emulated motors)")
     parser.add_argument("--channel", action="append", default=None, metavar="NAME",
                         help="--hal can: bus channel(s) in the motor map's bus order")
+    parser.add_argument("--dds-interface", default="", metavar="NIC",
+                        help="--hal unitree: the network interface on the robot's "
+                             "192.168.123.x network, e.g. enp3s0 (default: CycloneDDS's choice)")
+    parser.add_argument("--dds-domain", type=int, default=0, metavar="N",
+                        help="--hal unitree: DDS domain id (0 on the robot; Unitree's MuJoCo "
+                             "simulator uses 1 on lo)")
 
 
 def backend_options(args: argparse.Namespace, wanted: dict[str, Any]) -> dict[str, Any]:
@@ -35,6 +41,9 @@ def backend_options(args: argparse.Namespace, wanted: dict[str, Any]) -> dict[st
 
     if getattr(args, "emulator", "process") == "thread":
         wanted = {**wanted, "process": False}
+    if args.hal == "unitree":
+        wanted = {**wanted, "network_interface": getattr(args, "dds_interface", ""),
+                  "domain_id": getattr(args, "dds_domain", 0)}
     if args.hal != "can":
         return _known(args.hal, wanted)
     options: dict[str, Any] = {"interface": args.can_interface}
