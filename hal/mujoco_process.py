@@ -77,8 +77,9 @@ from rbfm_sdk.hal.types import Fault, JointCommand, RobotState
 
 STALE_AFTER_S = 0.06  # 3 control ticks with no new sample: MISSING_REPLY (30 physics steps)
 START_TIMEOUT_S = 60.0  # spawn + import mujoco + build the model; ~1-3 s, more when loaded
-RPC_TIMEOUT_S = 10.0
-CLOSE_TIMEOUT_S = 5.0
+RPC_TIMEOUT_S = 10.0  # an answering child replies in ~1 ms (a frame: ~10 ms)
+FROZEN_AFTER_S = 0.5  # no sample for this long (250 physics steps): the child is not stepping
+CLOSE_TIMEOUT_S = 2.0  # close(): the child's damping handshake and exit, all told
 PARENT_POLL_S = 0.1  # the child checks its parent this often
 _SEQLOCK_TRIES = 64  # a write is a ~1 µs copy; past this the writer is stopped or dead
 _HEADER = 8  # int64 words: [state seq, command seq, …spare]
@@ -287,6 +288,7 @@ class MujocoProcessBackend(RobotBackend):
         self._last_seq = 0
         self._last: RobotState | None = None
         self._dead: str | None = None  # why the child is gone, once seen
+        self._live = False  # the child's physics runs (it publishes every step)
 
     # ------------------------------------------------------------------ lifecycle hooks
 
@@ -339,25 +341,32 @@ class MujocoProcessBackend(RobotBackend):
             if time.monotonic() > t_end:
                 raise HalError(f"mujoco process: no state published in {START_TIMEOUT_S} s")
             time.sleep(0.001)  # (not read here: the caller's first read gets it fresh)
+        self._live = True
 
     def _close(self, was_connected: bool) -> None:
+        """Damp, ask the child to close, and end it: within :data:`CLOSE_TIMEOUT_S` in all,
+        and at once (SIGKILL) when it is frozen (stopped, hung: see :meth:`frozen_s`), so a
+        frozen emulator never holds the caller's exit."""
+        deadline = time.monotonic() + CLOSE_TIMEOUT_S
         try:
             if was_connected and self._dead is None and self._last is not None:
                 # the child damps on close; this covers a child that never reads the pipe
                 self._write_command(JointCommand.damping(self.robot, self._last.q_rad))
-            if self._conn is not None and self._proc is not None and self._proc.is_alive():
+            frozen = was_connected and self.frozen_s() is not None
+            proc = self._proc
+            if self._conn is not None and proc is not None and proc.is_alive() and not frozen:
                 try:
                     with self._rpc:
                         self._conn.send(("close", ()))
-                        if self._conn.poll(CLOSE_TIMEOUT_S):
-                            self._conn.recv()
-                except (OSError, EOFError, ValueError):
+                        self._wait_answer(deadline, check_frozen=was_connected)
+                except (OSError, EOFError, ValueError, HalError):
                     pass
-            if self._proc is not None:
-                self._proc.join(timeout=CLOSE_TIMEOUT_S)
-                if self._proc.is_alive():
-                    self._proc.kill()
-                    self._proc.join(timeout=CLOSE_TIMEOUT_S)
+            if proc is not None:
+                if not frozen:
+                    proc.join(timeout=max(0.0, deadline - time.monotonic()))
+                if proc.is_alive():
+                    proc.kill()  # SIGKILL ends a stopped process too
+                    proc.join(timeout=CLOSE_TIMEOUT_S)
         finally:
             if self._conn is not None:
                 self._conn.close()
@@ -492,21 +501,51 @@ class MujocoProcessBackend(RobotBackend):
             raise HalError(f"mujoco process: {op}: the emulator process is gone ({exc})") from exc
 
     def _call(self, op: str, *args: Any) -> Any:
+        """``op`` in the child and its answer; a :class:`HalError` after
+        :data:`RPC_TIMEOUT_S`, or as soon as the child is seen frozen (no new sample for
+        :data:`FROZEN_AFTER_S`: it cannot answer, so nobody waits longer for it)."""
         self._require_connected(op)
         if self._conn is None or self._dead is not None:
             raise HalError(f"mujoco process: {op}: {self._dead or 'not connected'}")
+        if (frozen := self.frozen_s()) is not None:
+            raise HalError(f"mujoco process: {op}: {self._frozen_message(frozen)}")
         with self._rpc:
             try:
                 self._conn.send((op, args))
-                if not self._conn.poll(RPC_TIMEOUT_S):
-                    raise HalError(f"mujoco process: {op}: no answer in {RPC_TIMEOUT_S} s")
+                self._wait_answer(time.monotonic() + RPC_TIMEOUT_S, check_frozen=True)
                 tag, payload = self._conn.recv()
+            except HalError as exc:
+                raise HalError(f"mujoco process: {op}: {exc}") from None
             except (OSError, EOFError, ValueError) as exc:
                 raise HalError(f"mujoco process: {op}: the emulator process is gone "
                                f"({exc!r})") from exc
         if tag == "error":
             raise payload
         return payload
+
+    def _wait_answer(self, deadline: float, *, check_frozen: bool) -> None:
+        """Until the child's answer is on the pipe: a :class:`HalError` at ``deadline``, or
+        (``check_frozen``) once the child is frozen; polled in slices of 50 ms."""
+        assert self._conn is not None
+        while not self._conn.poll(min(0.05, max(0.0, deadline - time.monotonic()))):
+            if check_frozen and (frozen := self.frozen_s()) is not None:
+                raise HalError(self._frozen_message(frozen))
+            if time.monotonic() >= deadline:
+                raise HalError(f"no answer in {RPC_TIMEOUT_S} s")
+
+    def frozen_s(self) -> float | None:
+        """How long the child has published nothing, once that is past
+        :data:`FROZEN_AFTER_S` (stopped, hung or starved of CPU), else ``None``. A live child
+        publishes every physics step (2 ms), also while it answers a pipe operation."""
+        if not self._live or self._state_in is None:
+            return None  # physics not started yet (or the block is released)
+        age_s = time.monotonic() - float(self._state_in[0])  # the newest sample's stamp
+        return age_s if age_s > FROZEN_AFTER_S else None
+
+    @staticmethod
+    def _frozen_message(age_s: float) -> str:
+        return (f"the emulator process has published no state for {age_s:.2f} s (stopped "
+                f"or hung; limit {FROZEN_AFTER_S} s)")
 
     def _expect(self, tag: str, timeout_s: float) -> Any:
         """The child's next start-up message, which must be ``tag``."""

@@ -18,7 +18,12 @@ import pytest
 from rbfm_sdk.errors import ConfigError, HalError
 from rbfm_sdk.hal import Fault, JointCommand, create_backend
 from rbfm_sdk.hal.mujoco_backend import MujocoBackend, MujocoOptions
-from rbfm_sdk.hal.mujoco_process import STALE_AFTER_S, MujocoProcessBackend
+from rbfm_sdk.hal.mujoco_process import (
+    CLOSE_TIMEOUT_S,
+    FROZEN_AFTER_S,
+    STALE_AFTER_S,
+    MujocoProcessBackend,
+)
 from rbfm_sdk.runtime.runner import RunConfig, Runtime
 from tests.fixtures.models import write_fixture_models
 from tests.hal_contract import HalContract
@@ -431,3 +436,65 @@ def test_the_planner_placement_finds_a_process_children():
     finally:
         child.kill()
         child.wait()
+
+
+def test_a_frozen_child_is_refused_at_once_and_close_does_not_wait_for_it(robot):
+    """SIGSTOP (a hung emulator): the pipe operations fail as soon as the child is seen
+    frozen instead of after RPC_TIMEOUT_S (10 s), and close() kills it (at main: a 5 s
+    handshake poll plus a 5 s join)."""
+    backend = create_backend("mujoco", robot, lockstep=False)
+    backend.connect()
+    name, pid = backend.shm_name, backend.pid
+    assert backend.frozen_s() is None and backend.realtime_stats().steps > 0
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        assert _wait_for(lambda: _stopped(pid), 2.0)
+        t0 = time.monotonic()
+        with pytest.raises(HalError, match=r"stats: the emulator process has published no "
+                                           r"state for .* s \(stopped or hung"):
+            backend.realtime_stats()  # asked before it counts as frozen: waits until it does
+        waited_s = time.monotonic() - t0
+        assert backend.frozen_s() is not None
+        t0 = time.monotonic()
+        with pytest.raises(HalError, match=r"render: the emulator process has published"):
+            backend.render_frame()
+        refused_s = time.monotonic() - t0
+        t0 = time.monotonic()
+        backend.close()
+        close_s = time.monotonic() - t0
+    finally:
+        if _pid_alive(pid):
+            os.kill(pid, signal.SIGCONT)
+    assert waited_s < FROZEN_AFTER_S + 1.0 and refused_s < 0.5
+    assert close_s < CLOSE_TIMEOUT_S + 1.0
+    assert not _pid_alive(pid) and not (SHM / name).exists()
+
+
+def test_a_frozen_emulator_mid_run_damps_and_the_runtime_ends_within_3_s(robot, models):
+    """The emulator process SIGSTOPped mid-run, the planner in its own process: the loop
+    damps (stale state) and everything after it (the summary's real-time statistics, the
+    planner's and the emulator's ends) is over within 3 s of the fault (at main: 21.9 s)."""
+    cfg = RunConfig(hal="mujoco", lockstep=False, duration_s=10.0, text="wave right hand")
+    marks: dict[str, float] = {}
+    with Runtime(cfg, models, robot=robot) as rt:
+        pid = rt.backend.pid
+        rt.loop.at(1.0, lambda: os.kill(pid, signal.SIGSTOP))
+
+        def watch() -> None:  # when the supervisor damps, on the wall clock
+            while not rt.loop.done and not rt.loop.sup.terminal:
+                time.sleep(0.002)
+            marks["fault"] = time.monotonic()
+
+        watcher = threading.Thread(target=watch, daemon=True)
+        watcher.start()
+        t0 = time.monotonic()
+        s = rt.run()
+        watcher.join(1.0)
+    marks["closed"] = time.monotonic()
+    faults = [e for e in rt.recorder.events if e["kind"] == "fault"]
+    assert s["final_mode"] == "DAMPING" and faults and "fault" in marks, faults
+    assert faults[0]["fault"] in ("stale_state", "fault_flags"), faults  # MISSING_REPLY
+    assert "error" in s["emulator_realtime"]  # said, not waited for
+    assert marks["closed"] - marks["fault"] < 3.0, marks
+    assert marks["closed"] - t0 < cfg.duration_s  # the run ended early
+    assert not _pid_alive(pid)
