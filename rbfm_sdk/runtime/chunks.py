@@ -24,19 +24,30 @@ done) is called with that tick, the new chunk's frame and the previous newest pr
 for it — the pair of the paper's replanning smoothness (§4 "Evaluation & Metrics": the
 root-relative MPJPE of the first frame across replanning cycles), which ``rbfm-sdk bench``
 collects (:mod:`rbfm_sdk.bench.engine`). Only inserts (replans) do this, never a tick.
+
+Bounded seams: a chunk whose first frame disagrees with the reference by more than the
+ensemble can blend in within :class:`~rbfm_sdk.runtime.transitions.TransitionConfig`'s
+velocity bound (after a command change the demo planner's first frame can be 2.4 rad
+off) is stored with its first frames replaced by a jerk-limited transition from the
+reference's state at the seam (:class:`~rbfm_sdk.runtime.transitions.SeamLimiter`); it
+then replaces the older predictions at its ticks (their blend is in the transition's start:
+the joints from the reference's own position, velocity and acceleration; the root
+crossfaded as the ensemble would). ``EnsembleConfig.transition = None`` turns it off.
 """
 
 from __future__ import annotations
 
 import enum
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from rbfm_sdk import config_checks as check
 from rbfm_sdk import math3d
+from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.motion import FRAME_DIM, JOINTS, ROOT_POS, ROOT_QUAT
+from rbfm_sdk.runtime.transitions import SeamLimiter, TransitionConfig
 
 
 class EnsembleMode(enum.StrEnum):
@@ -62,12 +73,17 @@ class EnsembleConfig:
     both arms", "squat down", "bow") it stayed up in 11 of 15 runs against 7 of 15 with
     ``act``. (Why, as we read it: with ``m = 0.01`` ACT's weights are nearly uniform, so the
     first tick a new chunk covers moves by about half of its disagreement with the old one,
-    and the tracker's feed-forward differentiates the reference twice.)"""
+    and the tracker's feed-forward differentiates the reference twice.)
+
+    ``transition``: the bounds of a seam the ensemble cannot absorb (see the module
+    docstring); ``None``: every seam blended as it comes (the wave → raise switch then
+    faults the demo robot)."""
 
     mode: EnsembleMode = EnsembleMode.CROSSFADE
     act_m: float = 0.01
     crossfade_ticks: int = 8
     max_predictions: int = 4
+    transition: TransitionConfig | None = field(default_factory=TransitionConfig)
 
     def __post_init__(self) -> None:
         name = "EnsembleConfig"
@@ -78,6 +94,9 @@ class EnsembleConfig:
         check.integer(name, "crossfade_ticks", self.crossfade_ticks, lo=1)
         check.integer(name, "max_predictions", self.max_predictions, lo=1,
                       hi=MAX_PREDICTIONS_MAX)
+        if self.transition is not None and not isinstance(self.transition, TransitionConfig):
+            raise ConfigError(f"{name}.transition = {self.transition!r}: must be a "
+                              f"TransitionConfig or None")
 
 
 def act_weights(n: int, m: float, out: np.ndarray | None = None) -> np.ndarray:
@@ -98,6 +117,7 @@ class InsertResult:
     dropped_late: int  # frames for ticks already executed (the chunk arrived late)
     overlapped: int  # stored frames that blend with an earlier prediction
     evicted: int  # older predictions pushed out by max_predictions
+    transition: int = 0  # frames replaced by a bounded seam transition (0: none needed)
 
 
 class ChunkBuffer:
@@ -132,6 +152,18 @@ class ChunkBuffer:
         # the caller's chunk row and a scratch row of this buffer (copy what you keep)
         self.on_seam: Callable[[int, np.ndarray, np.ndarray], None] | None = None
         self._seam_prev = np.zeros(FRAME_DIM)
+        # bounded seams: the last three taken joint frames (by tick % 3) and their ticks,
+        # the old blend over a new chunk's ticks, and the transition's scratch rows
+        t = self.config.transition
+        self._limiter = None if t is None else SeamLimiter(JOINTS.stop - JOINTS.start, t)
+        self._taken_q = np.zeros((3, JOINTS.stop - JOINTS.start))
+        self._taken_tick = np.full(3, -1, dtype=np.int64)
+        self._old = np.zeros((c, FRAME_DIM))
+        self._old_n = np.zeros(c, dtype=np.int64)
+        self._trans = np.zeros((c, JOINTS.stop - JOINTS.start))
+        self._chunk = np.zeros((c, FRAME_DIM))
+        self.transitions = 0  # seams replaced by a bounded transition
+        self.transition_failures = 0  # seams ruckig could not plan (blended as they came)
 
     # ------------------------------------------------------------------ writing
 
@@ -147,6 +179,10 @@ class ChunkBuffer:
             raise ValueError(f"chunk of {frames_w.shape[0]} frames exceeds capacity")
         start = max(first_tick, now_tick, self.executed + 1)
         dropped = start - first_tick
+        source = frames_w
+        replaced = self._bounded(frames_w, first_tick, start)
+        if replaced:
+            source = self._chunk[: frames_w.shape[0]]
         serial = self._new_serial(start, tag)
         overlapped = evicted = 0
         seam = False
@@ -156,6 +192,12 @@ class ChunkBuffer:
                 self._slot_tick[s] = k
                 self._n[s] = 0
             n = int(self._n[s])
+            if replaced and n > 0:  # the transition holds the older predictions' blend
+                if k == start and self.on_seam is not None:
+                    self._seam_prev[:] = self._preds[s, n - 1]
+                    seam = True
+                overlapped += 1
+                self._n[s] = n = 0
             if n > 0:
                 overlapped += 1
                 if k == start and self.on_seam is not None:
@@ -166,7 +208,7 @@ class ChunkBuffer:
                 self._pred_chunk[s, :-1] = self._pred_chunk[s, 1:]
                 n -= 1
                 evicted += 1
-            self._preds[s, n] = frames_w[k - first_tick]
+            self._preds[s, n] = source[k - first_tick]
             self._pred_chunk[s, n] = serial
             self._n[s] = n + 1
         used = max(0, first_tick + frames_w.shape[0] - start)
@@ -176,12 +218,75 @@ class ChunkBuffer:
         if seam and self.on_seam is not None:
             self.on_seam(start, frames_w[start - first_tick], self._seam_prev)
         return InsertResult(used=used, dropped_late=min(dropped, frames_w.shape[0]),
-                            overlapped=overlapped, evicted=evicted)
+                            overlapped=overlapped, evicted=evicted, transition=replaced)
+
+    def _bounded(self, frames_w: np.ndarray, first_tick: int, start: int) -> int:
+        """Where the chunk's seam at ``start`` needs a transition (see the module
+        docstring): write the chunk with it into ``self._chunk`` and return the frames it
+        replaced; else 0 (nothing written)."""
+        lim, t_rows = self._limiter, frames_w.shape[0]
+        if lim is None or start >= first_tick + t_rows or not self.covers(start):
+            return 0
+        i0 = start - first_tick
+        old, old_n = self._old, self._old_n
+        self.frame(start, old[0])
+        if not lim.needed(frames_w[i0, JOINTS] - old[0, JOINTS], self.config.crossfade_ticks):
+            return 0
+        rows = t_rows - i0
+        for j in range(rows):  # the old blend over the chunk's ticks
+            k = start + j
+            s = k % self.capacity
+            covered = self._slot_tick[s] == k and self._n[s] > 0
+            old_n[j] = self._n[s] if covered else 0
+            if covered and j > 0:
+                self.frame(k, old[j])
+        q0, dq0, ddq0 = self._reference_state(start - 1, old[0, JOINTS])
+        try:
+            m = lim.plan(q0, dq0, ddq0, frames_w[i0:, JOINTS], self._trans)
+        except ValueError:
+            self.transition_failures += 1
+            return 0
+        chunk = self._chunk[:t_rows]
+        chunk[:] = frames_w
+        chunk[i0:i0 + m, JOINTS] = self._trans[:m]
+        covered = int(np.count_nonzero(old_n[:rows]))
+        fade = max(1, min(self.config.crossfade_ticks, covered))
+        for j in range(rows):  # the root as the crossfade would have blended it
+            if old_n[j] == 0:
+                continue
+            a = min(1.0, (j + 1) / (fade + 1))
+            if a >= 1.0:
+                break
+            chunk[i0 + j, ROOT_POS] = (1.0 - a) * old[j, ROOT_POS] + a * frames_w[i0 + j, ROOT_POS]
+            pair = np.stack([old[j, ROOT_QUAT], frames_w[i0 + j, ROOT_QUAT]])
+            chunk[i0 + j, ROOT_QUAT] = math3d.weighted_mean(pair, np.array([1.0 - a, a]))
+        self.transitions += 1
+        return m
+
+    def _reference_state(self, k: int, fallback_q: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Joint position, velocity and acceleration of the reference taken at tick ``k``
+        (finite differences over the ticks taken before it; zero where they were not
+        taken in a row); ``fallback_q`` where ``k`` itself was not taken."""
+        dt = self._limiter.dt_s if self._limiter is not None else 0.02
+        ticks, q = self._taken_tick, self._taken_q
+        if ticks[k % 3] != k:
+            return fallback_q.copy(), np.zeros_like(fallback_q), np.zeros_like(fallback_q)
+        p0 = q[k % 3].copy()
+        if ticks[(k - 1) % 3] != k - 1:
+            return p0, np.zeros_like(p0), np.zeros_like(p0)
+        p1 = q[(k - 1) % 3]
+        v0 = (p0 - p1) / dt
+        if ticks[(k - 2) % 3] != k - 2:
+            return p0, v0, np.zeros_like(p0)
+        a0 = (p0 - 2.0 * p1 + q[(k - 2) % 3]) / (dt * dt)
+        return p0, v0, a0
 
     def clear(self) -> None:
         """Forget every stored frame (e.g. on HOLD: a later ACTIVE starts from a fresh plan)."""
         self._slot_tick[:] = -1
         self._n[:] = 0
+        self._taken_tick[:] = -1
         self.last_tick = self.executed
         self.revision += 1
 
@@ -240,6 +345,9 @@ class ChunkBuffer:
         ok = self.frame(k, out)
         self.executed = max(self.executed, k)
         s = k % self.capacity
+        if ok and self._limiter is not None:
+            self._taken_q[k % 3] = out[JOINTS]
+            self._taken_tick[k % 3] = k
         if ok:
             n = int(self._n[s])
             self.used_n = int(np.count_nonzero(self._weights(s, k, n)))
