@@ -39,5 +39,10 @@ class BundleError(RbfmError, ValueError):
     """A model bundle is missing, corrupted or does not match the robot."""
 
 
+class MotionFileError(RbfmError, ValueError):
+    """A motion file cannot be read, or what it decodes to is not a plausible G1 motion
+    (names the file, the frame, the field or joint, the value, the valid range and the fix)."""
+
+
 class PlannerError(RbfmError, RuntimeError):
     """The planner failed (exception, timeout, non-finite output, dead worker)."""

@@ -4,57 +4,96 @@ Beside the robot model, not in training: ``rbfm-sdk run --reference`` tracks the
 a deployed robot without the training package. Labelled corpus motions from them:
 :func:`rbfm_sdk.training.importers.import_motion`.
 
-* Unitree LAFAN1 retargeting CSV: 36 columns, no header, 30 fps,
-  ``[root pos xyz, root quat **xyzw**, 29 joints SDK order]``.
-* GMR pickle: ``{"fps", "root_pos" (T, 3), "root_rot" (T, 4) **xyzw**, "dof_pos" (T, 29)}``,
-  joints in SDK order. Read with a restricted unpickler (:class:`SafeUnpickler`): numpy
-  arrays, numpy scalars and builtin containers only; any other global (``os.system``, a
-  class with a ``__reduce__``) is refused before it is called, so a pickle cannot run code.
-* BeyondMimic-style npz (``np.load(allow_pickle=False)``: object arrays are refused):
-  ``fps`` and ``joint_pos`` either ``(T, 29)`` — joints, **Isaac Lab order** unless
-  ``joint_names`` says otherwise, root pose from ``body_pos_w`` / ``body_quat_w`` (wxyz) of
-  the pelvis (``body_names``' ``pelvis``, else body 0) — or ``(T, 36)`` — root pos, root
-  quat **wxyz**, 29 joints (a MuJoCo ``qpos``: SDK order unless ``joint_names`` says
-  otherwise). With ``joint_names`` (29 names), joints are put in the robot's order by name.
+* Unitree LAFAN1 retargeting CSV: 36 columns, no header, ``[root pos xyz, root quat, 29
+  joints SDK order]``; no fps in the file: **30 fps, quaternion xyzw** by convention.
+* GMR pickle: ``{"fps", "root_pos" (T, 3), "root_rot" (T, 4), "dof_pos" (T, 29)}``, joints
+  in SDK order; **its fps in the file**, quaternion **xyzw**.
+* BeyondMimic-style npz: ``fps`` (**in the file**) and ``joint_pos`` either ``(T, 29)`` —
+  joints, Isaac Lab order unless ``joint_names`` says otherwise, root pose from
+  ``body_pos_w`` / ``body_quat_w`` (**wxyz**) of the pelvis (``body_names``' ``pelvis``,
+  else body 0) — or ``(T, 36)`` — root pos, root quat **wxyz**, 29 joints (a MuJoCo
+  ``qpos``: SDK order unless ``joint_names`` says otherwise).
+* The corpus npz: ``frames`` (T, 36), **50 fps, wxyz**, SDK order.
 
-Everything is resampled to :data:`rbfm_sdk.motion.FPS` (lerp positions and joints, slerp
-the root quaternion) and, by default, re-anchored so the first frame stands at the world
-origin facing +x (the SDK's world convention). Any malformed file — wrong keys, shapes or
-dtypes, object arrays, NaN, absurd values, a hostile pickle — raises
-:class:`MotionImportError` naming the file, the key, the shape found and the shapes
-accepted.
+With ``joint_names`` (29 names) joints are put in the robot's order by name. A GMR pickle is
+read with a restricted unpickler (:class:`SafeUnpickler`: numpy arrays, numpy scalars and
+builtin containers only, so a pickle cannot run code); an npz with
+``np.load(allow_pickle=False)`` (object arrays are refused).
+
+The fps and quaternion order of a file can be stated, overriding the file and the
+convention, in this precedence: the caller (``--fps``, ``--quat-order``), a sidecar
+``FILE.json`` beside the file (``walk.csv.json``: ``{"fps": 120, "quat_order": "wxyz"}``),
+the file's own ``fps``, the format's convention. What is decoded is then checked for
+plausibility (:mod:`rbfm_sdk.motion_plausibility`: finite, unit quaternions, joints within
+the robot's ranges, speeds between frames, an upright start in the order used), resampled
+to :data:`rbfm_sdk.motion.FPS` (lerp positions and joints, slerp the root quaternion) and,
+by the importers, re-anchored so the first frame stands at the world origin facing +x. Any
+malformed or implausible file raises :class:`~rbfm_sdk.errors.MotionFileError` naming the
+file, the key or frame, the value and what is accepted.
 """
 
 from __future__ import annotations
 
 import functools
-import importlib
+import json
+import logging
 import math
-import pickle
 import warnings
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rbfm_sdk import math3d
-from rbfm_sdk.errors import RbfmError
+from rbfm_sdk.errors import MotionFileError
 from rbfm_sdk.motion import FPS, FRAME_DIM
+from rbfm_sdk.motion_pickle import SafeUnpickler as SafeUnpickler  # re-exported
+from rbfm_sdk.motion_pickle import safe_unpickle
+from rbfm_sdk.motion_plausibility import (
+    DEFAULT_BOUNDS,
+    QUAT_ORDERS,
+    Bounds,
+    Decoded,
+    Source,
+    check_motion,
+)
+
+if TYPE_CHECKING:
+    from rbfm_sdk.config import RobotConfig
+
+log = logging.getLogger(__name__)
 
 N_JOINTS = 29
 FPS_RANGE = (1.0, 1000.0)
-MAX_ABS_POS_M = 1e4  # root positions beyond this are garbage, not a motion
-MAX_ABS_Q_RAD = 1e3
 ROOT_BODY = "pelvis"
+SIDECAR_KEYS = ("fps", "quat_order")
 
 # Isaac Lab (breadth-first) index -> SDK index, unitree_rl_lab deploy.yaml `joint_ids_map`.
 ISAAC_TO_SDK = (0, 6, 12, 1, 7, 13, 2, 8, 14, 3, 9, 15, 22, 4, 10, 16, 23, 5, 11, 17, 24,
                 18, 25, 19, 26, 20, 27, 21, 28)
 
 
-class MotionImportError(RbfmError, ValueError):
-    """A motion file could not be read or has the wrong layout (names the file and key)."""
+MotionImportError = MotionFileError  # the name the importers raised before; one class
+
+
+@dataclass(frozen=True)
+class Convention:
+    """What a format says of itself when the file does not: its label in messages, its
+    quaternion order and its fps (None: the file carries its own)."""
+
+    label: str
+    quat_order: str
+    fps: float | None
+
+
+CONVENTIONS = {
+    "lafan_csv": Convention("the LAFAN1 CSV convention", "xyzw", 30.0),
+    "gmr_pkl": Convention("the GMR pickle convention", "xyzw", None),
+    "beyondmimic_npz": Convention("the BeyondMimic npz convention", "wxyz", None),
+    "corpus_npz": Convention("the corpus npz format", "wxyz", float(FPS)),
+}
 
 
 def isaac_to_sdk(q_isaac: np.ndarray) -> np.ndarray:
@@ -124,37 +163,24 @@ def _fps(path: Path, key: str, value: Any) -> float:
     return float(arr.reshape(-1)[0])
 
 
-def _assemble(path: Path, root_pos: np.ndarray, root_quat_wxyz: np.ndarray,
-              q_sdk: np.ndarray, keys: tuple[str, str, str] = ("root_pos", "root_quat",
-                                                                "joints")) -> np.ndarray:
-    for key, arr, width in zip(keys, (root_pos, root_quat_wxyz, q_sdk), (3, 4, N_JOINTS),
+def _decoded(path: Path, root_pos: np.ndarray, root_quat: np.ndarray, q_sdk: np.ndarray,
+             keys: tuple[str, str, str] = ("root_pos", "root_quat", "joints")) -> Decoded:
+    """The three arrays as :class:`Decoded`, after their shapes are checked (values are
+    :func:`~rbfm_sdk.motion_plausibility.check_motion`'s)."""
+    for key, arr, width in zip(keys, (root_pos, root_quat, q_sdk), (3, 4, N_JOINTS),
                                strict=True):
         if arr.ndim != 2 or arr.shape[1] != width or arr.shape[0] < 1:
             raise MotionImportError(
                 f"{path.name}: {key} has shape {arr.shape}, expected (T >= 1, {width})")
-    if not root_pos.shape[0] == root_quat_wxyz.shape[0] == q_sdk.shape[0]:
+    if not root_pos.shape[0] == root_quat.shape[0] == q_sdk.shape[0]:
         raise MotionImportError(f"{path.name}: {', '.join(keys)} differ in length "
-                                f"({root_pos.shape[0]}, {root_quat_wxyz.shape[0]}, "
+                                f"({root_pos.shape[0]}, {root_quat.shape[0]}, "
                                 f"{q_sdk.shape[0]})")
-    for key, arr, limit, unit in ((keys[0], root_pos, MAX_ABS_POS_M, "m"),
-                                  (keys[1], root_quat_wxyz, 1e3, ""),
-                                  (keys[2], q_sdk, MAX_ABS_Q_RAD, "rad")):
-        if not np.all(np.isfinite(arr)):
-            raise MotionImportError(f"{path.name}: {key} contains NaN or inf")
-        if np.any(np.abs(arr) > limit):
-            raise MotionImportError(f"{path.name}: {key} has values beyond ±{limit:g} {unit}"
-                                    .rstrip())
-    norms = np.linalg.norm(root_quat_wxyz, axis=1)
-    if np.any(norms < 1e-6):
-        raise MotionImportError(f"{path.name}: {keys[1]} frame {int(np.argmin(norms))} is a "
-                                f"zero quaternion")
-    frames = np.concatenate([root_pos, math3d.normalize(root_quat_wxyz), q_sdk], axis=1)
-    return frames
+    return Decoded(name=path.name, root_pos=root_pos, root_quat=root_quat, q=q_sdk, keys=keys)
 
 
-def read_lafan_csv(path: Path | str, fps: float = 30.0) -> tuple[np.ndarray, float]:
-    """Unitree LAFAN1 retargeting CSV → ``(frames (T, 36) wxyz, fps)`` (not resampled)."""
-    path = Path(path)
+def _decode_csv(path: Path) -> tuple[Decoded, float | None]:
+    """A LAFAN1 retargeting CSV (no fps in the file)."""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # an empty file warns: make it an error here
@@ -165,56 +191,13 @@ def read_lafan_csv(path: Path | str, fps: float = 30.0) -> tuple[np.ndarray, flo
         raise MotionImportError(f"{path.name}: cannot read as CSV: {exc}") from None
     if raw.shape[1] != FRAME_DIM:
         raise MotionImportError(f"{path.name}: {raw.shape[1]} columns, expected 36 "
-                           "(root pos 3, root quat xyzw 4, 29 joints)")
-    return _assemble(path, raw[:, 0:3], math3d.xyzw_to_wxyz(raw[:, 3:7]), raw[:, 7:]), fps
+                                "(root pos 3, root quat 4 (xyzw), 29 joints)")
+    keys = ("columns 0-2 (root pos)", "columns 3-6 (root quat)", "columns 7-35 (joints)")
+    return _decoded(path, raw[:, 0:3], raw[:, 3:7], raw[:, 7:], keys), None
 
 
-class SafeUnpickler(pickle.Unpickler):
-    """Unpickles numpy arrays and scalars and builtin containers, nothing else.
-
-    Plain data (dict, list, tuple, str, bytes, numbers, None, bool) needs no global; a numpy
-    array needs the few reconstruction functions below. Any other global — ``os.system``,
-    ``builtins.eval``, ``subprocess.Popen``, a user class with a ``__reduce__`` — raises
-    :class:`pickle.UnpicklingError` *before* it is looked up, let alone called."""
-
-    ALLOWED = frozenset({
-        ("numpy._core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "scalar"),
-        ("numpy._core.numeric", "_frombuffer"), ("numpy", "ndarray"), ("numpy", "dtype"),
-        ("_codecs", "encode"),  # protocol <= 2 pickles carry array bytes through it
-        ("collections", "OrderedDict"),
-    })
-
-    def find_class(self, module: str, name: str) -> Any:
-        canonical = module.replace("numpy.core.", "numpy._core.", 1)  # numpy 1.x pickles
-        if (canonical, name) not in self.ALLOWED:
-            raise pickle.UnpicklingError(
-                f"refused to load global {module}.{name}: only numpy arrays, numpy scalars "
-                f"and builtin containers are read (a pickle can run code)")
-        try:
-            mod = importlib.import_module(canonical)
-        except ImportError:  # numpy 1.x here: the old module name
-            mod = importlib.import_module(module)
-        return getattr(mod, name)
-
-
-def safe_unpickle(path: Path) -> Any:
-    """The pickled object of ``path`` through :class:`SafeUnpickler`; any failure is a
-    :class:`MotionImportError` naming the file."""
-    try:
-        with path.open("rb") as f:
-            return SafeUnpickler(f).load()
-    except pickle.UnpicklingError as exc:
-        raise MotionImportError(f"{path.name}: {exc}") from None
-    except OSError as exc:
-        raise MotionImportError(f"{path.name}: cannot read: {exc}") from exc
-    except Exception as exc:  # noqa: BLE001 - truncated/garbled data raises anything
-        raise MotionImportError(f"{path.name}: cannot unpickle: {type(exc).__name__}: "
-                                f"{exc}") from None
-
-
-def read_gmr_pickle(path: Path | str) -> tuple[np.ndarray, float]:
-    """GMR retargeting pickle → ``(frames (T, 36) wxyz, fps)``, unpickled safely."""
-    path = Path(path)
+def _decode_gmr(path: Path) -> tuple[Decoded, float | None]:
+    """A GMR retargeting pickle, unpickled safely (its fps is in the file)."""
     raw = safe_unpickle(path)
     if not isinstance(raw, dict):
         raise MotionImportError(f"{path.name}: expected a dict, got {type(raw).__name__}")
@@ -222,15 +205,11 @@ def read_gmr_pickle(path: Path | str) -> tuple[np.ndarray, float]:
     if missing:
         raise MotionImportError(f"{path.name}: missing keys {missing}; has "
                                 f"{sorted(map(str, raw))[:20]}")
-    root_rot = _float_array(path, "root_rot", raw["root_rot"])
-    if root_rot.ndim != 2 or root_rot.shape[1] != 4:
-        raise MotionImportError(f"{path.name}: root_rot has shape {root_rot.shape}, expected "
-                                f"(T, 4) (xyzw)")
-    frames = _assemble(path, _float_array(path, "root_pos", raw["root_pos"]),
-                       math3d.xyzw_to_wxyz(root_rot), _float_array(path, "dof_pos",
-                                                                   raw["dof_pos"]),
+    decoded = _decoded(path, _float_array(path, "root_pos", raw["root_pos"]),
+                       _float_array(path, "root_rot", raw["root_rot"]),
+                       _float_array(path, "dof_pos", raw["dof_pos"]),
                        keys=("root_pos", "root_rot", "dof_pos"))
-    return frames, _fps(path, "fps", raw["fps"])
+    return decoded, _fps(path, "fps", raw["fps"])
 
 
 def _load_npz(path: Path) -> dict[str, np.ndarray]:
@@ -291,15 +270,11 @@ def _order_by_name(path: Path, q: np.ndarray, names: list[str],
     return q[:, [index[norm(n)] for n in robot_names]]
 
 
-def read_beyondmimic_npz(path: Path | str, root_body: int | str | None = None,
-                         joint_names: Sequence[str] | None = None) -> tuple[np.ndarray, float]:
-    """BeyondMimic-style motion npz → ``(frames (T, 36) wxyz SDK order, fps)``.
-
-    ``root_body``: index or name of the root body in ``body_pos_w`` (default: ``pelvis`` by
-    ``body_names``, else 0). ``joint_names``: the robot's joints in SDK order (default: the
-    ``g1_29dof`` robot config), used when the file names its joints."""
-    path = Path(path)
-    raw = _load_npz(path)
+def _decode_npz(path: Path, raw: dict[str, np.ndarray], root_body: int | str | None,
+                joint_names: Sequence[str] | None) -> tuple[Decoded, float | None]:
+    """A BeyondMimic-style motion npz (``root_body``: index or name of the root body in
+    ``body_pos_w``, default ``pelvis`` by ``body_names``, else 0; ``joint_names``: the
+    robot's joints in SDK order, used when the file names its joints)."""
     missing = [k for k in ("fps", "joint_pos") if k not in raw]
     if missing:
         raise MotionImportError(f"{path.name}: missing keys {missing}; has {sorted(raw)}")
@@ -333,7 +308,17 @@ def read_beyondmimic_npz(path: Path | str, root_body: int | str | None = None,
         q = _order_by_name(path, q, names, joint_names or _default_joint_names())
     elif default_isaac:
         q = isaac_to_sdk(q)
-    return _assemble(path, root_pos, root_quat, q, keys=keys), fps
+    return _decoded(path, root_pos, root_quat, q, keys=keys), fps
+
+
+def _decode_frames(path: Path, raw: dict[str, np.ndarray]) -> tuple[Decoded, float | None]:
+    """The corpus npz: ``frames`` (T, 36), 50 fps, wxyz, SDK order."""
+    frames = _float_array(path, "frames", raw["frames"])
+    if frames.ndim != 2 or frames.shape[1] != FRAME_DIM or len(frames) < 2:
+        raise MotionImportError(f"{path.name}: frames shape {frames.shape}, expected "
+                                f"(T >= 2, {FRAME_DIM})")
+    keys = ("frames[:, 0:3]", "frames[:, 3:7]", "frames[:, 7:]")
+    return _decoded(path, frames[:, 0:3], frames[:, 3:7], frames[:, 7:], keys), None
 
 
 @functools.cache
@@ -359,33 +344,161 @@ def _root_index(path: Path, raw: dict[str, np.ndarray], root_body: int | str | N
     return root_body
 
 
-READERS = {"lafan_csv": read_lafan_csv, "gmr_pkl": read_gmr_pickle,
-           "beyondmimic_npz": read_beyondmimic_npz}
+# ------------------------------------------------------------------ fps, order, reading
+
+
 SUFFIXES = {".csv": "lafan_csv", ".pkl": "gmr_pkl", ".pickle": "gmr_pkl",
             ".npz": "beyondmimic_npz"}
 
 
-def read_motion_frames(path: Path | str, *, fmt: str | None = None) -> np.ndarray:
-    """Frames ``(T, 36)`` float64 at 50 fps (world frame, wxyz, SDK order, not anchored)
-    from any file the importers read, or a corpus ``.npz`` holding ``frames`` (already
-    50 fps): what ``rbfm-sdk run --reference`` tracks. Errors: :class:`MotionImportError`."""
+@dataclass(frozen=True, kw_only=True)
+class MotionRead:
+    """A checked motion file: ``frames`` (T, 36) at the file's ``source.fps`` (root quat
+    wxyz, SDK order, world frame, not anchored), how its fps and quaternion order were
+    known (``source``), its format, and the leading frames dropped (``dropped``, ``notes``)."""
+
+    frames: np.ndarray
+    source: Source
+    fmt: str
+    dropped: int = 0
+    notes: tuple[str, ...] = ()
+
+
+def sidecar_path(path: Path | str) -> Path:
+    """``walk.csv`` → ``walk.csv.json``: where a file's stated fps and order live."""
+    return Path(f"{path}.json")
+
+
+def read_sidecar(path: Path | str) -> dict[str, Any]:
+    """The sidecar of ``path`` (``{}`` when there is none): ``{"fps": N, "quat_order":
+    "wxyz" | "xyzw"}``, either key optional, no other key."""
+    side = sidecar_path(path)
+    if not side.is_file():
+        return {}
+    try:
+        raw = json.loads(side.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise MotionFileError(f"{side.name}: cannot read the sidecar as JSON: {exc}") from None
+    if not isinstance(raw, dict) or set(raw) - set(SIDECAR_KEYS):
+        extra = sorted(set(raw) - set(SIDECAR_KEYS)) if isinstance(raw, dict) else raw
+        raise MotionFileError(f"{side.name}: unknown sidecar keys {extra}; valid: "
+                              f"{', '.join(SIDECAR_KEYS)}")
+    return raw
+
+
+def _stated_fps(where: str, value: Any) -> float:
+    lo, hi = FPS_RANGE
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if not ok or not math.isfinite(value) or not lo <= value <= hi:
+        raise MotionFileError(f"{where} = {value!r}: the file's frame rate, a number in "
+                              f"[{lo:g}, {hi:g}] fps")
+    return float(value)
+
+
+def _stated_order(where: str, value: Any) -> str:
+    if value not in QUAT_ORDERS:
+        raise MotionFileError(f"{where} = {value!r}: the order of the root quaternion's "
+                              f"components in the file, one of {', '.join(QUAT_ORDERS)}")
+    return str(value)
+
+
+def resolve_source(path: Path, fmt: str, file_fps: float | None, *, fps: float | None = None,
+                   quat_order: str | None = None) -> Source:
+    """The fps and order to read ``path`` with: the caller's, else the sidecar's, else the
+    file's fps, else the format's convention (each checked)."""
+    conv = CONVENTIONS[fmt]
+    side = read_sidecar(path)
+    side_name = sidecar_path(path).name
+    if fps is not None:
+        fps_v, fps_from = _stated_fps("--fps", fps), "--fps"
+    elif "fps" in side:
+        fps_v, fps_from = _stated_fps(f"{side_name}: fps", side["fps"]), side_name
+    elif file_fps is not None:
+        fps_v, fps_from = file_fps, "the file's fps"
+    else:
+        assert conv.fps is not None  # every format without an fps has a convention
+        fps_v, fps_from = conv.fps, conv.label
+    if quat_order is not None:
+        order, order_from = _stated_order("--quat-order", quat_order), "--quat-order"
+    elif "quat_order" in side:
+        order = _stated_order(f"{side_name}: quat_order", side["quat_order"])
+        order_from = side_name
+    else:
+        order, order_from = conv.quat_order, conv.label
+    return Source(fps=fps_v, fps_from=fps_from, quat_order=order, order_from=order_from,
+                  order_stated=order_from != conv.label)
+
+
+def read_motion(path: Path | str, *, fmt: str | None = None, fps: float | None = None,
+                quat_order: str | None = None, robot: RobotConfig | None = None,
+                root_body: int | str | None = None, joint_names: Sequence[str] | None = None,
+                bounds: Bounds = DEFAULT_BOUNDS) -> MotionRead:
+    """Decode any motion file the SDK reads (format from ``fmt`` or the suffix; an npz
+    holding ``frames`` is the corpus format) and check it is a plausible motion of
+    ``robot`` (default ``g1_29dof``). ``fps``, ``quat_order``: what the user states of the
+    file (see the module docstring). Errors: :class:`~rbfm_sdk.errors.MotionFileError`."""
     path = Path(path)
     fmt = fmt or SUFFIXES.get(path.suffix.lower())
-    if fmt == "beyondmimic_npz":
+    if fmt == "lafan_csv":
+        decoded, file_fps = _decode_csv(path)
+    elif fmt == "gmr_pkl":
+        decoded, file_fps = _decode_gmr(path)
+    elif fmt == "beyondmimic_npz":
         raw = _load_npz(path)
-        if "frames" in raw:  # the corpus format
-            frames = _float_array(path, "frames", raw["frames"])
-            if frames.ndim != 2 or frames.shape[1] != FRAME_DIM or len(frames) < 2:
-                raise MotionImportError(f"{path.name}: frames shape {frames.shape}, expected "
-                                        f"(T >= 2, {FRAME_DIM})")
-            return frames
-        if "joint_pos" not in raw:
+        if "frames" in raw:
+            fmt = "corpus_npz"
+            decoded, file_fps = _decode_frames(path, raw)
+        elif "joint_pos" in raw:
+            decoded, file_fps = _decode_npz(path, raw, root_body, joint_names)
+        else:
             raise MotionImportError(
                 f"{path.name}: no 'frames' array; has {', '.join(sorted(raw)) or 'nothing'} "
                 f"(expected 'frames' (T, {FRAME_DIM}), the corpus format, or a BeyondMimic "
                 f"motion: 'fps' and 'joint_pos')")
-    if fmt not in READERS:
+    else:
         raise MotionImportError(f"{path.name}: unknown format {fmt!r}; known: "
                                 f"{sorted(READERS)} (suffixes {', '.join(SUFFIXES)})")
-    frames, fps = READERS[fmt](path)
-    return resample(frames, fps)
+    source = resolve_source(path, fmt, file_fps, fps=fps, quat_order=quat_order)
+    checked = check_motion(decoded, source, robot, bounds)
+    for note in checked.notes:
+        log.warning("%s", note)
+    return MotionRead(frames=checked.frames, source=source, fmt=fmt, dropped=checked.dropped,
+                      notes=checked.notes)
+
+
+def read_lafan_csv(path: Path | str, fps: float | None = None, *,
+                   quat_order: str | None = None) -> tuple[np.ndarray, float]:
+    """Unitree LAFAN1 retargeting CSV → ``(frames (T, 36) wxyz, fps)``, checked, not
+    resampled (fps and order: stated, a sidecar, or 30 fps xyzw by convention)."""
+    read = read_motion(path, fmt="lafan_csv", fps=fps, quat_order=quat_order)
+    return read.frames, read.source.fps
+
+
+def read_gmr_pickle(path: Path | str, *, fps: float | None = None,
+                    quat_order: str | None = None) -> tuple[np.ndarray, float]:
+    """GMR retargeting pickle → ``(frames (T, 36) wxyz, fps)``, unpickled safely, checked."""
+    read = read_motion(path, fmt="gmr_pkl", fps=fps, quat_order=quat_order)
+    return read.frames, read.source.fps
+
+
+def read_beyondmimic_npz(path: Path | str, root_body: int | str | None = None,
+                         joint_names: Sequence[str] | None = None, *,
+                         fps: float | None = None,
+                         quat_order: str | None = None) -> tuple[np.ndarray, float]:
+    """BeyondMimic-style motion npz → ``(frames (T, 36) wxyz SDK order, fps)``, checked."""
+    read = read_motion(path, fmt="beyondmimic_npz", fps=fps, quat_order=quat_order,
+                       root_body=root_body, joint_names=joint_names)
+    return read.frames, read.source.fps
+
+
+READERS = {"lafan_csv": read_lafan_csv, "gmr_pkl": read_gmr_pickle,
+           "beyondmimic_npz": read_beyondmimic_npz}
+
+
+def read_motion_frames(path: Path | str, *, fmt: str | None = None, fps: float | None = None,
+                       quat_order: str | None = None,
+                       robot: RobotConfig | None = None) -> np.ndarray:
+    """Frames ``(T, 36)`` float64 at 50 fps (world frame, wxyz, SDK order, not anchored)
+    from any file :func:`read_motion` reads: what ``rbfm-sdk run --reference`` tracks."""
+    read = read_motion(path, fmt=fmt, fps=fps, quat_order=quat_order, robot=robot)
+    return resample(read.frames, read.source.fps)

@@ -19,7 +19,7 @@ def test_import_lafan_csv_through_the_cli(tmp_path, robot, capsys):
     rows[:, 7:] = robot.default_q
     np.savetxt(tmp_path / "stand1_subject2.csv", rows, delimiter=",")
     bad = rows.copy()
-    bad[:, 7 + 3] = 3.5  # knee beyond its limit: rejected
+    bad[:, 7 + 3] = 3.1  # knee 0.22 rad beyond its limit: read, then rejected by the curator
     np.savetxt(tmp_path / "broken1_subject2.csv", bad, delimiter=",")
     out = tmp_path / "corpus"
     assert main(["train", "corpus", "--out", str(out), "--import",

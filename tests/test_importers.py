@@ -173,8 +173,10 @@ def test_beyondmimic_joints_by_name_and_the_pelvis_by_body_name(tmp_path):
     ({"joint_pos": np.zeros((10, 36), np.complex64)}, "joint_pos has dtype complex64"),
     ({"joint_pos": np.full((10, 36), "a")}, "joint_pos has dtype <U1"),
     ({"joint_pos": np.zeros((10, 36))}, r"joint_pos\[:, 3:7\] frame 0 is a zero quaternion"),
-    ({"joint_pos": np.full((10, 36), np.nan)}, r"joint_pos\[:, 0:3\] contains NaN"),
-    ({"joint_pos": np.full((10, 36), 1e300)}, r"joint_pos\[:, 0:3\] has values beyond"),
+    ({"joint_pos": np.full((10, 36), np.nan)}, r"frame 0: joint_pos\[:, 0:3\] x = nan: values "
+                                               r"must be finite"),
+    ({"joint_pos": np.full((10, 36), 1e300)}, r"frame 0: joint_pos\[:, 0:3\] x = 1e\+300 m, "
+                                              r"beyond ±10000 m"),
     ({"joint_pos": np.ones((10, 36)), "joint_names": np.array(["a"] * 29)},
      "joint_names repeats a name"),
     ({"joint_pos": np.ones((10, 36)), "joint_names": np.array(["a"])},
@@ -188,8 +190,8 @@ def test_beyondmimic_joints_by_name_and_the_pelvis_by_body_name(tmp_path):
                                            r"\(T, n_bodies, 3\)"),
     ({"joint_pos": np.ones((10, 29)), "body_pos_w": np.ones((9, 1, 3)),
       "body_quat_w": np.ones((10, 1, 4))}, "differ in length"),
-    ({"joint_pos": np.ones((10, 29)), "body_pos_w": np.ones((10, 1, 3)),
-      "body_quat_w": np.ones((10, 1, 4)), "body_names": np.array(["torso"])},
+    ({"joint_pos": np.zeros((10, 29)), "body_pos_w": np.ones((10, 1, 3)),
+      "body_quat_w": np.tile([1.0, 0, 0, 0], (10, 1, 1)), "body_names": np.array(["torso"])},
      "joint_pos"),  # no pelvis named: body 0, loads (checked below)
 ])
 def test_malformed_beyondmimic_files_name_the_key_and_shapes(tmp_path, arrays, error):
@@ -400,4 +402,6 @@ def test_fuzz_malformed_npz_and_pickle_files(tmp_path):
         path = tmp_path / f"g{i}.pkl"
         path.write_bytes(blob)
         outcomes[_check_outcome(path, marker)] += 1
-    assert outcomes["refused"] > 100 and outcomes["loaded"] > 5, outcomes
+    # most are refused (malformed, or implausible: random values fail the joint ranges and
+    # speeds); the well-formed ones load
+    assert outcomes["refused"] > 100 and outcomes["loaded"] >= 3, outcomes

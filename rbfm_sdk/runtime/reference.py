@@ -37,24 +37,22 @@ from rbfm_sdk.runtime.planner_worker import PlanReply
 from rbfm_sdk.runtime.replan import Delivery
 
 
-def load_reference(path: str | Path) -> np.ndarray:
+def load_reference(path: str | Path, *, fps: float | None = None,
+                   quat_order: str | None = None) -> np.ndarray:
     """Frames ``(T, 36)`` (50 fps, world frame, wxyz, SDK joint order) from an ``.npz``
     holding ``frames`` — the corpus format (``rbfm-sdk train corpus``) — or any motion file
-    the importers read (LAFAN1 CSV, GMR pickle, BeyondMimic npz), resampled to 50 fps."""
+    the importers read (LAFAN1 CSV, GMR pickle, BeyondMimic npz), resampled to 50 fps and
+    checked for plausibility before the robot plays it (finite, unit quaternions, joints
+    within the robot's ranges, speeds, an upright start:
+    :mod:`rbfm_sdk.motion_plausibility`). ``fps``, ``quat_order``: ``--fps`` and
+    ``--quat-order``, what the user states of the file (else a sidecar ``FILE.json``, the
+    file, the format's convention). Errors: :class:`ConfigError` naming ``--reference``."""
     from rbfm_sdk.motion_files import read_motion_frames
 
-    path = Path(path)
     try:
-        frames = read_motion_frames(path)
-    except ValueError as exc:  # MotionImportError: names the file, the key and the shapes
+        return read_motion_frames(Path(path), fps=fps, quat_order=quat_order)
+    except ValueError as exc:  # MotionFileError: the file, the frame, the value, the fix
         raise ConfigError(f"--reference {exc}") from exc
-    if frames.ndim != 2 or frames.shape[1] != FRAME_DIM or len(frames) < 2:
-        raise ConfigError(f"--reference {path}: frames shape {frames.shape}, expected "
-                          f"(T >= 2, {FRAME_DIM})")
-    if not np.all(np.isfinite(frames)):
-        raise ConfigError(f"--reference {path}: frames contain NaN or inf")
-    frames[:, 3:7] = math3d.normalize(frames[:, 3:7])
-    return frames
 
 
 class _Immediate:

@@ -20,13 +20,16 @@ import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rbfm_sdk import math3d
 from rbfm_sdk.errors import RbfmError
 from rbfm_sdk.motion import FPS, FRAME_DIM
+
+if TYPE_CHECKING:
+    from rbfm_sdk.config import RobotConfig
 
 SCHEMA = "rbfm-corpus/1"
 SPLITS = ("train", "val", "test")
@@ -283,11 +286,13 @@ class Corpus:
                       segments=self.segments(i), source=r["source"], split=r["split"])
 
 
-def load_corpus(root: Path | str | Sequence[Path | str]) -> Corpus:
+def load_corpus(root: Path | str | Sequence[Path | str], *,
+                robot: RobotConfig | None = None) -> Corpus:
     """Load ``index.json`` and every shard of a corpus directory; several directories are
-    merged in the order given (:func:`merge_corpora`)."""
+    merged in the order given (:func:`merge_corpora`). Every motion is checked for
+    plausibility against ``robot`` (default ``g1_29dof``; :func:`check_corpus_motion`)."""
     if not isinstance(root, (str, Path)):
-        return merge_corpora([load_corpus(r) for r in root])
+        return merge_corpora([load_corpus(r, robot=robot) for r in root])
     root = Path(root)
     try:
         index = json.loads((root / "index.json").read_text())
@@ -299,9 +304,9 @@ def load_corpus(root: Path | str | Sequence[Path | str]) -> Corpus:
         raise CorpusError(f"{root}/index.json: fps/frame_dim must be {FPS}/{FRAME_DIM}")
     shard_frames, shard_offsets = [], []
     for fname in index["shards"]:
-        with np.load(root / fname) as z:
-            shard_frames.append(z["frames"].astype(np.float32))
-            shard_offsets.append(z["offsets"])
+        frames_k, offsets_k = _read_shard(root / fname)
+        shard_frames.append(frames_k)
+        shard_offsets.append(offsets_k)
     base = np.concatenate([[0], np.cumsum([f.shape[0] for f in shard_frames])]).astype(np.int64)
     frames = (np.concatenate(shard_frames) if shard_frames
               else np.zeros((0, FRAME_DIM), np.float32))
@@ -313,11 +318,42 @@ def load_corpus(root: Path | str | Sequence[Path | str]) -> Corpus:
             raise CorpusError(f"{root}: motion {r['name']!r} has {e - s} frames in its shard, "
                               f"index says {r['n_frames']}")
         starts.append(base[r["shard"]] + s)
+        check_corpus_motion(frames[starts[-1]:starts[-1] + e - s],
+                            f"{root.name}/{index['shards'][r['shard']]} motion {r['name']!r}",
+                            robot)
     card_path = root / "card.json"
     card = json.loads(card_path.read_text()) if card_path.exists() else {}
     return Corpus(root=root, name=index["name"], frames=frames,
                   starts=np.array(starts, dtype=np.int64), records=tuple(index["motions"]),
                   card=card)
+
+
+def _read_shard(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """``frames`` (N, 36) float32 and ``offsets`` of one shard (no unpickling)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            frames, offsets = z["frames"], z["offsets"]
+    except Exception as exc:  # noqa: BLE001 - missing, corrupt, pickled or keyless shards
+        raise CorpusError(f"{path}: cannot read the shard: {type(exc).__name__}: {exc}") from None
+    if frames.ndim != 2 or frames.shape[1] != FRAME_DIM or frames.dtype.kind != "f":
+        raise CorpusError(f"{path}: frames has shape {frames.shape} and dtype {frames.dtype}, "
+                          f"expected (N, {FRAME_DIM}) floats")
+    return frames.astype(np.float32), offsets
+
+
+def check_corpus_motion(frames: np.ndarray, name: str, robot: RobotConfig | None = None) -> None:
+    """Refuse a corpus motion that is not a plausible G1 motion: the checks of a motion
+    file (:mod:`rbfm_sdk.motion_plausibility`: finite, unit quaternions, joints within the
+    robot's ranges plus the margin, speeds between frames at 50 fps) except the start's — a
+    corpus motion need not start standing. Errors name ``name``, the frame and the value."""
+    from rbfm_sdk.motion_plausibility import Decoded, Source, check_motion
+
+    f = np.asarray(frames, dtype=np.float64)
+    decoded = Decoded(name=name, root_pos=f[:, 0:3], root_quat=f[:, 3:7], q=f[:, 7:],
+                      keys=("root_pos", "root_quat", "joints"))
+    source = Source(fps=float(FPS), fps_from="the corpus's rate", quat_order="wxyz",
+                    order_from="the corpus format", order_stated=True)
+    check_motion(decoded, source, robot, start=False)
 
 
 def merge_corpora(corpora: Sequence[Corpus]) -> Corpus:

@@ -21,6 +21,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="import these files instead of generating (format from the suffix)")
     p.add_argument("--format", choices=("lafan_csv", "gmr_pkl", "beyondmimic_npz"),
                    help="force the import format")
+    p.add_argument("--fps", type=float, default=None, metavar="N",
+                   help="with --import: the files' frame rate, overriding the file and the "
+                        "format's convention (LAFAN1 CSV: 30; GMR pkl and BeyondMimic npz "
+                        "carry theirs); a sidecar FILE.json {\"fps\": N} states it per file")
+    p.add_argument("--quat-order", choices=("wxyz", "xyzw"), default=None,
+                   help="with --import: the order of the root quaternion's components in "
+                        "the files (default: the format's, xyzw for LAFAN1 CSV and GMR pkl, "
+                        "wxyz for npz); a sidecar FILE.json {\"quat_order\": ...} per file")
     p.add_argument("--text", action="append", help="label text for imported files "
                    "(repeatable paraphrases; default: from the file name)")
     p.add_argument("--expert", default=None, metavar="POLICY",
@@ -60,6 +68,11 @@ def _expert_overrides(args: argparse.Namespace) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from rbfm_sdk.config import load_robot_config
+    from rbfm_sdk.errors import ConfigError
+
+    if not args.files and (args.fps is not None or args.quat_order is not None):
+        raise ConfigError("--fps and --quat-order describe the --import files: give them "
+                          "with --import FILE ...")
 
     robot = load_robot_config(args.robot)
     t0 = time.monotonic()
@@ -103,7 +116,9 @@ def _import(args: argparse.Namespace, robot) -> dict:  # noqa: ANN001
     from rbfm_sdk.training.importers import import_motion
 
     curator = Curator(robot)
-    results = [curator.curate(import_motion(f, fmt=args.format, texts=args.text))
-               for f in args.files]
+    motions = [import_motion(f, fmt=args.format, texts=args.text, fps=args.fps,
+                             quat_order=args.quat_order, robot=robot)
+               for f in args.files]  # every file read and checked before anything is written
+    results = [curator.curate(m) for m in motions]
     kept = [r.motion for r in results if r.motion is not None]
     return write_corpus(kept, args.out, name="imported", curation=curation_report(results))

@@ -7,9 +7,11 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from rbfm_sdk.errors import MotionFileError
 from rbfm_sdk.motion_files import (  # the readers, re-exported for training code and users
     ISAAC_TO_SDK,
     READERS,
@@ -20,16 +22,20 @@ from rbfm_sdk.motion_files import (  # the readers, re-exported for training cod
     read_beyondmimic_npz,
     read_gmr_pickle,
     read_lafan_csv,
+    read_motion,
     read_motion_frames,
     resample,
     sdk_to_isaac,
 )
 from rbfm_sdk.training.corpus import Motion, single_label
 
-__all__ = ["ISAAC_TO_SDK", "READERS", "SUFFIXES", "MotionImportError", "anchor_to_origin",
-           "import_motion", "isaac_to_sdk", "label_from_name", "read_beyondmimic_npz",
-           "read_gmr_pickle", "read_lafan_csv", "read_motion_frames", "resample",
-           "sdk_to_isaac"]
+if TYPE_CHECKING:
+    from rbfm_sdk.config import RobotConfig
+
+__all__ = ["ISAAC_TO_SDK", "READERS", "SUFFIXES", "MotionFileError", "MotionImportError",
+           "anchor_to_origin", "import_motion", "isaac_to_sdk", "label_from_name",
+           "read_beyondmimic_npz", "read_gmr_pickle", "read_lafan_csv", "read_motion",
+           "read_motion_frames", "resample", "sdk_to_isaac"]
 
 
 def label_from_name(stem: str) -> str:
@@ -41,16 +47,16 @@ def label_from_name(stem: str) -> str:
 
 def import_motion(path: Path | str, *, fmt: str | None = None,
                   texts: Sequence[str] | None = None, action: str | None = None,
-                  anchor: bool = True) -> Motion:
-    """Read one file (format from ``fmt`` or the suffix) into a 50 fps labelled Motion."""
+                  anchor: bool = True, fps: float | None = None, quat_order: str | None = None,
+                  robot: RobotConfig | None = None) -> Motion:
+    """Read one file (format from ``fmt`` or the suffix) into a 50 fps labelled Motion,
+    checked for plausibility (:func:`rbfm_sdk.motion_files.read_motion`; ``fps`` and
+    ``quat_order`` state what the file does not, or override it)."""
     path = Path(path)
-    fmt = fmt or SUFFIXES.get(path.suffix.lower())
-    if fmt not in READERS:
-        raise MotionImportError(f"{path.name}: unknown format {fmt!r}; known: {sorted(READERS)}")
-    frames, fps = READERS[fmt](path)
-    frames = resample(frames, fps)
+    read = read_motion(path, fmt=fmt, fps=fps, quat_order=quat_order, robot=robot)
+    frames = resample(read.frames, read.source.fps)
     if anchor:
         frames = anchor_to_origin(frames)
     label = label_from_name(path.stem)
     return single_label(path.stem, frames.astype(np.float32), action or label.replace(" ", "_"),
-                        tuple(texts) if texts else (label,), source=fmt)
+                        tuple(texts) if texts else (label,), source=read.fmt)
