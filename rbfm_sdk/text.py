@@ -72,6 +72,7 @@ class MiniLMTextEncoder:
         self._model: Any = None
         self.load_s: float | None = None  # seconds the model took to load (None: not yet)
         self._server: _EncoderProcess | None = None  # serve_from_process()
+        self._serve_elsewhere = False  # serve_from_process(), started or not
         self._finalizer: weakref.finalize | None = None
         self.hits = 0
         self.misses = 0
@@ -81,17 +82,34 @@ class MiniLMTextEncoder:
         """How many texts the precomputed table answers without the model."""
         return len(self._known)
 
-    def serve_from_process(self) -> None:
+    def serve_from_process(self, *, start: bool = True) -> None:
         """Load the model in a child process at the lowest CPU priority and answer every
         text the table does not know from there. A child, not a thread: loading the model in
-        the planner's process (imports that hold the interpreter lock for seconds) took the
-        planner's p99 latency from 155 to 711 ms and starved the loop twice in a 12 s run.
-        :meth:`encode` of an unknown text waits for the child's load; the child exits when
-        this process closes its pipe (also when this process dies)."""
+        the loop's or the planner's process (imports that hold the interpreter lock for
+        seconds) took the planner's p99 latency from 155 to 711 ms and starved the loop twice
+        in a 12 s run. ``start=False``: start the child on the first text the table does not
+        know, not now. :meth:`encode` of an unknown text waits for the child's load; the
+        child exits when this process closes its pipe (also when this process dies)."""
+        self._serve_elsewhere = True
+        if start:
+            self._start_server()
+
+    def _start_server(self) -> _EncoderProcess:
         if self._server is None:
             self._server = _EncoderProcess()
             # ended with this encoder, however it goes (close(), garbage, interpreter exit)
             self._finalizer = weakref.finalize(self, self._server.close)
+        return self._server
+
+    def lookup(self, text: str) -> np.ndarray | None:
+        """The embedding of ``text`` if the table or the cache holds it (never loads or
+        waits for the model), else ``None``."""
+        key = " ".join(str(text).split())
+        found = self._known.get(key)
+        if found is None:
+            with self._lock:
+                found = self._cache.get(key)
+        return found
 
     def encode(self, text: str) -> np.ndarray:
         """Unit-norm float32 embedding ``(384,)`` of ``text`` (any non-empty string).
@@ -119,19 +137,26 @@ class MiniLMTextEncoder:
             return vec
 
     def close(self) -> None:
-        """End the encoder process, if any (idempotent)."""
+        """End the encoder process, if any (idempotent); a later unknown text loads the
+        model in this process."""
+        self._serve_elsewhere = False
         finalizer, self._finalizer, self._server = self._finalizer, None, None
         if finalizer is not None:
             finalizer()
 
     @property
+    def pid(self) -> int | None:
+        """The encoder process's pid (``None``: not started)."""
+        return None if self._server is None else self._server.pid
+
+    @property
     def loads_elsewhere(self) -> bool:
         """Whether the model loads in a child process (:meth:`serve_from_process`)."""
-        return self._server is not None
+        return self._serve_elsewhere
 
     def _encode_uncached(self, text: str) -> np.ndarray:
-        if self._server is not None:
-            out = self._server.encode(text)
+        if self._serve_elsewhere:
+            out = self._start_server().encode(text)
         else:
             out = _embed(self._load(), text)
         out.flags.writeable = False
@@ -163,6 +188,10 @@ class _EncoderProcess:
             [sys.executable, "-c", "from rbfm_sdk.text import serve; serve()"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
             preexec_fn=_lowest_priority if hasattr(os, "nice") else None)  # noqa: PLW1509
+
+    @property
+    def pid(self) -> int:
+        return int(self._proc.pid)
 
     def encode(self, text: str) -> np.ndarray:
         proc = self._proc

@@ -106,6 +106,8 @@ def test_the_command_channel_survives_hostile_input(seed):
             for i in range(N_LINES):
                 kind, line, field = _hostile(rng)
                 assert b"\n" not in line and line.strip(), (kind, line[:80])
+                if rng.random() < 0.05:  # blank lines are lines too: answered and counted
+                    kind, line, field = "blank", rng.choice([b"", b" ", b"\t", b"\r"]), "blank"
                 if sock is None:
                     sock = socket.create_connection(("127.0.0.1", server.port), timeout=5)
                     f = sock.makefile("rb")
@@ -143,7 +145,7 @@ def test_the_command_channel_survives_hostile_input(seed):
                               port=server.port, token=TOKEN, token_env=None)
         assert answer == {"ok": True, "seq": 1}
     assert state.poll(0.0, 0) and state.text == "wave right hand"
-    assert server._counts["handler_errors"] == 0  # every line took a deliberate path
+    assert server.intake.snapshot()["handler_errors"] == 0  # every line took a deliberate path
     deadline = time.monotonic() + 3.0  # no handler thread is left behind
     while threading.active_count() > threads_before and time.monotonic() < deadline:
         time.sleep(0.02)

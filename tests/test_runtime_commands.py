@@ -153,16 +153,26 @@ def test_an_over_long_line_is_answered_with_the_limit_and_closed():
         assert send_command({"text": "still here"}, port=server.port, token_env=None)["ok"]
 
 
-def test_connections_over_the_cap_are_refused_and_a_slot_frees_on_close():
-    with CommandServer(CommandState(), port=0, token_env=None, max_connections=2) as server:
+def test_connections_over_the_cap_get_the_reserved_stop_slot_then_a_refusal():
+    state = CommandState()
+    with CommandServer(state, port=0, token_env=None, max_connections=2) as server:
         held = [_Conn(server.port) for _ in range(2)]
         for c in held:  # admitted: each is served
             assert _ask(c.sock, c.f, b'{"text": "hi"}')["ok"]
+        with _Conn(server.port) as (sock, f):  # the reserved slot: a stop only
+            answer = _ask(sock, f, b'{"text": "hi"}')
+            assert answer["ok"] is False and "reserved slot takes only" in answer["error"]
+            assert f.readline() == b""
+        reserved = _Conn(server.port)  # holds the reserved slot (sends nothing)
+        deadline = time.monotonic() + 3
+        while server.stats().reserved < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
         with _Conn(server.port) as (sock, f):
             answer = json.loads(f.readline())
-            assert answer["ok"] is False and "too many connections (at most 2)" in answer["error"]
+            assert answer["ok"] is False and "too many connections (at most 2" in answer["error"]
             assert f.readline() == b""
-        assert server.stats().refused == 1
+        assert server.stats().refused == 2  # the text on the reserved slot, the 4th connection
+        reserved.close()
         held[0].close()
         deadline = time.monotonic() + 3
         while True:  # the handler sees the close at once; the slot is free a moment later
@@ -173,6 +183,8 @@ def test_connections_over_the_cap_are_refused_and_a_slot_frees_on_close():
         assert answer["ok"], answer
         assert _ask(held[1].sock, held[1].f, b'{"stop": false}')["ok"]
         held[1].close()
+    state.poll(0.0, 0)
+    assert not state.stop_requested
 
 
 def test_an_idle_or_trickling_connection_is_closed():
@@ -180,9 +192,10 @@ def test_an_idle_or_trickling_connection_is_closed():
         with _Conn(server.port) as (sock, f):
             t0 = time.monotonic()
             answer = json.loads(f.readline())
-            assert answer["ok"] is False and "idle: no complete line in 0.3 s" in answer["error"]
+            assert answer["ok"] is False and "idle: no command accepted in 0.3 s" in \
+                answer["error"]
             assert f.readline() == b"" and 0.25 < time.monotonic() - t0 < 2.0
-        # one byte every 0.1 s keeps no connection open: the line has a deadline
+        # one byte every 0.1 s keeps no connection open
         with _Conn(server.port) as (sock, f):
             t0 = time.monotonic()
             try:
@@ -193,11 +206,45 @@ def test_an_idle_or_trickling_connection_is_closed():
                 pass
             assert time.monotonic() - t0 < 2.0
             assert "idle" in json.loads(f.readline())["error"]
-        with _Conn(server.port) as (sock, f):  # a client that keeps sending lines stays
+        with _Conn(server.port) as (sock, f):  # a client whose commands are accepted stays
             for _ in range(5):
                 time.sleep(0.15)
                 assert _ask(sock, f, b'{"text": "hi"}')["ok"]
         assert server.stats().idle_closed == 2
+
+
+def test_blank_and_refused_lines_are_answered_and_counted_but_keep_no_connection_open():
+    with CommandServer(CommandState(), port=0, token_env=None, idle_timeout_s=0.5) as server:
+        with _Conn(server.port) as (sock, f):
+            answers = []
+            t0 = time.monotonic()
+            try:
+                for _ in range(40):  # 4 s of blank lines and junk, every 0.1 s
+                    sock.sendall(b"\n" if len(answers) % 2 else b"junk\n")
+                    answers.append(json.loads(f.readline()))
+                    time.sleep(0.1)
+            except (OSError, ValueError):
+                pass
+            closing = [a for a in answers if "idle" in a.get("error", "")]
+            assert closing and time.monotonic() - t0 < 3.0
+            blank = [a for a in answers if a["error"].startswith("blank line")]
+            assert blank and all(a["ok"] is False for a in answers)
+        stats = server.stats()
+        assert stats.idle_closed == 1 and stats.blank == len(blank)
+        assert stats.malformed == len(answers) - len(closing)  # every line counted
+
+
+def test_a_line_begun_must_end_within_the_line_deadline():
+    with CommandServer(CommandState(), port=0, token_env=None, idle_timeout_s=30.0,
+                       line_timeout_s=0.3) as server:
+        with _Conn(server.port) as (sock, f):
+            assert _ask(sock, f, b'{"text": "hi"}')["ok"]
+            sock.sendall(b'{"te')
+            t0 = time.monotonic()
+            answer = json.loads(f.readline())
+            assert "line: not complete within 0.3 s" in answer["error"]
+            assert f.readline() == b"" and time.monotonic() - t0 < 5.0
+        assert server.stats().line_timeouts == 1
 
 
 def test_a_flood_of_valid_commands_is_rate_limited():
@@ -235,9 +282,12 @@ def test_a_shared_token_is_required_when_configured(monkeypatch, capsys):
             assert f.readline() == b""
         assert send_command({"text": "ok"}, port=port, token="s3cret-Token") == {"ok": True,
                                                                               "seq": 1}
+        assert main(["send", "--port", str(port), "--token", "s3cret-Token", "--timeout",
+                     "-1", "wave"]) == 2  # a bad flag: named, nothing sent
         assert main(["send", "--port", str(port), "--token", "s3cret-Token", "wave"]) == 0
         assert main(["send", "--port", str(port), "--stop"]) == 1
-        assert "missing or wrong" in capsys.readouterr().err
+        err = capsys.readouterr().err
+        assert "--timeout = -1.0: seconds to wait" in err and "missing or wrong" in err
         monkeypatch.setenv(TOKEN_ENV, "s3cret-Token")  # the client side reads the variable
         assert main(["send", "--port", str(port), "walk"]) == 0
         assert server.stats().unauthorized == 5 and server.accepted == 3

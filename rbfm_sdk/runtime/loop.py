@@ -42,7 +42,8 @@ from rbfm_sdk.math3d import from_yaw, yaw
 from rbfm_sdk.motion import FRAME_DIM, JOINTS, PREFIX_LEN, ROOT_POS, ROOT_QUAT
 from rbfm_sdk.runtime.chunks import ChunkBuffer
 from rbfm_sdk.runtime.clock import Clock
-from rbfm_sdk.runtime.commands import CommandState, command_fields
+from rbfm_sdk.runtime.command_model import command_fields
+from rbfm_sdk.runtime.command_state import CommandState
 from rbfm_sdk.runtime.profile import (
     HOOKS,
     HOUSEKEEPING,

@@ -2,9 +2,12 @@
 "Asynchronous Replanning and Acceleration").
 
 By default it is a separate process (``multiprocessing`` *spawn*): the child loads the
-planner and the text encoder itself from a picklable :class:`PlannerSource`, caches text
-embeddings (text is encoded there, off the 50 Hz path), applies the ego-centric reset and
-answers one :class:`PlanRequest` at a time with a :class:`PlanReply` in the world frame.
+planner (and a text encoder) itself from a picklable :class:`PlannerSource`, applies the
+ego-centric reset and answers one :class:`PlanRequest` at a time with a :class:`PlanReply`
+in the world frame. A request carries the embedding of its text where the command side
+encoded it (the runtime always does: :mod:`rbfm_sdk.runtime.command_text`), so the planner
+never waits on an encoder; a bare text (the batched engine, a model source without a
+loop-side encoder) is encoded here and cached.
 Planner inference and the GIL therefore cannot delay a tick. ``ThreadPlannerWorker`` does
 the same on a thread in the loop's process, for comparison.
 
@@ -46,7 +49,8 @@ class PlanRequest:
     """``prefix_w``: the last ``prefix_len`` measured frames ``(P, 36)``, world frame, the
     newest last (the frame measured at tick ``k0``). ``target_w``: ``(3,)`` or ``None``.
     ``frame_w``: the frame whose heading frame the planner plans in, ``None`` for the
-    newest of ``prefix_w`` (the ego-centric reset; see ``ReplanConfig.frame``)."""
+    newest of ``prefix_w`` (the ego-centric reset; see ``ReplanConfig.frame``).
+    ``text_emb``: the embedding of ``text`` ``(D,)`` float32, ``None``: encode it here."""
 
     seq: int
     k0: int
@@ -56,6 +60,7 @@ class PlanRequest:
     cmd_seq: int
     seed: int
     frame_w: np.ndarray | None = None
+    text_emb: np.ndarray | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -73,8 +78,9 @@ class PlanReply:
     received_s: float = field(default=0.0, compare=False)  # loop-side arrival (monotonic)
 
 
-class _Server:
-    """The planner side: text cache + ego-centric planning, shared by both workers."""
+class PlanServer:
+    """The planner side: ego-centric planning (and a text cache for bare texts), shared by
+    both workers and the batched engine."""
 
     def __init__(self, planner: Planner, encoder: TextEncoder | None) -> None:
         self.planner = planner
@@ -104,7 +110,8 @@ class _Server:
     def serve(self, req: PlanRequest) -> PlanReply:
         t0 = time.perf_counter()
         try:
-            emb = self.embed(req.text)
+            emb = req.text_emb if req.text_emb is not None or not req.text \
+                else self.embed(req.text)
             t1 = time.perf_counter()
             chunk = plan_world(self.planner, req.prefix_w, emb, req.target_w, req.seed,
                                req.frame_w)
@@ -188,7 +195,8 @@ class PlannerWorker(abc.ABC):
         return PlanReply(**{**reply.__dict__, "received_s": time.monotonic()})
 
 
-def _load(source: PlannerSource, torch_threads: int) -> tuple[_Server, dict[str, float]]:
+def load_server(source: PlannerSource,
+                torch_threads: int) -> tuple[PlanServer, dict[str, float]]:
     """The server of ``source`` and the seconds of its start-up stages: ``torch_import``
     (with the thread setting; skipped for a source whose ``engine`` is ``onnx``, which needs
     no torch: 3.7 s of a 5.4 s planner wait on the loaded 2-core machine), ``planner_load``
@@ -209,13 +217,17 @@ def _load(source: PlannerSource, torch_threads: int) -> tuple[_Server, dict[str,
     if isinstance(text_s, float) and not getattr(encoder, "loads_elsewhere", False):
         stages["planner_load"] -= text_s
         stages["text_encoder_load"] = text_s
-    return _Server(planner, encoder), stages
+    return PlanServer(planner, encoder), stages
+
+
+_Server = PlanServer  # the old private names (rbfm_sdk.bench.engine imports them)
+_load = load_server
 
 
 def _process_main(conn: Connection, source: PlannerSource, torch_threads: int) -> None:
     """Entry point of the planner process."""
     try:
-        server, stages = _load(source, torch_threads)
+        server, stages = load_server(source, torch_threads)
     except Exception as exc:
         conn.send(("load_error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
         return
@@ -330,7 +342,7 @@ class ThreadPlannerWorker(PlannerWorker):
 
     def _main(self) -> None:
         try:  # torch threads are process-wide: the tracker shares them
-            server, stages = _load(self.source, self.torch_threads)
+            server, stages = load_server(self.source, self.torch_threads)
         except Exception as exc:
             self._outbox.put(("load_error", f"{type(exc).__name__}: {exc}"))
             return

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -124,11 +125,17 @@ class PlanSource(Protocol):
 
 
 class Replanner:
-    """See the module docstring. ``lockstep`` selects the latency model."""
+    """See the module docstring. ``lockstep`` selects the latency model. ``embedding``:
+    the embedding of a request's text (the command state's
+    :meth:`~rbfm_sdk.runtime.command_state.CommandState.embedding_for`), carried by the
+    request so that the planner never encodes; ``None`` or a ``None`` answer: the text
+    travels bare."""
 
     def __init__(self, worker: PlannerWorker, config: ReplanConfig, *, dt_s: float,
-                 lockstep: bool, target_lead_s: float = 0.0) -> None:
+                 lockstep: bool, target_lead_s: float = 0.0,
+                 embedding: Callable[[str | None], np.ndarray | None] | None = None) -> None:
         self.worker = worker
+        self.embedding = embedding
         self.config = config
         self.dt_s = dt_s
         self.lockstep = lockstep
@@ -167,7 +174,8 @@ class Replanner:
         req = PlanRequest(seq=self.seq, k0=k0, prefix_w=prefix_w, text=text,
                           target_w=self._led(k0, target_w, cmd_seq),
                           cmd_seq=cmd_seq, seed=self.config.seed + self.seq,
-                          frame_w=self._start_frame)
+                          frame_w=self._start_frame,
+                          text_emb=None if self.embedding is None else self.embedding(text))
         self.worker.submit(req)
         self.requests += 1
         self._cmd_seq_planned = cmd_seq

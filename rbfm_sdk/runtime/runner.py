@@ -41,7 +41,10 @@ from rbfm_sdk.hal.types import RobotState, RootPose
 from rbfm_sdk.interfaces import Tracker
 from rbfm_sdk.runtime.chunks import ChunkBuffer
 from rbfm_sdk.runtime.clock import Clock, StepClock, WallClock
-from rbfm_sdk.runtime.commands import CommandServer, CommandState, parse_script
+from rbfm_sdk.runtime.command_model import parse_script
+from rbfm_sdk.runtime.command_server import CommandServer
+from rbfm_sdk.runtime.command_state import CommandState
+from rbfm_sdk.runtime.command_text import CommandTextSource, TextRefused, TextService
 from rbfm_sdk.runtime.loop import ControlLoop
 from rbfm_sdk.runtime.models_source import (  # noqa: F401  (re-exported)
     DEMO_BUNDLE,
@@ -85,6 +88,7 @@ class Runtime:
         self.backend: RobotBackend | None = None
         self.worker: PlannerWorker | None = None
         self.server: CommandServer | None = None
+        self.texts: TextService | None = None  # the command side's text encoder
         self.loop: ControlLoop | None = None
         self.watchdog: Watchdog | None = None
         self.reach: ReachSession | None = None
@@ -122,7 +126,8 @@ class Runtime:
             policy = PolicyTracker.load(c.policy, r)  # checked (hash, shapes, joints) first
             mark("policy_load")
         elif reference is None:
-            self.worker = self._worker_given or make_worker(c.worker, self.models,
+            self.texts = self._make_texts()
+            self.worker = self._worker_given or make_worker(c.worker, self._planner_models(),
                                                             torch_threads=c.torch_threads)
             self.worker.start()  # the planner loads in parallel with everything below
             mark("planner_start")
@@ -144,9 +149,13 @@ class Runtime:
             prepare()
         mark("hal_create")
         commands = CommandState(text=c.text, target_w=c.target_w, cmd_vel=c.cmd_vel,
-                                schedule=parse_script(c.script) if c.script else None)
+                                schedule=parse_script(c.script) if c.script else None,
+                                encode=None if self.texts is None else self._encode_given)
+        if self.texts is not None:
+            mark("text_encode")  # the initial and scripted texts (the table answers most)
         if c.port is not None:
-            self.server = CommandServer(commands, c.port)
+            self.server = CommandServer(commands, c.port, texts=self.texts,
+                                        dt_s=r.control_dt_s)
             self.server.start()
             mark("command_server")
         clock = self._make_clock()
@@ -169,7 +178,9 @@ class Runtime:
             assert self.worker is not None
             replanner = Replanner(self.worker, c.replan, dt_s=r.control_dt_s,
                                   lockstep=isinstance(clock, StepClock),
-                                  target_lead_s=getattr(self.models, "target_lead_s", 0.0))
+                                  target_lead_s=getattr(self.models, "target_lead_s", 0.0),
+                                  embedding=commands.embedding_for
+                                  if self.texts is not None else None)
         reach = self._make_reach()
         self.loop = ControlLoop(
             r, self.backend, clock, tracker, replanner, sup, ChunkBuffer(c.ensemble),
@@ -202,6 +213,7 @@ class Runtime:
             self.worker.wait_ready(c.replan.startup_timeout_s)
             self.recorder.meta["planner_load_s"] = round(time.monotonic() - t0, 3)
             mark("planner_wait")  # what was left of the planner's load in its worker
+        self._warm_up_texts()
         if not c.lockstep:  # before the robot starts living: in damping it sags meanwhile
             self._warm_up_standing(tracker)  # the first call (~0.25 s of TorchScript here)
             mark("tracker_prewarm")
@@ -220,6 +232,51 @@ class Runtime:
                                        "models": dataclasses.asdict(self.models)
                                        if isinstance(self.models, BundleModels) else None},
                                       bundle=bundle)
+
+    def _make_texts(self) -> TextService | None:
+        """The command side's text service over the bundle's encoder (its table answers the
+        bundle's texts; the model serves from a child process, started now where the run
+        listens for live commands, else on the first text the table does not know).
+        ``None`` for a model source that gives no encoder: its worker encodes bare texts."""
+        if not isinstance(self.models, CommandTextSource):
+            return None
+        from rbfm_sdk.text import MiniLMTextEncoder
+
+        encoder = self.models.text_encoder()
+        close = encoder.close if isinstance(encoder, MiniLMTextEncoder) else None
+        if isinstance(encoder, MiniLMTextEncoder):
+            encoder.serve_from_process(start=self.config.port is not None)
+        return TextService(encoder, on_close=close)
+
+    def _planner_models(self) -> ModelSource:
+        """The planner worker's model source: with a text service on the command side the
+        worker loads no encoder model of its own (requests carry their embeddings)."""
+        if self.texts is not None and isinstance(self.models, BundleModels):
+            return dataclasses.replace(self.models, preload_text=False)
+        return self.models
+
+    def _encode_given(self, text: str) -> np.ndarray:
+        """A text given before the run (``--text``, ``--script``, a replay's commands),
+        encoded now: refused here, by name, if it cannot be."""
+        assert self.texts is not None
+        try:
+            return self.texts.encode_now(text)
+        except TextRefused as exc:
+            raise ConfigError(f"text {text!r}: cannot be encoded before the run: {exc}") from exc
+
+    def _warm_up_texts(self) -> None:
+        """Real time with a live channel: load the text encoder's model before the robot
+        engages, so that a live text is answered in well under a second (encoding only);
+        bounded by ``ReplanConfig.startup_timeout_s``. A model that fails to load is said in
+        the meta; texts in the table still work and the others are refused with why."""
+        t = self.texts
+        if t is None or self.config.port is None or self.config.lockstep:
+            return
+        ready = t.warm(self.config.replan.startup_timeout_s)
+        self.recorder.meta["text_encoder"] = {
+            "ready": ready, "warm_s": None if t.warm_s is None else round(t.warm_s, 3),
+            "error": t.error}
+        self.startup.mark("text_encoder_warm")
 
     def _warm_up_standing(self, tracker: Tracker) -> None:
         """Real time: first tracker calls on a made-up standing state, before connect. The
@@ -432,8 +489,17 @@ class Runtime:
             for child in _children(pid):  # its text encoder's process, loading at nice 19
                 placed.setdefault("planner_children", {})[child] = _set_affinity(
                     child, other, all_threads=True)
+        text_pid = self._text_encoder_pid()
+        if text_pid is not None:  # the command side's encoder process, at nice 19
+            placed["text_encoder"] = _set_affinity(text_pid, other, all_threads=True)
         self.placement = placed
         return before
+
+    def _text_encoder_pid(self) -> int | None:
+        from rbfm_sdk.text import MiniLMTextEncoder
+
+        enc = None if self.texts is None else self.texts.encoder
+        return enc.pid if isinstance(enc, MiniLMTextEncoder) else None
 
     def _raise_others(self, priority: int) -> dict[str, str]:
         """With the loop's thread at SCHED_FIFO ``priority``: the emulator's threads at
@@ -471,7 +537,9 @@ class Runtime:
                      "skipped_ticks": loop.clock.skipped_ticks, "planner_requests": rp.requests,
                      "late_replies": rp.late_replies, "planner_dead": rp.dead,
                      "commands_applied": len(loop.commands.applied),
-                     "commands_malformed": 0 if self.server is None else self.server.malformed}
+                     "commands_malformed": 0 if self.server is None else self.server.malformed,
+                     "command_channel": None if self.server is None
+                     else dataclasses.asdict(self.server.stats())}
         extra["emulator"] = _emulator_kind(self.backend)
         extra["placement"] = self.placement
         # the loop thread's scheduling in real time: "SCHED_FIFO N", "refused: …" or normal
@@ -532,13 +600,13 @@ class Runtime:
         if self.backend is not None and self.backend.connected and (
                 self.loop is None or not self.loop.done):
             self.backend.damp("runtime closed before the loop ended")
-        for part in (self.server, self.worker, self._video, self.reach):
+        for part in (self.server, self.texts, self.worker, self._video, self.reach):
             if part is not None:
                 try:
                     part.close()
                 except Exception:
                     pass
-        self.server = self.worker = self._video = None
+        self.server = self.worker = self._video = self.texts = None
         if self.backend is not None:
             self.backend.close()
         if self.summary is None and self.loop is not None:
