@@ -33,12 +33,17 @@ def range_text(lo: float | None, hi: float | None, lo_open: bool = False,
                hi_open: bool = False) -> str:
     """``"> 0"``, ``">= 1"``, ``"in [1, 99]"``, ``"in (0, 50]"``."""
     if lo is not None and hi is not None:
-        return f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+        return f"in {'(' if lo_open else '['}{_num(lo)}, {_num(hi)}{')' if hi_open else ']'}"
     if lo is not None:
-        return f"{'>' if lo_open else '>='} {lo:g}"
+        return f"{'>' if lo_open else '>='} {_num(lo)}"
     if hi is not None:
-        return f"{'<' if hi_open else '<='} {hi:g}"
+        return f"{'<' if hi_open else '<='} {_num(hi)}"
     return ""
+
+
+def _num(x: float) -> str:
+    """``4294967295`` for an integer bound, ``0.5`` / ``1e-06`` otherwise."""
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e16 else f"{x:g}"
 
 
 def _within(x: float, lo: float | None, hi: float | None, lo_open: bool, hi_open: bool) -> bool:

@@ -15,13 +15,13 @@ last command is damping and the tick log and ``summary.json`` are written.
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from rbfm_sdk import config_checks as check
 from rbfm_sdk import math3d
 from rbfm_sdk.errors import HalError
 from rbfm_sdk.hal.base import RobotBackend
@@ -33,10 +33,15 @@ from rbfm_sdk.ramp import (
     JointRamp,
 )
 
+#: the longest stand (s): its tick log is preallocated (~0.5 kB a tick)
+MAX_DURATION_S = 86400.0
+MAX_VIDEO_FPS = 50.0
+
 
 @dataclass(frozen=True, kw_only=True)
 class StandConfig:
-    """``duration_s`` counts from the first tick and includes the ramp."""
+    """``duration_s`` counts from the first tick and includes the ramp (at most
+    :data:`MAX_DURATION_S`); the ramp's limits are finite and > 0."""
 
     duration_s: float = 60.0
     video_fps: float | None = None  # emulator: also write stand.gif (offscreen, MUJOCO_GL=egl)
@@ -45,10 +50,14 @@ class StandConfig:
     max_jerk_rad_s3: float = DEFAULT_MAX_JERK_RAD_S3
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
-            raise ValueError(f"StandConfig.duration_s = {self.duration_s}: must be > 0")
-        if self.video_fps is not None and not 0 < self.video_fps <= 50:
-            raise ValueError(f"StandConfig.video_fps = {self.video_fps}: must be in (0, 50]")
+        name = "StandConfig"
+        check.real(name, "duration_s", self.duration_s, lo=0.0, hi=MAX_DURATION_S,
+                   lo_open=True)
+        if self.video_fps is not None:
+            check.real(name, "video_fps", self.video_fps, lo=0.0, hi=MAX_VIDEO_FPS,
+                       lo_open=True)
+        for field in ("max_vel_rad_s", "max_acc_rad_s2", "max_jerk_rad_s3"):
+            check.real(name, field, getattr(self, field), lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True, kw_only=True)

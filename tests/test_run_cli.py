@@ -42,7 +42,7 @@ def test_run_on_the_emulated_can_bank_ends_in_damping(bundle, tmp_path):
     rc, s = _run(bundle, tmp_path / "can", "--hal", "can", "--lockstep", "--duration", "2")
     assert s["meta"]["hal"] == "can" and s["meta"]["lockstep"] is True
     assert s["final_mode"] == "DAMPING" and s["ticks"] > 50
-    assert rc == (0 if s["falls"] == 0 else 1)  # the tiny bundle's tracker is untrained
+    assert rc == (0 if s["faults"] == 0 else 1)  # the tiny bundle's tracker is untrained
 
 
 def test_can_options_from_the_cli_drive_mit_frames_on_a_virtual_bus(robot, models, tmp_path):
@@ -104,7 +104,8 @@ def test_localization_option_errors(argv, expected, capsys):
 def test_target_specs_build_the_reaching_config():
     assert build_config(_args("--out", "")).reaching is None
     r = build_config(_args("--target", "circle:radius=1,period=20", "--dropout", "20:1",
-                           "--reach-radius", "0.2", "--seed", "3", "--out", "")).reaching
+                           "--duration", "30", "--reach-radius", "0.2", "--seed", "3",
+                           "--out", "")).reaching
     assert r.resolved()[0] == "emulated" and r.radius_m == 0.2 and r.seed == 3
     assert [(d.start_s, d.duration_s) for d in r.dropouts] == [(20.0, 1.0)]
     assert build_config(_args("--target", "static:x=1", "--out", "")).reaching.resolved()[0] \

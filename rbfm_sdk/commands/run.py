@@ -12,6 +12,7 @@ emulated trackers by default, a real pose stream with ``tcp:HOST:PORT``.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import sys
@@ -21,15 +22,40 @@ import time
 from pathlib import Path
 from typing import Any
 
+from rbfm_sdk.commands import _refusals as refuse
 from rbfm_sdk.commands._hal_args import add_hal_arguments, backend_options
 
 HELP = "run the closed loop (planner + tracker) on a backend, with text/target commands"
+EXIT_CLEAN, EXIT_FAULT, EXIT_REFUSED = 0, 1, 2
+EPILOG = """\
+exit status (docs/exit_codes.md):
+  0    a clean run: it ran its duration (or was stopped by a command) with no fault
+  1    the run ended in a fault (a fall or any other: joint velocity, planner
+       starvation, stale state, ...): the robot was damped; summary.json says which
+  2    refused input: a bad flag or config, a missing bundle, an unknown backend
+       (one line on stderr, before any model loads or the robot starts), or an
+       SDK error
+  130  interrupted (Ctrl-C, SIGTERM): the robot was damped
+"""
+#: the flag that sets each config field (errors name the flag, not the field)
+FLAG_OF_FIELD = {
+    "RunConfig.duration_s": "--duration", "RunConfig.torch_threads": "--threads",
+    "RunConfig.port": "--port", "RunConfig.rt_priority": "--rt-priority",
+    "RunConfig.cmd_vel": "--cmd-vel", "RunConfig.text": "--text", "RunConfig.robot": "--robot",
+    "RunConfig.hal": "--hal",
+    "ReplanConfig.n_buf": "--n-buf", "ReplanConfig.lockstep_latency_ticks": "--latency-ticks",
+    "ReplanConfig.timeout_s": "--planner-timeout", "ReplanConfig.seed": "--seed",
+    "EnsembleConfig.act_m": "--act-m", "EnsembleConfig.mode": "--ensemble",
+}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from rbfm_sdk.runtime.clock import DEFAULT_RT_PRIORITY
     from rbfm_sdk.runtime.commands import DEFAULT_PORT
+    from rbfm_sdk.runtime.run_config import MAX_DURATION_S
 
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = EPILOG
     add_hal_arguments(parser)
     parser.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
     parser.add_argument("--bundle", default=None,
@@ -70,13 +96,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="leave the planned arm as planned near a target (default: arm IK "
                              "from the measured body closes a reach in range; "
                              "rbfm_sdk.runtime.reach_refine)")
-    parser.add_argument("--reach-radius", type=float, default=None, metavar="M",
+    parser.add_argument("--reach-radius", type=refuse.positive(10.0, "m"), default=None,
+                        metavar="M",
                         help="reaching success: palm within M of the target (default 0.15)")
-    parser.add_argument("--reach-within", type=float, default=None, metavar="S",
+    parser.add_argument("--reach-within", type=refuse.positive(MAX_DURATION_S, "s"),
+                        default=None, metavar="S",
                         help="reaching success: first within the radius by S s (default 5)")
     parser.add_argument("--seed", type=int, default=0,
                         help="planner sampling and emulated tracker noise seed (default 0)")
-    parser.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
+    parser.add_argument("--duration", type=float, default=10.0,
+                        help=f"seconds (default 10; at most {MAX_DURATION_S:g})")
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--realtime", dest="lockstep", action="store_false",
                       help="wall-clock 50 Hz deadlines (default, except --hal can on the "
@@ -99,17 +128,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default crossfade)")
     parser.add_argument("--act-m", type=float, default=0.01, help="ACT weight decay m")
     parser.add_argument("--n-buf", type=int, default=10, help="replan below this many frames")
-    parser.add_argument("--latency-ticks", default="3", metavar="N|measured",
+    parser.add_argument("--latency-ticks", type=refuse.latency_ticks, default="3",
+                        metavar="N|measured",
                         help="lockstep: modelled planner latency in ticks (default 3)")
     parser.add_argument("--planner-timeout", type=float, default=1.0,
                         help="real time: seconds without a reply before it is a failure "
                              "(lockstep waits up to 30 s)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the planner")
-    parser.add_argument("--port", type=int, default=DEFAULT_PORT,
+    parser.add_argument("--port", type=refuse.port, default=DEFAULT_PORT,
                         help=f"live command port on 127.0.0.1 (default {DEFAULT_PORT}; 0: any)")
     parser.add_argument("--no-listen", action="store_true", help="no live command channel")
     parser.add_argument("--out", default=None, help="run directory (default runs/<time>)")
-    parser.add_argument("--rt-priority", type=int, default=DEFAULT_RT_PRIORITY, metavar="N",
+    parser.add_argument("--rt-priority", type=refuse.rt_priority, default=DEFAULT_RT_PRIORITY,
+                        metavar="N",
                         help="real time: the loop's thread under SCHED_FIFO priority N where "
                              f"the OS permits it (default {DEFAULT_RT_PRIORITY}; 0: normal "
                              "scheduling)")
@@ -117,7 +148,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="real time: let the loop's CPU halt between ticks (default: where "
                              "the loop has a CPU to itself, a SCHED_IDLE spinner keeps it "
                              "busy, below every other task; it costs that CPU's power)")
-    parser.add_argument("--view", nargs="?", type=int, const=8080, default=None,
+    parser.add_argument("--view", nargs="?", type=refuse.port, const=8080, default=None,
                         metavar="PORT",
                         help="show the run in the browser on 127.0.0.1:PORT (default 8080; "
                              "0: any free port): the measured robot, the plan as a ghost, the "
@@ -129,38 +160,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "start-up stages; per-tick rows in profile.npz")
 
 
-def parse_push(spec: str) -> Any:
-    """``T[:BODY[:FX,FY,FZ[:DUR]]]`` → :class:`~rbfm_sdk.runtime.runner.Push`."""
-    from rbfm_sdk.errors import ConfigError
-    from rbfm_sdk.runtime.runner import Push
-
-    parts = spec.split(":")
-    try:
-        t = float(parts[0])
-        body = parts[1] if len(parts) > 1 and parts[1] else "torso_link"
-        force = tuple(float(v) for v in parts[2].split(",")) if len(parts) > 2 else (100.0, 0, 0)
-        dur = float(parts[3]) if len(parts) > 3 else 0.1
-        if len(force) != 3 or len(parts) > 4 or t < 0 or dur <= 0:
-            raise ValueError
-    except (ValueError, IndexError):
-        raise ConfigError(f"--push {spec!r}: expected T[:BODY[:FX,FY,FZ[:DUR]]], "
-                          f"e.g. 3:torso_link:100,0,0:0.1") from None
-    return Push(t_s=t, body=body, force_n=force, duration_s=dur)
-
-
-def parse_dropout(spec: str) -> Any:
-    """``START:DURATION`` (s) → :class:`~rbfm_sdk.localization.emulator.Dropout`."""
+def parse_dropout(spec: str, run_s: float = math.inf) -> Any:
+    """``START:DURATION`` (s) → :class:`~rbfm_sdk.localization.emulator.Dropout`, START
+    within the run's ``run_s``."""
     from rbfm_sdk.errors import ConfigError
     from rbfm_sdk.localization.emulator import Dropout
 
     start, _, dur = spec.partition(":")
     try:
         start_s, dur_s = float(start), float(dur)
-        if not (start_s >= 0 and dur_s > 0):
+        if not (0 <= start_s < run_s and 0 < dur_s < math.inf):
             raise ValueError
     except ValueError:
-        raise ConfigError(f"--dropout {spec!r}: expected START:DURATION in s with START >= 0 "
-                          f"and DURATION > 0, e.g. 20:1") from None
+        raise ConfigError(f"--dropout {spec!r}: expected START:DURATION in s, finite, with "
+                          f"START in [0, {run_s:g}) (the run) and DURATION > 0, e.g. 20:1"
+                          ) from None
     return Dropout(start_s=start_s, duration_s=dur_s)
 
 
@@ -170,21 +184,26 @@ def build_reaching(args: argparse.Namespace) -> Any:
     from rbfm_sdk.errors import ConfigError
     from rbfm_sdk.localization.config import DEFAULT_LOCALIZATION
     from rbfm_sdk.localization.targets import ReachCriteria
+    from rbfm_sdk.runtime.commands import TARGET_MAX_M
     from rbfm_sdk.runtime.reaching import ReachingConfig
 
     if args.target is None and args.localization == "auto" and not args.dropout:
         return None
     try:
-        return ReachingConfig(
+        reaching = ReachingConfig(
             target=args.target, localization=args.localization,
             localization_config=args.localization_config or DEFAULT_LOCALIZATION,
-            dropouts=tuple(parse_dropout(d) for d in args.dropout), seed=args.seed,
-            radius_m=args.reach_radius or ReachCriteria.radius_m,
-            within_s=args.reach_within or ReachCriteria.within_s)
+            dropouts=tuple(parse_dropout(d, args.duration) for d in args.dropout),
+            seed=args.seed,
+            radius_m=ReachCriteria.radius_m if args.reach_radius is None else args.reach_radius,
+            within_s=ReachCriteria.within_s if args.reach_within is None else args.reach_within)
     except ConfigError as exc:
         if str(exc).startswith("target "):
             raise ConfigError(f"--target {args.target!r}: {exc}") from None
         raise
+    if args.target is not None:
+        refuse.check_target_bounds(args.target, args.duration, TARGET_MAX_M)
+    return reaching
 
 
 def resolve_lockstep(args: argparse.Namespace) -> bool:
@@ -196,37 +215,38 @@ def resolve_lockstep(args: argparse.Namespace) -> bool:
 
 
 def build_config(args: argparse.Namespace) -> Any:
-    from rbfm_sdk.errors import ConfigError
+    """The run's :class:`~rbfm_sdk.runtime.run_config.RunConfig`; every value checked here,
+    before any model loads or the robot starts (errors name the flag)."""
     from rbfm_sdk.runtime.chunks import EnsembleConfig
     from rbfm_sdk.runtime.commands import parse_cmd_vel
     from rbfm_sdk.runtime.reach_refine import ReachRefineConfig
     from rbfm_sdk.runtime.replan import ReplanConfig
-    from rbfm_sdk.runtime.runner import RunConfig
+    from rbfm_sdk.runtime.run_config import RunConfig, check_duration_s
 
-    if args.latency_ticks == "measured":
-        latency = None
-    else:
-        try:
-            latency = int(args.latency_ticks)
-        except ValueError:
-            raise ConfigError(f"--latency-ticks {args.latency_ticks!r}: an integer >= 1 or "
-                              f"'measured'") from None
     out = args.out or str(Path("runs") / time.strftime("%Y%m%d-%H%M%S"))
     lockstep = resolve_lockstep(args)
-    return RunConfig(
-        hal=args.hal, hal_options=backend_options(args, {"lockstep": lockstep}),
-        robot=args.robot, lockstep=lockstep, duration_s=args.duration,
-        text=args.text, script=args.script, reaching=build_reaching(args), worker=args.worker,
-        torch_threads=args.threads,
-        ensemble=EnsembleConfig(mode=args.ensemble, act_m=args.act_m),
-        replan=ReplanConfig(n_buf=args.n_buf, lockstep_latency_ticks=latency,
-                            timeout_s=args.planner_timeout, seed=args.seed),
-        pushes=tuple(parse_push(p) for p in args.push),
-        port=None if args.no_listen else args.port, out_dir=out, video=args.video,
-        rt_priority=args.rt_priority or None, reference=args.reference, policy=args.policy,
-        cmd_vel=parse_cmd_vel(args.cmd_vel) if args.cmd_vel else (0.0, 0.0, 0.0),
-        profile=args.profile, idle_spinner=not args.no_idle_spinner,
-        reach_refine=None if args.no_reach_refine else ReachRefineConfig())
+    with refuse.flags_named(FLAG_OF_FIELD):
+        check_duration_s(args.duration)  # first: pushes, dropouts and targets are within it
+        ensemble = EnsembleConfig(mode=args.ensemble, act_m=args.act_m)
+        replan = ReplanConfig(n_buf=args.n_buf, lockstep_latency_ticks=args.latency_ticks,
+                              timeout_s=args.planner_timeout, seed=args.seed)
+        config = RunConfig(
+            hal=args.hal, hal_options=backend_options(args, {"lockstep": lockstep}),
+            robot=args.robot, lockstep=lockstep, duration_s=args.duration,
+            text=args.text, script=args.script, reaching=build_reaching(args),
+            worker=args.worker, torch_threads=args.threads, ensemble=ensemble, replan=replan,
+            pushes=tuple(refuse.push_from_spec(p, args.duration) for p in args.push),
+            port=None if args.no_listen else args.port, out_dir=out, video=args.video,
+            rt_priority=args.rt_priority or None, reference=args.reference,
+            policy=args.policy,
+            cmd_vel=parse_cmd_vel(args.cmd_vel) if args.cmd_vel else (0.0, 0.0, 0.0),
+            profile=args.profile, idle_spinner=not args.no_idle_spinner,
+            reach_refine=None if args.no_reach_refine else ReachRefineConfig())
+    refuse.check_push_bodies(config.pushes, args.push, config.hal, config.hal_options)
+    if args.video:
+        refuse.check_writable_dir(Path(args.video).parent, "--video")
+    refuse.check_writable_dir(out, "--out")  # last: nothing else can refuse after it
+    return config
 
 
 def run(args: argparse.Namespace) -> int:
@@ -260,7 +280,14 @@ def run(args: argparse.Namespace) -> int:
     _print_summary(summary, config.out_dir)
     if config.profile:
         _print_profile(summary)
-    return 0 if summary.get("falls", 0) == 0 else 1
+    return exit_status(summary)
+
+
+def exit_status(summary: dict[str, Any]) -> int:
+    """:data:`EXIT_CLEAN` for a run with no fault, else :data:`EXIT_FAULT` (a fall or any
+    other fault: the supervisor damped the robot)."""
+    return EXIT_CLEAN if summary.get("faults", 0) == 0 and summary.get("falls", 0) == 0 \
+        else EXIT_FAULT
 
 
 def _open_view(port: int | None, robot: str) -> Any:

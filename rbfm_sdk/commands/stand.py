@@ -6,12 +6,27 @@ import argparse
 import dataclasses
 import time
 
+from rbfm_sdk.commands import _refusals as refuse
 from rbfm_sdk.commands._hal_args import add_hal_arguments, backend_options
 
 HELP = "bring the robot to the default standing pose (jerk-limited ramp), hold it, then damp"
+EPILOG = """\
+exit status (docs/exit_codes.md):
+  0    the stand ran its duration
+  1    it ended early: a fall, a fault (the robot was damped), or the supervisor
+       refused to engage
+  2    refused input: a bad flag (one line on stderr, before the robot starts), or
+       an SDK error
+  130  interrupted (Ctrl-C): the robot was damped
+"""
+#: the flag that sets each config field (errors name the flag, not the field)
+FLAG_OF_FIELD = {"StandConfig.duration_s": "--duration", "StandConfig.video_fps": "--video-fps",
+                 "StandConfig.max_vel_rad_s": "--max-vel"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = EPILOG
     add_hal_arguments(parser)
     parser.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
     parser.add_argument("--duration", type=float, default=60.0, metavar="S",
@@ -45,6 +60,11 @@ def run(args: argparse.Namespace) -> int:
     from rbfm_sdk.hal import backend_class, create_backend
     from rbfm_sdk.stand import StandConfig, run_stand
 
+    with refuse.flags_named(FLAG_OF_FIELD):  # first: nothing loaded yet
+        config = StandConfig(duration_s=args.duration, video_fps=args.video_fps,
+                             **({} if args.max_vel is None else {"max_vel_rad_s": args.max_vel}))
+    out = args.out or f"runs/stand-{time.strftime('%Y%m%d-%H%M%S')}"
+    refuse.check_writable_dir(out, "--out")
     robot = load_robot_config(args.robot)
     valid = {f.name for f in dataclasses.fields(backend_class(args.hal).Options)}
     wanted: dict[str, object] = {}
@@ -61,9 +81,6 @@ def run(args: argparse.Namespace) -> int:
 
         wanted["elastic_band"] = ElasticBand()
     options = backend_options(args, wanted)
-    config = StandConfig(duration_s=args.duration, video_fps=args.video_fps,
-                         **({"max_vel_rad_s": args.max_vel} if args.max_vel else {}))
-    out = args.out or f"runs/stand-{time.strftime('%Y%m%d-%H%M%S')}"
     with create_backend(args.hal, robot, **options) as backend:
         summary = run_stand(backend, config, out)
     z = summary.min_pelvis_height_m

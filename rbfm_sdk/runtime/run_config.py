@@ -3,12 +3,15 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from rbfm_sdk import config_checks as check
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.runtime.chunks import EnsembleConfig
 from rbfm_sdk.runtime.clock import DEFAULT_RT_PRIORITY
+from rbfm_sdk.runtime.commands import CMD_VEL_MAX, MAX_TEXT_LEN, TARGET_MAX_M
 from rbfm_sdk.runtime.reach_refine import ReachRefineConfig
 from rbfm_sdk.runtime.replan import ReplanConfig
 from rbfm_sdk.runtime.safety import SupervisorConfig
@@ -16,14 +19,47 @@ from rbfm_sdk.runtime.safety import SupervisorConfig
 if TYPE_CHECKING:
     from rbfm_sdk.runtime.reaching import ReachingConfig
 
+#: the longest run (s): the run's tick arrays are preallocated, ~0.9 kB a tick in memory
+#: (3.7 GB for 24 h at 50 Hz)
+MAX_DURATION_S = 86400.0
+#: a push's force bound per axis (N): six times the G1's weight (33 kg) and, held for
+#: :data:`PUSH_MAX_DURATION_S`, an impulse MuJoCo still integrates (2000 N on all three axes
+#: for 1 s: no instability warning, the state finite; 1e5 N for 0.1 s: unstable)
+PUSH_MAX_FORCE_N = 2000.0
+PUSH_MAX_DURATION_S = 1.0
+PORT_MAX = 65535
+MAX_TORCH_THREADS = 256
+
+
 @dataclass(frozen=True, kw_only=True)
 class Push:
-    """A push at run time ``t_s``: ``force_n`` (world, N) on ``body`` for ``duration_s``."""
+    """A push at run time ``t_s``: ``force_n`` (world, N) on ``body`` for ``duration_s``.
+    The force is bounded per axis by :data:`PUSH_MAX_FORCE_N` and the duration by
+    :data:`PUSH_MAX_DURATION_S`; whether ``body`` exists is the robot model's to say
+    (:func:`rbfm_sdk.commands._refusals.check_push_bodies` at the command line)."""
 
     t_s: float
     body: str = "torso_link"
     force_n: tuple[float, float, float] = (100.0, 0.0, 0.0)
     duration_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        check.real("Push", "t_s", self.t_s, lo=0.0)
+        if not (isinstance(self.body, str) and self.body):
+            raise check.FieldError("Push", "body", self.body, "must be a body's name")
+        force = tuple(self.force_n) if isinstance(self.force_n, (tuple, list)) else ()
+        rule = (f"must be 3 finite numbers in [-{PUSH_MAX_FORCE_N:g}, {PUSH_MAX_FORCE_N:g}] N "
+                f"(world x, y, z)")
+        if len(force) != 3:
+            raise check.FieldError("Push", "force_n", self.force_n, rule)
+        for f in force:
+            try:
+                check.real("Push", "force_n", f, lo=-PUSH_MAX_FORCE_N, hi=PUSH_MAX_FORCE_N)
+            except check.FieldError:
+                raise check.FieldError("Push", "force_n", self.force_n, rule) from None
+        object.__setattr__(self, "force_n", tuple(float(f) for f in force))
+        check.real("Push", "duration_s", self.duration_s, lo=0.0, hi=PUSH_MAX_DURATION_S,
+                   lo_open=True)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -68,19 +104,7 @@ class RunConfig:
     reach_refine: ReachRefineConfig | None = field(default_factory=ReachRefineConfig)
 
     def __post_init__(self) -> None:
-        if self.rt_priority is not None and not (
-                isinstance(self.rt_priority, int) and 1 <= self.rt_priority <= 99):
-            raise ConfigError(f"RunConfig.rt_priority = {self.rt_priority!r}: must be a "
-                              f"SCHED_FIFO priority in [1, 99], or None (normal scheduling)")
-        if not isinstance(self.pin_cpus, bool):
-            raise ConfigError(f"RunConfig.pin_cpus = {self.pin_cpus!r}: must be True or False")
-        if not isinstance(self.idle_spinner, bool):
-            raise ConfigError(f"RunConfig.idle_spinner = {self.idle_spinner!r}: must be True "
-                              f"or False")
-        if not self.duration_s > 0:
-            raise ConfigError(f"RunConfig.duration_s = {self.duration_s}: must be > 0")
-        if self.worker not in ("process", "thread"):
-            raise ConfigError(f"RunConfig.worker = {self.worker!r}: valid: process, thread")
+        self._check_fields()
         if self.reaching is not None:
             if self.reaching.target is not None and self.target_w:
                 raise ConfigError("RunConfig: give the target either as target_w or as "
@@ -104,3 +128,70 @@ class RunConfig:
         if self.video and not self.lockstep:
             raise ConfigError("--video renders ~60 ms a frame on this CPU: use it with "
                               "--lockstep (a real-time run would miss its deadlines)")
+
+    def _check_fields(self) -> None:
+        """Each field's own range (:class:`~rbfm_sdk.config_checks.FieldError` names it)."""
+        name = "RunConfig"
+        if self.rt_priority is not None and not (
+                isinstance(self.rt_priority, int) and 1 <= self.rt_priority <= 99):
+            raise check.FieldError(name, "rt_priority", self.rt_priority, "must be a SCHED_FIFO "
+                                   "priority in [1, 99], or None (normal scheduling)")
+        for flag in ("lockstep", "profile", "pin_cpus", "idle_spinner"):
+            check.flag(name, flag, getattr(self, flag))
+        for text in ("hal", "robot"):
+            if not (isinstance(getattr(self, text), str) and getattr(self, text)):
+                raise check.FieldError(name, text, getattr(self, text), "must be a name")
+        for opt in ("text", "script"):
+            if getattr(self, opt) is not None and not isinstance(getattr(self, opt), str):
+                raise check.FieldError(name, opt, getattr(self, opt), "must be a str or None")
+        for opt in ("out_dir", "video", "reference", "policy"):
+            if getattr(self, opt) is not None and not isinstance(getattr(self, opt),
+                                                                 (str, os.PathLike)):
+                raise check.FieldError(name, opt, getattr(self, opt), "must be a path or None")
+        if self.text is not None and len(self.text) > MAX_TEXT_LEN:
+            raise check.FieldError(name, "text", self.text[:40] + "...",
+                                   f"at most {MAX_TEXT_LEN} characters")
+        check_duration_s(self.duration_s)
+        check.choice(name, "worker", self.worker, ("process", "thread"))
+        check.integer(name, "torch_threads", self.torch_threads, lo=1, hi=MAX_TORCH_THREADS)
+        check.integer(name, "loop_torch_threads", self.loop_torch_threads, lo=0,
+                      hi=MAX_TORCH_THREADS)
+        if self.port is not None:
+            check.integer(name, "port", self.port, lo=0, hi=PORT_MAX)
+        if self.target_w is not None:
+            _three(name, "target_w", self.target_w, TARGET_MAX_M, "m, world")
+        _three(name, "cmd_vel", self.cmd_vel, CMD_VEL_MAX, "m/s, m/s, rad/s")
+        for field_name, cls in (("ensemble", EnsembleConfig), ("replan", ReplanConfig),
+                                ("supervisor", SupervisorConfig)):
+            if not isinstance(getattr(self, field_name), cls):
+                raise check.FieldError(name, field_name, getattr(self, field_name),
+                                       f"must be a {cls.__name__}")
+        if self.reach_refine is not None and not isinstance(self.reach_refine,
+                                                            ReachRefineConfig):
+            raise check.FieldError(name, "reach_refine", self.reach_refine,
+                                   "must be a ReachRefineConfig or None (off)")
+        for p in self.pushes:
+            if not isinstance(p, Push):
+                raise check.FieldError(name, "pushes", p, "must hold Push values")
+            if p.t_s >= self.duration_s:
+                raise check.FieldError(name, "pushes", p, f"t_s must be within the run, "
+                                       f"[0, {self.duration_s:g}) s")
+
+
+def check_duration_s(value: Any) -> float:
+    """``RunConfig.duration_s``: a finite number in (0, :data:`MAX_DURATION_S`]."""
+    return check.real("RunConfig", "duration_s", value, lo=0.0, hi=MAX_DURATION_S,
+                      lo_open=True)
+
+
+def _three(owner: str, field_name: str, value: Any, bound: float, units: str) -> None:
+    """``value``: 3 finite numbers within ``±bound``."""
+    rule = f"must be 3 finite numbers in [-{bound:g}, {bound:g}] ({units})"
+    values = tuple(value) if isinstance(value, (tuple, list)) else ()
+    if len(values) != 3:
+        raise check.FieldError(owner, field_name, value, rule)
+    for v in values:
+        try:
+            check.real(owner, field_name, v, lo=-bound, hi=bound)
+        except check.FieldError:
+            raise check.FieldError(owner, field_name, value, rule) from None
