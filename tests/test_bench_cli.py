@@ -166,6 +166,30 @@ def test_a_resumed_bench_reruns_only_the_missing_episodes(exact_run, tmp_path):
     assert _outcome(res) == _outcome(first)
 
 
+def test_the_job_crosses_to_the_workers_as_it_is(tmp_path):
+    """The job goes to worker processes and Ray tasks pickled: it comes back equal, frozen,
+    and keys and places the records as the driver does."""
+    import dataclasses
+    import pickle
+
+    from rbfm_sdk.bench.job import BenchJob, BundleChoice
+    from rbfm_sdk.bench.records import record_key, record_path
+
+    job = BenchJob(out=str(tmp_path), episodes=2, seed=4, pushes=True, duration_s=2.0,
+                   bundle="b", engine="torchscript", exact=True,
+                   variants={"v": BundleChoice(bundle="vb", engine="onnx")},
+                   texts={"walk forward": [0.5, -0.25]})
+    back = pickle.loads(pickle.dumps(job))
+    assert back == job
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        back.seed = 5  # type: ignore[misc]
+    c = job.cases()[1]
+    assert record_key(back, "v", c) == record_key(job, "v", c)
+    assert record_key(job, "v", c)["bundle"] == "vb" and job.base_system("v") == "closed"
+    assert record_key(job, "closed", c)["engine"] == "torchscript"
+    assert record_path(back, "v", 1) == tmp_path / "episodes" / "v" / "001.json"
+
+
 class _Terminal(io.StringIO):
     def isatty(self) -> bool:
         return True
