@@ -8,7 +8,10 @@ A bundle is a directory written by ``rbfm-sdk export`` (:mod:`rbfm_sdk.exporters
 of every listed file, and the manifest against the robot config (robot id, joint names
 and order, dimensions, fps, action arrays). Every problem found becomes one line of a
 single :class:`~rbfm_sdk.errors.BundleError`. Model files load on the chosen engine
-(TorchScript by default; a format registered in :mod:`rbfm_sdk.exporters.base`).
+(TorchScript by default; a format registered in :mod:`rbfm_sdk.exporters.base`) and are
+smoke-tested on it: a model whose output on a standing pose is not finite is refused
+(a BundleError naming the model, the engine and the output) before any robot engages, since
+a bundle may pass its hashes and still hold a broken model for one engine only.
 
 A manifest is untrusted input: every path it names must resolve inside the bundle
 directory (symlinks followed), and a manifest of the wrong shape (missing keys, wrong
@@ -30,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from rbfm_sdk.config import RobotConfig
-from rbfm_sdk.errors import BundleError, ConfigError
+from rbfm_sdk.errors import BundleError, ConfigError, PlannerError
 from rbfm_sdk.interfaces import Tracker
 from rbfm_sdk.models.adapters import ModelPlanner, ModelTracker
 from rbfm_sdk.models.configs import PlannerConfig, TrackerConfig
@@ -164,8 +167,10 @@ def load_bundle(
 ) -> tuple[ModelPlanner, Tracker, BundleManifest]:
     """``(planner, tracker, manifest)`` on ``engine`` after all checks passed.
 
-    ``warmup`` runs each model a few times (every planner condition combination) so the
-    engine's first-call compilation does not land on the control path.
+    Each model is smoke-tested on ``engine``: a non-finite output is a :class:`BundleError`
+    naming the model, the engine and the output. ``warmup`` runs each model a few times
+    (every planner condition combination) so the engine's first-call compilation does not
+    land on the control path; without it each runs once.
     """
     manifest = read_manifest(path, robot)
     return (_planner(manifest, engine, warmup), _tracker(manifest, engine, robot, warmup),
@@ -204,19 +209,35 @@ def _model_file(manifest: BundleManifest, engine: str, model: str) -> tuple[Any,
 
 
 def _planner(manifest: BundleManifest, engine: str, warmup: bool) -> ModelPlanner:
+    """The bundle's planner on ``engine``, smoke-tested there (:func:`_smoke_planner`)."""
     fmt, file = _model_file(manifest, engine, "planner")
     p = manifest.planner
     planner = ModelPlanner(
         fmt.load_planner(file, p), prefix_len=p.prefix_len, chunk_len=p.chunk_len,
         text_dim=p.text_dim, guidance_text=p.guidance_text, guidance_target=p.guidance_target)
-    if warmup:
-        prefix = np.tile(manifest.state_mean, (planner.prefix_len, 1))
-        text = np.full(planner.text_dim, 1.0 / math.sqrt(planner.text_dim))
-        for _ in range(2):
-            for t in (None, text):
-                for g in (None, np.array([1.0, 0.0, 0.0])):
-                    planner.plan(prefix, t, g, seed=0)
+    _smoke_planner(manifest, engine, planner, rounds=2 if warmup else 0)
     return planner
+
+
+def _smoke_planner(manifest: BundleManifest, engine: str, planner: ModelPlanner,
+                   rounds: int) -> None:
+    """Plan from a standing prefix (the normalisation mean) with and without a text and a
+    target: every output must be finite, on the engine the run will use, or the bundle is
+    refused before a robot engages. ``rounds`` of all four combinations (the warm-up, so
+    the engine's first-call compilation does not land on the control path); at least one
+    plan with both a text and a target (~50 ms for the demo planner) when 0."""
+    prefix = np.tile(manifest.state_mean, (planner.prefix_len, 1))
+    text = np.full(planner.text_dim, 1.0 / math.sqrt(planner.text_dim))
+    target = np.array([1.0, 0.0, 0.0])
+    combos = [(t, g) for t in (None, text) for g in (None, target)] * rounds or [(text, target)]
+    for t, g in combos:
+        try:
+            planner.plan(prefix, t, g, seed=0)
+        except PlannerError as exc:  # a non-finite output (or a wrong shape)
+            raise BundleError(
+                f"bundle {manifest.path}: planner on engine {engine!r} fails its smoke "
+                f"inference (standing prefix, text {'on' if t is not None else 'off'}, "
+                f"target {'on' if g is not None else 'off'}): {exc}; refused") from None
 
 
 def _tracker(manifest: BundleManifest, engine: str, robot: RobotConfig,
@@ -243,11 +264,29 @@ def _bfm_tracker(manifest: BundleManifest, engine: str, robot: RobotConfig,
     tracker = ModelTracker(fmt.load_tracker(file, manifest.obs), builder,
                            kp_nm_per_rad=manifest.kp_nm_per_rad,
                            kd_nm_s_per_rad=manifest.kd_nm_s_per_rad, dynamics=dynamics)
-    if warmup:
-        obs = tracker.observation
-        for _ in range(3):
-            tracker.forward_raw(obs.proprio, obs.actions, obs.goals)
+    _smoke_tracker(manifest, engine, tracker, calls=3 if warmup else 1)
     return tracker
+
+
+def _smoke_tracker(manifest: BundleManifest, engine: str, tracker: ModelTracker,
+                   calls: int) -> None:
+    """Run the tracker network ``calls`` times on its initial observation (standing at the
+    default pose): its raw action must be finite on the engine the run will use, or the
+    bundle is refused before a robot engages (the runtime would damp on the first ACTIVE
+    tick). More than one call warms the engine up."""
+    obs = tracker.observation
+    for _ in range(calls):
+        a = np.asarray(tracker.forward_raw(obs.proprio, obs.actions, obs.goals))
+        bad = ~np.isfinite(a)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            names = manifest.joint_names
+            joint = f" ({names[i]})" if a.shape == (len(names),) else ""
+            raise BundleError(
+                f"bundle {manifest.path}: tracker on engine {engine!r} fails its smoke "
+                f"inference (standing at the default pose): output action has "
+                f"{int(bad.sum())} non-finite of {a.size} values, first a[{i}]{joint} = "
+                f"{a.flat[i]}; refused")
 
 
 def _kind(v: Any) -> str:

@@ -384,3 +384,102 @@ def test_fuzz_manifest_mutations_give_a_bundle_error_or_load(robot, bundle):
                 assert files[kind] in manifest.files
         outcomes["loaded"] += 1
     assert outcomes["error"] > 150 and outcomes["loaded"] > 5, outcomes
+
+
+# ---------------------------------------------------------------------- load what you run
+
+
+@pytest.fixture(scope="module")
+def pristine_onnx(robot, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("bundles") / "tiny_onnx"
+    make_tiny_bundle(robot, out, formats=("torchscript", "onnx"))
+    return out
+
+
+def _poison_onnx(bundle: Path, name: str) -> None:
+    """Multiply the first output of ``bundle/name`` by NaN (one ``Mul`` after the graph's
+    last node; the model still loads and runs) and fix its sha256 in the manifest, as a
+    broken export that passes every hash check would look."""
+    import onnx
+    from onnx import helper, numpy_helper
+
+    from rbfm_sdk.bundle import sha256_file
+
+    model = onnx.load(bundle / name)
+    graph = model.graph
+    out = graph.output[0].name
+    for node in graph.node:
+        node.output[:] = [f"{out}_finite" if o == out else o for o in node.output]
+    dtype = helper.tensor_dtype_to_np_dtype(graph.output[0].type.tensor_type.elem_type)
+    graph.initializer.append(numpy_helper.from_array(np.array(np.nan, dtype=dtype), "nan"))
+    graph.node.append(helper.make_node("Mul", [f"{out}_finite", "nan"], [out]))
+    onnx.checker.check_model(model)
+    onnx.save(model, bundle / name)
+    _edit_manifest(bundle, lambda m: m["files"][name].update(sha256=sha256_file(bundle / name)))
+
+
+@pytest.fixture
+def nan_tracker(pristine_onnx, tmp_path) -> Path:
+    bundle = Path(shutil.copytree(pristine_onnx, tmp_path / "bundle"))
+    _poison_onnx(bundle, "tracker.onnx")
+    return bundle
+
+
+def test_a_tracker_that_outputs_nan_on_one_engine_is_refused_on_that_engine(robot, nan_tracker):
+    from rbfm_sdk.bundle import load_tracker
+    from rbfm_sdk.runtime.models_source import BundleModels
+
+    want = (rf"bundle {nan_tracker}: tracker on engine 'onnx' fails its smoke inference "
+            r"\(standing at the default pose\): output action has 29 non-finite of 29 "
+            r"values, first a\[0\] \(left_hip_pitch_joint\) = nan; refused")
+    with pytest.raises(BundleError, match=want):
+        load_bundle(nan_tracker, robot, engine="onnx")
+    with pytest.raises(BundleError, match=want):  # the run's path: no warm-up, still checked
+        load_tracker(nan_tracker, robot, engine="onnx", warmup=False)
+    models = BundleModels(path=str(nan_tracker))  # auto: the ONNX engine, as `run` picks it
+    assert models.engine == "onnx"
+    with pytest.raises(BundleError, match=want):
+        models.load_tracker()
+    _, tracker, _ = load_bundle(nan_tracker, robot)  # TorchScript's copy is fine
+    obs = tracker.observation
+    assert np.isfinite(tracker.forward_raw(obs.proprio, obs.actions, obs.goals)).all()
+
+
+def test_a_planner_that_outputs_nan_is_refused_naming_engine_and_condition(robot,
+                                                                          pristine_onnx,
+                                                                          tmp_path):
+    from rbfm_sdk.bundle import load_planner
+
+    bundle = Path(shutil.copytree(pristine_onnx, tmp_path / "bundle"))
+    _poison_onnx(bundle, "planner.onnx")
+    with pytest.raises(BundleError, match=r"planner on engine 'onnx' fails its smoke inference "
+                                          r"\(standing prefix, text on, target on\): planner "
+                                          r"output: shape \(40, 36\) .*, 1440 non-finite values"):
+        load_planner(bundle, robot, engine="onnx", warmup=False)
+    with pytest.raises(BundleError, match=r"\(standing prefix, text off, target off\)"):
+        load_planner(bundle, robot, engine="onnx")  # the warm-up's first combination
+    load_planner(bundle, robot, engine="torchscript", warmup=False)
+
+
+def test_inspect_smoke_tests_every_engine_and_fails_on_a_nan_one(nan_tracker, capsys):
+    assert main(["inspect", str(nan_tracker), "--runs", "1"]) == 2
+    captured = capsys.readouterr()
+    out = captured.out
+    ts, ox = out.index("smoke inference (torchscript"), out.index("smoke inference (onnx")
+    assert "planner chunk  p50" in out[ts:ox] and "tracker step   p50" in out[ts:ox]
+    assert "FAILED: bundle" in out[ox:] and "tracker on engine 'onnx'" in out[ox:]
+    assert "the smoke inference fails on engine onnx (see above)" in captured.err
+    assert main(["inspect", str(nan_tracker), "--runs", "1", "--engine", "torchscript"]) == 0
+    assert "smoke inference (onnx" not in capsys.readouterr().out
+
+
+def test_a_run_on_a_nan_engine_never_starts(nan_tracker, tmp_path, capsys):
+    """`rbfm-sdk run` picks the ONNX engine for this bundle and refuses it at load, before
+    the loop's first tick (no run directory, exit 2 with one line)."""
+    out = tmp_path / "run"
+    code = main(["run", "--bundle", str(nan_tracker), "--hal", "mock", "--lockstep",
+                 "--duration", "2", "--port", "0", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "tracker on engine 'onnx' fails its smoke inference" in err
+    assert not (out / "ticks.npz").exists()

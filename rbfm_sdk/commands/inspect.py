@@ -1,4 +1,7 @@
-"""``rbfm-sdk inspect BUNDLE``: the manifest in human form plus a timed smoke inference."""
+"""``rbfm-sdk inspect BUNDLE``: the manifest in human form plus a timed smoke inference on
+every engine the bundle has (``--engine`` picks one): an engine whose models give a
+non-finite output fails the command (exit 2, each failing engine named), as a run on that
+engine would be refused (:mod:`rbfm_sdk.bundle`)."""
 
 from __future__ import annotations
 
@@ -8,13 +11,16 @@ from typing import Any
 
 import numpy as np
 
-HELP = "show a model bundle's manifest and run a timed smoke inference"
+HELP = "show a model bundle's manifest and smoke-test its models on every engine"
+ALL = "all"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bundle", metavar="BUNDLE", help="bundle directory")
     parser.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
-    parser.add_argument("--engine", default="torchscript", help="engine to load the models on")
+    parser.add_argument("--engine", default=ALL,
+                        help="engine to smoke-test the models on (default: all, every engine "
+                             "the bundle has whose runtime is installed here)")
     parser.add_argument("--runs", type=int, default=20, help="planner calls to time")
     parser.add_argument("--text", default=None,
                         help="encode this command with the real text encoder for the smoke "
@@ -24,22 +30,69 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
-    from rbfm_sdk.bundle import load_bundle, read_manifest
+    from rbfm_sdk.bundle import read_manifest
     from rbfm_sdk.config import load_robot_config
+    from rbfm_sdk.errors import BundleError
 
     robot = load_robot_config(args.robot)
-    if args.no_smoke:
-        print(format_manifest(read_manifest(args.bundle, robot)))
-        return 0
-    torch.set_num_threads(args.threads)
-    planner, tracker, manifest = load_bundle(args.bundle, robot, engine=args.engine)
+    manifest = read_manifest(args.bundle, robot)
     print(format_manifest(manifest))
-    print(f"\nsmoke inference ({args.engine}, {args.threads} thread(s)):")
-    for line in smoke(planner, tracker, manifest, robot, args.runs, args.text):
-        print(f"  {line}")
+    if args.no_smoke:
+        return 0
+    import torch
+
+    torch.set_num_threads(args.threads)
+    failed, ran = [], 0
+    for engine in _engines(manifest, args.engine):
+        print(f"\nsmoke inference ({engine}, {args.threads} thread(s)):")
+        reason = _unavailable(engine) if args.engine == ALL else None
+        if reason is not None:
+            print(f"  skipped: the {engine} engine is not available here ({reason})")
+            continue
+        try:
+            lines = smoke_engine(args.bundle, robot, engine, args.runs, args.text)
+        except BundleError as exc:
+            failed.append(engine)
+            print(f"  FAILED: {exc}")
+            continue
+        ran += 1
+        for line in lines:
+            print(f"  {line}")
+    if failed:
+        raise BundleError(f"bundle {args.bundle}: the smoke inference fails on engine"
+                          f"{'s' if len(failed) > 1 else ''} {', '.join(failed)} (see above); "
+                          f"a run on {'them' if len(failed) > 1 else 'it'} is refused")
+    if not ran:
+        raise BundleError(f"bundle {args.bundle}: none of its engines "
+                          f"({', '.join(manifest.engines)}) is available here")
     return 0
+
+
+def _engines(manifest: Any, engine: str) -> list[str]:
+    """The engines to smoke-test: ``engine``, or every engine of the bundle for ``all``."""
+    return list(manifest.engines) if engine == ALL else [engine]
+
+
+def _unavailable(engine: str) -> str | None:
+    """Why ``engine``'s runtime cannot run here (a pip line), or ``None``."""
+    from rbfm_sdk.errors import BundleError
+    from rbfm_sdk.exporters.base import get_format
+
+    try:
+        get_format(engine)
+    except BundleError as exc:
+        return str(exc)
+    return None
+
+
+def smoke_engine(bundle: str, robot: Any, engine: str, runs: int,
+                 text: str | None) -> list[str]:
+    """Load the bundle's models on ``engine`` (which smoke-tests them: a non-finite output
+    is a BundleError) and time them (:func:`smoke`)."""
+    from rbfm_sdk.bundle import load_bundle
+
+    planner, tracker, manifest = load_bundle(bundle, robot, engine=engine)
+    return smoke(planner, tracker, manifest, robot, runs, text, engine=engine)
 
 
 def format_manifest(m: Any) -> str:
@@ -89,8 +142,11 @@ def format_manifest(m: Any) -> str:
 
 
 def smoke(planner: Any, tracker: Any, m: Any, robot: Any, runs: int,
-          text: str | None) -> list[str]:
-    """Time the planner on a standing prefix and the tracker on standing goals."""
+          text: str | None, engine: str = "torchscript") -> list[str]:
+    """Time the planner on a standing prefix and the tracker on standing goals; a
+    non-finite output of either (the planner's is refused by the planner itself) is a
+    :class:`~rbfm_sdk.errors.BundleError` naming the model and ``engine``."""
+    from rbfm_sdk.errors import BundleError, PlannerError
     from rbfm_sdk.hal.types import RobotState, RootPose
 
     n = robot.n_joints
@@ -106,7 +162,11 @@ def smoke(planner: Any, tracker: Any, m: Any, robot: Any, runs: int,
     plan_s, chunk = [], None
     for i in range(max(1, runs)):
         t0 = time.perf_counter()
-        chunk = planner.plan(prefix, emb, np.array([1.0, 0.0, 0.0]), seed=i)
+        try:
+            chunk = planner.plan(prefix, emb, np.array([1.0, 0.0, 0.0]), seed=i)
+        except PlannerError as exc:
+            raise BundleError(f"bundle {m.path}: planner on engine {engine!r}, timed smoke "
+                              f"plan {i}: {exc}") from None
         plan_s.append(time.perf_counter() - t0)
     assert chunk is not None
     qn = np.linalg.norm(chunk[:, 3:7], axis=1)
@@ -124,6 +184,10 @@ def smoke(planner: Any, tracker: Any, m: Any, robot: Any, runs: int,
         t0 = time.perf_counter()
         q = tracker.act(state, root, goals)
         act_s.append(time.perf_counter() - t0)
+        if not np.all(np.isfinite(q)):
+            raise BundleError(f"bundle {m.path}: tracker on engine {engine!r}, timed smoke "
+                              f"step {len(act_s)}: output q_target has "
+                              f"{int(np.sum(~np.isfinite(q)))} non-finite values")
     return [
         f"planner chunk  p50 {_ms(plan_s, 50)} ms  p99 {_ms(plan_s, 99)} ms over {len(plan_s)} "
         f"calls; output {chunk.shape}, finite {bool(np.all(np.isfinite(chunk)))}, "
