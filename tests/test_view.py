@@ -197,7 +197,9 @@ def test_a_port_in_use_or_out_of_range_is_refused_before_the_robot_starts(tmp_pa
     for bad in (65536, -1):
         rc = main(["run", "--hal", "mock", "--lockstep", "--duration", "1", "--no-listen",
                    "--out", str(out), "--view", str(bad)])
-        assert rc == 2 and f"--view {bad}: not a port" in capsys.readouterr().err
+        err = capsys.readouterr().err  # one line naming the flag, the value and the range
+        assert rc == 2 and "--view" in err and str(bad) in err and "65535" in err, err
+        assert len(err.strip().splitlines()) == 1, err
     assert not out.exists()
 
 
