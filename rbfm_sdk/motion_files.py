@@ -460,6 +460,10 @@ def read_motion(path: Path | str, *, fmt: str | None = None, fps: float | None =
                                 f"{sorted(READERS)} (suffixes {', '.join(SUFFIXES)})")
     source = resolve_source(path, fmt, file_fps, fps=fps, quat_order=quat_order)
     checked = check_motion(decoded, source, robot, bounds)
+    if source.fps_from == CONVENTIONS[fmt].label:  # the file does not say: say what is used
+        log.info("%s: read at %g fps (%s; the file does not say: --fps N or a sidecar "
+                 "%s states it)", path.name, source.fps, source.fps_from,
+                 sidecar_path(path).name)
     for note in checked.notes:
         log.warning("%s", note)
     return MotionRead(frames=checked.frames, source=source, fmt=fmt, dropped=checked.dropped,

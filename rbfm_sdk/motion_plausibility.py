@@ -7,7 +7,8 @@ file, the frame, the field or joint (by name), the value, the valid range and th
 The bounds (:class:`Bounds`) are wide enough for every public retargeted motion we have
 measured, and tight enough to catch the usual mistakes:
 
-* **finite** values; root positions within ±1e4 m.
+* **finite** values; root positions within ±1e4 m, the root's median height 0.05-2.5 m
+  (centimetres, millimetres or a y-up file are far outside).
 * **unit quaternions**: a norm within ``quat_norm_tol`` (0.1) of 1 is normalised; a zero
   quaternion or four columns that are not one is refused.
 * **joint angles** within each joint's range (``firmware_configs``) plus ``joint_margin_rad``
@@ -61,6 +62,7 @@ class Bounds:
     root_speed_max_m_s: float = 10.0
     root_rate_max_rad_s: float = 30.0
     start_height_m: tuple[float, float] = (0.3, 1.5)
+    median_height_m: tuple[float, float] = (0.05, 2.5)  # lying .. jumping: metres, z up
     start_tilt_max_rad: float = math.radians(30.0)
     quat_norm_tol: float = 0.1
     lead_trim_s: float = 0.2
@@ -185,6 +187,12 @@ def _check_values(d: Decoded, robot: RobotConfig, b: Bounds) -> None:
             f"[{robot.q_min[j]:.4g}, {robot.q_max[j]:.4g}] rad + {b.joint_margin_rad:g} rad "
             f"margin ({d.keys[2]}: radians, SDK order; degrees or another joint order look "
             f"like this)")
+    z_med = float(np.median(d.root_pos[:, 2]))
+    if not b.median_height_m[0] <= z_med <= b.median_height_m[1]:
+        raise MotionFileError(
+            f"{d.name}: {d.keys[0]} z: the root's median height is {z_med:.4g} m, expected "
+            f"{b.median_height_m[0]:g}-{b.median_height_m[1]:g} m for a G1 pelvis (metres, z "
+            f"up, the root at the pelvis: centimetres or a y-up file look like this)")
 
 
 # --------------------------------------------------------------------------- speeds

@@ -198,3 +198,50 @@ def test_dataset_items_are_deterministic(corpus_dir):
     assert a["text"] == b["text"]
     with pytest.raises(IndexError):
         ds[10]
+
+
+def _spoil_shard(corpus_dir, motion: int, frame: int, column: int, value) -> str:
+    """Overwrite one value of motion ``motion`` in its shard (as a corrupt or hand-made
+    corpus would hold it); returns the motion's name."""
+    index = json.loads((corpus_dir / "index.json").read_text())
+    rec = index["motions"][motion]
+    shard = corpus_dir / index["shards"][rec["shard"]]
+    with np.load(shard) as z:
+        frames, offsets = z["frames"].copy(), z["offsets"]
+    frames[offsets[rec["slot"]] + frame, column] = value
+    np.savez(shard, frames=frames, offsets=offsets)
+    return rec["name"]
+
+
+@pytest.mark.parametrize(("column", "value", "error"), [
+    (7 + 3, 1e6, r"frame 40: left_knee_joint = 1e\+06 rad, outside its range \[-0.08727, "
+                 r"2.88\] rad \+ 0.5 rad margin"),
+    (0, 5000.0, r"frame 39 -> 40: the root moves 5000 m \(2.5e\+05 m/s at 50 fps"),
+    (slice(3, 7), 0.0, r"root_quat frame 40 is a zero quaternion"),
+    (7 + 20, np.nan, r"frame 40: joints left_wrist_pitch_joint = nan"),
+])
+def test_the_corpus_reader_refuses_an_implausible_motion_by_motion_frame_and_value(
+        corpus_dir, column, value, error):
+    """On main the corpus reader loaded these into training unchecked."""
+    name = _spoil_shard(corpus_dir, 2, 40, column, value)
+    with pytest.raises(ValueError, match=rf"shard_000.npz motion '{name}': {error}"):
+        load_corpus(corpus_dir)
+
+
+def test_a_corpus_motion_need_not_start_standing(tmp_path):
+    """Corpus motions are windows of longer clips: the start rules of a motion file (an
+    upright pelvis, a standing height) do not apply; the per-frame ones do."""
+    rng = np.random.default_rng(5)
+    f = _walk(100, 0.3, 0.0, rng)
+    f[:, 2] = 0.25  # lying, on its back
+    f[:, 3:7] = math3d.mul(math3d.from_yaw(np.zeros(100)),
+                           np.tile([np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0], (100, 1)))
+    write_corpus([single_label("get_up_0", f, "get_up", ("get up",), source="test")],
+                 tmp_path, name="lying")
+    np.testing.assert_allclose(load_corpus(tmp_path).motion_frames(0), f, atol=1e-6)
+
+
+def test_an_unreadable_shard_is_named(corpus_dir):
+    (corpus_dir / "shard_000.npz").write_bytes(b"not a zip")
+    with pytest.raises(CorpusError, match=r"shard_000.npz: cannot read the shard"):
+        load_corpus(corpus_dir)

@@ -405,3 +405,43 @@ def test_fuzz_malformed_npz_and_pickle_files(tmp_path):
     # most are refused (malformed, or implausible: random values fail the joint ranges and
     # speeds); the well-formed ones load
     assert outcomes["refused"] > 100 and outcomes["loaded"] >= 3, outcomes
+
+
+# ------------------------------------------------------------------ plausibility, per importer
+
+
+def test_each_importer_refuses_a_wrong_quaternion_order_and_reads_a_stated_one(tmp_path):
+    """Every layout: a file in the other order than its format's is refused by name, and
+    read right when the order is stated (more cases: tests/test_motion_plausibility.py)."""
+    f = _motion_30fps()
+    f[:, 3:7] = math3d.from_yaw(np.arange(len(f)) / 30.0 + 1.2)  # 69° off +x: the order shows
+    f50 = resample(f, 30.0)
+    xyzw = math3d.wxyz_to_xyzw(f[:, 3:7])
+    csv = f.copy()
+    csv[:, 3:7] = f[:, 3:7]  # wxyz, where the LAFAN1 convention is xyzw
+    np.savetxt(tmp_path / "a.csv", csv, delimiter=",")
+    (tmp_path / "b.pkl").write_bytes(pickle.dumps({**_gmr(f), "root_rot": f[:, 3:7]}))
+    np.savez(tmp_path / "c.npz", fps=np.array([30]), joint_pos=sdk_to_isaac(f[:, 7:]),
+             body_pos_w=f[:, None, :3], body_quat_w=xyzw[:, None])  # xyzw, convention wxyz
+    for name, right in (("a.csv", "wxyz"), ("b.pkl", "wxyz"), ("c.npz", "xyzw")):
+        with pytest.raises(MotionImportError, match=rf"{name}: read as \w+ \(the .* "
+                                                    rf"convention\) the pelvis is tilted .* "
+                                                    rf"look {right}"):
+            import_motion(tmp_path / name)
+        m = import_motion(tmp_path / name, anchor=False, quat_order=right)
+        np.testing.assert_allclose(m.frames, f50, atol=1e-6)
+
+
+def test_each_importer_reads_a_stated_fps(tmp_path):
+    f = _motion_30fps(61)  # 2 s at 30 fps, or 1 s at 60
+    f[:, 7:] *= 0.5  # the joints' ramp kept inside their ranges over 2 s
+    raw = f.copy()
+    raw[:, 3:7] = math3d.wxyz_to_xyzw(f[:, 3:7])
+    np.savetxt(tmp_path / "a.csv", raw, delimiter=",")
+    (tmp_path / "b.pkl").write_bytes(pickle.dumps(_gmr(f)))
+    np.savez(tmp_path / "c.npz", fps=np.array([30]), joint_pos=f)
+    for name in ("a.csv", "b.pkl", "c.npz"):
+        assert import_motion(tmp_path / name).n_frames == 101
+        m = import_motion(tmp_path / name, anchor=False, fps=60.0)
+        np.testing.assert_allclose(m.frames, resample(f, 60.0), atol=1e-6)
+        assert m.n_frames == 51

@@ -75,3 +75,67 @@ def test_cli_tracks_a_reference_without_a_planner(robot, tmp_path):
 def test_reference_refuses_planner_commands(capsys):
     rc = main(["run", "--reference", "x.npz", "--text", "wave", "--bundle", "/nonexistent"])
     assert rc == 2 and "takes no --text" in capsys.readouterr().err
+
+
+def test_an_implausible_reference_is_refused_before_the_robot_plays_it(robot, tmp_path):
+    """On main these loaded and the robot thrashed until joint_velocity damped it (2.6 s
+    for the CSV), or raised a bare ValueError (the zero quaternion)."""
+    f = motion(robot)
+    f[50:, 7 + robot.joint_index("left_knee_joint")] = 1e6
+    np.savez(tmp_path / "m.npz", frames=f)
+    with pytest.raises(ConfigError, match=r"^--reference m.npz: frame 50: left_knee_joint = "
+                                          r"1e\+06 rad, outside its range"):
+        load_reference(tmp_path / "m.npz")
+    g = motion(robot)
+    g[10, 3:7] = 0.0
+    np.savez(tmp_path / "z.npz", frames=g)
+    with pytest.raises(ConfigError, match=r"z.npz: frames\[:, 3:7\] frame 10 is a zero "
+                                          r"quaternion"):
+        load_reference(tmp_path / "z.npz")
+
+
+def test_a_stated_fps_and_order_are_read_right(robot, tmp_path):
+    from rbfm_sdk.motion_files import resample
+
+    f = motion(robot)  # taken as 100 fps, quaternions written xyzw
+    stored = f.copy()
+    stored[:, 3:7] = math3d.wxyz_to_xyzw(f[:, 3:7])
+    np.savez(tmp_path / "m.npz", frames=stored)
+    with pytest.raises(ConfigError, match=r"read as wxyz \(the corpus npz format\) the pelvis "
+                                          r"is tilted \d+° .* --quat-order xyzw"):
+        load_reference(tmp_path / "m.npz")
+    np.testing.assert_allclose(load_reference(tmp_path / "m.npz", fps=100, quat_order="xyzw"),
+                               resample(f, 100.0), atol=1e-12)
+
+
+def test_cli_refuses_an_implausible_reference_in_one_line(robot, tmp_path, capsys):
+    from tests.test_export import make_tiny_bundle
+
+    make_tiny_bundle(robot, tmp_path / "bundle")
+    rows = motion(robot)
+    rows[:, 3:7] = math3d.wxyz_to_xyzw(rows[:, 3:7])
+    rows[40:, 7 + robot.joint_index("left_knee_joint")] = 500.0
+    np.savetxt(tmp_path / "m.csv", rows, delimiter=",")
+    rc = main(["run", "--hal", "mock", "--lockstep", "--duration", "2", "--no-listen",
+               "--bundle", str(tmp_path / "bundle"), "--reference", str(tmp_path / "m.csv"),
+               "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and err[-1].startswith("rbfm-sdk run: error: --reference m.csv: frame 40: "
+                                          "left_knee_joint = 500 rad, outside its range")
+    assert not (tmp_path / "run" / "ticks.npz").exists()
+
+
+def test_cli_reads_a_reference_in_the_order_its_sidecar_states(robot, tmp_path):
+    from tests.test_export import make_tiny_bundle
+
+    make_tiny_bundle(robot, tmp_path / "bundle")
+    rows = motion(robot)  # written wxyz into a CSV, whose convention is xyzw
+    np.savetxt(tmp_path / "m.csv", rows, delimiter=",")
+    args = ["run", "--hal", "mock", "--lockstep", "--duration", "2", "--no-listen",
+            "--bundle", str(tmp_path / "bundle"), "--reference", str(tmp_path / "m.csv")]
+    assert main([*args, "--out", str(tmp_path / "refused")]) == 2
+    (tmp_path / "m.csv.json").write_text('{"quat_order": "wxyz", "fps": 50}')
+    assert main([*args, "--out", str(tmp_path / "run")]) == 0
+    ref = np.load(tmp_path / "run" / "ticks.npz")["reference"]
+    elbow = 7 + robot.joint_index("left_elbow_joint")
+    assert np.nanmax(ref[:, elbow]) > 1.0
