@@ -84,7 +84,7 @@ def test_a_spec_that_does_not_match_its_model_is_refused(robot, raw_spec, tmp_pa
     (lambda r: r["observation"]["terms"].append({"name": "lidar"}), "unknown term.*valid"),
     (lambda r: r["observation"].update(order="random"), "order = random"),
     (lambda r: r["action"].update(scale=-1), "scale = -1"),
-    (lambda r: r["action"].update(feedback="raw"), "feedback = raw"),
+    (lambda r: r["action"].update(feedback="unclipped"), "feedback = unclipped"),
     (lambda r: r.pop("phase"), "no phase: section"),
     (lambda r: r["command"].update(vx_m_s=[0.2, 1.0]), "lo <= 0 <= hi"),
     (lambda r: r["command"].update(follow_gain=[1.0, 0.0, 1.0]), "follow_gain .* > 0"),

@@ -119,6 +119,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="track this motion with no planner (the open-loop baseline): a "
                              "corpus .npz ('frames' (T, 36)), a LAFAN1 .csv, a GMR .pkl or a "
                              "BeyondMimic .npz")
+    parser.add_argument("--tracker", default=None, metavar="NAME|SPEC.yaml",
+                        help="track the reference (--reference or the planner's) with a "
+                             "reference-driven policy spec instead of the bundle's tracker "
+                             "(shipped: twist2; docs/policies.md)")
+    parser.add_argument("--tracker-model", default=None, metavar="PATH",
+                        help="--tracker: your copy of the policy's model file (sha256 "
+                             "checked; default: the spec's source, e.g. $RBFM_TWIST2_MODEL)")
     parser.add_argument("--video", default=None, metavar="OUT.mp4",
                         help="record a video (lockstep runs only)")
     parser.add_argument("--worker", choices=("process", "thread"), default="process",
@@ -256,8 +263,17 @@ def run(args: argparse.Namespace) -> int:
     from rbfm_sdk.runtime.runner import Runtime, resolve_bundle
 
     config = build_config(args)
-    models = None if config.policy else resolve_bundle(
+    models: Any = None if config.policy else resolve_bundle(
         args.bundle, preload_text=bool(args.text or args.script), engine=args.engine)
+    if args.tracker or args.tracker_model:
+        from rbfm_sdk.errors import ConfigError
+        from rbfm_sdk.runtime.models_source import SpecTrackerModels
+
+        if models is None or not args.tracker:
+            raise ConfigError("--tracker NAME (with --tracker-model PATH) replaces the "
+                              "bundle's tracker: it takes --reference or --text, not --policy")
+        models = SpecTrackerModels(bundle=models, spec=args.tracker, model=args.tracker_model,
+                                   robot=config.robot)
     page = _open_view(args.view, config.robot)  # before the robot starts: a bad port stops here
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:

@@ -7,9 +7,12 @@ Policy joints are mapped to the SDK motor order by name; robot joints the policy
 drive (a legs-only policy) are held at the robot config's default pose and standby gains.
 
 One :meth:`OnnxPolicy.step` per 50 Hz tick: observation from the state and a velocity
-command ``[vx, vy, wz]`` (heading frame), the phase clock advanced first (as holosoma's
-loop does), one inference, the action mapped to joint targets. The observation and action
-buffers are preallocated; the step allocates only ONNX Runtime's output.
+command ``[vx, vy, wz]`` (heading frame) or, for a tracking policy, the reference window
+(:mod:`rbfm_sdk.policies.reference_terms`), the phase clock advanced first (as holosoma's
+loop does), one inference, the action mapped to joint targets. History is per term
+(``history_length``, holosoma) or of whole frames (``frame_history``, TWIST2: the frame now,
+then the previous frames oldest first, then the ``tail`` terms). The observation and action
+buffers are preallocated; the step allocates only small temporaries and ONNX Runtime's output.
 """
 
 from __future__ import annotations
@@ -25,12 +28,13 @@ from typing import Any
 import numpy as np
 
 from rbfm_sdk import math3d
-from rbfm_sdk.bundle import sha256_file
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.hal.types import RobotState, RootPose
+from rbfm_sdk.hashing import sha256_file
 from rbfm_sdk.interfaces import Infer, Staged, run_staged
-from rbfm_sdk.policies.spec import TERM_DIMS, PolicySpec
+from rbfm_sdk.policies.reference_terms import ReferenceTerms, anchor_ori_6d, roll_pitch
+from rbfm_sdk.policies.spec import TERM_DIMS, ObsTerm, PolicySpec
 
 GRAVITY_W = np.array([0.0, 0.0, -1.0])
 
@@ -73,12 +77,13 @@ class OnnxPolicy:
             raise ConfigError(f"{what}: rate_hz = {spec.rate_hz}, but the robot's control loop "
                               f"runs at {1 / robot.control_dt_s:g} Hz")
         path = spec.model_path()
+        get = f"; get it from {spec.get}" if spec.get else ""
         if not path.is_file():
-            raise ConfigError(f"{what}: model file {path} not found")
+            raise ConfigError(f"{what}: model file {path} not found{get}")
         digest = sha256_file(path)
         if digest != spec.sha256:
             raise ConfigError(f"{what}: {path.name} has sha256 {digest}, the spec pins "
-                              f"{spec.sha256} (a different or corrupted model)")
+                              f"{spec.sha256} (a different or corrupted model{get})")
         self.model_path = path
         self._session = _session(path, what)
         meta = self._session.get_modelmeta().custom_metadata_map
@@ -93,6 +98,10 @@ class OnnxPolicy:
         n = len(self._idx)
         kp = self._gain(spec.kp, spec.kp_metadata, meta, n, "kp", what)
         kd = self._gain(spec.kd, spec.kd_metadata, meta, n, "kd", what)
+        self._scale: float | np.ndarray = spec.action_scale
+        if spec.action_scale_metadata is not None:  # BeyondMimic: 0.25 · effort / stiffness
+            self._scale = self._gain(None, spec.action_scale_metadata, meta, n,
+                                     "action scale", what)
         bad_default = sorted(set(spec.default_q_rad) - set(self.joint_names))
         if bad_default:
             raise ConfigError(f"{what}: joints.default_q_rad names joint(s) the policy does "
@@ -115,11 +124,24 @@ class OnnxPolicy:
         self.kd_nm_s_per_rad[self._idx] = kd
         self._q0 = self.default_q[self._idx]
         self.n_feet = 0 if spec.phase is None else len(spec.phase.offsets_rad)
-        self._layout = self._build_layout(n)
-        self.obs_dim = sum(d * spec.history_length for _, d, _, _ in self._layout)
+        self.ref = None if spec.ahead_ticks is None else ReferenceTerms(spec.ahead_ticks,
+                                                                        self._idx)
+        self._zero = self._zero_masks(spec.terms + spec.tail, what)
+        self._layout = self._build_layout(n, spec.ordered_terms)
+        self._tail = self._build_layout(n, spec.tail)
+        self.frame_dim = sum(d for _, d, _, _ in self._layout)
+        tail_dim = sum(d for _, d, _, _ in self._tail)
+        if spec.frame_history:
+            self.obs_dim = self.frame_dim * (1 + spec.frame_history) + tail_dim
+        else:
+            self.obs_dim = sum(d * spec.history_length for _, d, _, _ in self._layout) + tail_dim
         self._check_io(n, what)
         self._obs = np.zeros((1, self.obs_dim), dtype=np.float32)
         self._hist = {name: np.zeros((spec.history_length, d)) for name, d, _, _ in self._layout}
+        self._frames = np.zeros((spec.frame_history, self.frame_dim))  # oldest first
+        self._frame = np.zeros(self.frame_dim)
+        self._roll_pitch = np.zeros(2)
+        self._anchor = np.zeros(6)
         self._action = np.zeros(n)  # the fed-back action
         self._q_out = self.default_q.copy()
         self.phase = np.zeros(self.n_feet)
@@ -154,9 +176,30 @@ class OnnxPolicy:
                               f"policy joint), got shape {arr.shape}")
         return arr
 
-    def _build_layout(self, n: int) -> list[tuple[str, int, float, float | None]]:
+    def _zero_masks(self, terms: tuple[ObsTerm, ...], what: str) -> dict[str, np.ndarray]:
+        """Per term, the policy-order positions its ``zero_joints`` name."""
+        out = {}
+        for t in terms:
+            if not t.zero_joints:
+                continue
+            bad = [j for j in t.zero_joints if j not in self.joint_names]
+            if bad:
+                raise ConfigError(f"{what}: observation term {t.name}: zero_joints names "
+                                  f"{', '.join(bad)}, not a joint of the policy; valid: "
+                                  f"{', '.join(self.joint_names)}")
+            out[t.name] = np.array([self.joint_names.index(j) for j in t.zero_joints])
+        return out
+
+    @property
+    def goal_offsets(self) -> tuple[int, ...]:
+        """The reference window a tracking policy reads (ticks ahead of now); ``()`` for a
+        policy without reference terms."""
+        return () if self.ref is None else self.ref.offsets
+
+    def _build_layout(self, n: int, terms: tuple[ObsTerm, ...]
+                      ) -> list[tuple[str, int, float, float | None]]:
         out = []
-        for t in self.spec.ordered_terms:
+        for t in terms:
             d = TERM_DIMS[t.name]
             dim = n if d is None else (self.n_feet if d == 0 else d)
             out.append((t.name, dim, t.scale, t.clip))
@@ -190,6 +233,7 @@ class OnnxPolicy:
         self._action[:] = 0.0
         for h in self._hist.values():
             h[:] = 0.0
+        self._frames[:] = 0.0
         if self.spec.phase is not None:
             self.phase[:] = self.spec.phase.offsets_rad
         self._standing = False
@@ -234,23 +278,76 @@ class OnnxPolicy:
             return np.sin(self.phase)
         if name == "cos_phase":
             return np.cos(self.phase)
+        if name == "base_roll_pitch":
+            return roll_pitch(state.imu_quat_wxyz, self._roll_pitch)
+        ref = self.ref
+        assert ref is not None, name  # the spec parser requires reference: for ref_* terms
+        if name == "ref_root_lin_vel_xy":
+            return ref.lin_vel_b[:2]
+        if name == "ref_root_lin_vel":
+            return ref.lin_vel_b
+        if name == "ref_root_height":
+            return ref.height
+        if name == "ref_roll_pitch":
+            return ref.roll_pitch
+        if name == "ref_yaw_rate":
+            return ref.ang_vel_b[2:3]
+        if name == "ref_root_ang_vel":
+            return ref.ang_vel_b
+        if name == "ref_dof_pos":
+            return ref.dof_pos
+        if name == "ref_dof_vel":
+            return ref.dof_vel
+        if name == "ref_anchor_ori_6d":
+            anchor_ori_6d(state.imu_quat_wxyz, ref.quat_wxyz, self._anchor)
+            return self._anchor
         raise AssertionError(name)  # the spec parser admits only TERM_DIMS
+
+    def _value(self, name: str, scale: float, clip: float | None, state: RobotState,
+               root: RootPose | None, cmd: np.ndarray) -> np.ndarray:
+        value = self._term(name, state, root, cmd) * scale
+        if clip is not None:  # np.minimum / np.maximum: np.clip's overhead, per term
+            value = np.maximum(np.minimum(value, clip), -clip)
+        zero = self._zero.get(name)
+        if zero is not None:
+            value[zero] = 0.0
+        return value
 
     def observe(self, state: RobotState, root: RootPose | None, cmd: np.ndarray) -> np.ndarray:
         """The observation row ``(1, obs_dim)`` float32 (a view of the preallocated buffer).
-        History per term, oldest first, zero-padded at the start (holosoma's layout)."""
-        col = 0
-        for name, _dim, scale, clip in self._layout:
-            value = self._term(name, state, root, cmd) * scale
-            if clip is not None:  # np.minimum / np.maximum: np.clip's overhead, per term
-                value = np.maximum(np.minimum(value, clip), -clip)
-            h = self._hist[name]
-            h[:-1] = h[1:]
-            h[-1] = value
-            n = h.size
-            self._obs[0, col:col + n] = h.ravel()
-            col += n
+        Per-term history: each term's last ``history_length`` values, oldest first,
+        zero-padded at the start (holosoma's layout). Whole-frame history: this tick's
+        frame, the ``frame_history`` previous frames oldest first (zeros before the first),
+        then the tail terms (TWIST2's layout). A tracking policy's :attr:`ref` is updated
+        from the window before (:meth:`step_staged`)."""
+        if self.spec.frame_history:
+            col = self._observe_frames(state, root, cmd)
+        else:
+            col = 0
+            for name, _dim, scale, clip in self._layout:
+                h = self._hist[name]
+                h[:-1] = h[1:]
+                h[-1] = self._value(name, scale, clip, state, root, cmd)
+                n = h.size
+                self._obs[0, col:col + n] = h.ravel()
+                col += n
+        for name, dim, scale, clip in self._tail:
+            self._obs[0, col:col + dim] = self._value(name, scale, clip, state, root, cmd)
+            col += dim
         return self._obs
+
+    def _observe_frames(self, state: RobotState, root: RootPose | None,
+                        cmd: np.ndarray) -> int:
+        frame, col = self._frame, 0
+        for name, dim, scale, clip in self._layout:
+            frame[col:col + dim] = self._value(name, scale, clip, state, root, cmd)
+            col += dim
+        hist = self._frames
+        self._obs[0, :col] = frame
+        self._obs[0, col:col + hist.size] = hist.ravel()
+        hist[:-1] = hist[1:]
+        hist[-1] = frame
+        return col + hist.size
 
     def infer(self, obs: np.ndarray) -> np.ndarray:
         """The bare network call: observation rows ``(1, obs_dim)`` → raw actions."""
@@ -278,13 +375,21 @@ class OnnxPolicy:
                 else copy.deepcopy(value, memo)
         return clone
 
-    def step(self, state: RobotState, root: RootPose | None, cmd: np.ndarray) -> np.ndarray:
+    def step(self, state: RobotState, root: RootPose | None, cmd: np.ndarray,
+             goals_w: np.ndarray | None = None) -> np.ndarray:
         """Joint targets ``(n_joints,)`` in SDK order for the velocity command ``cmd``
-        ``[vx, vy, wz]`` (clipped into the spec's command ranges)."""
-        return run_staged(self.step_staged(state, root, cmd))
+        ``[vx, vy, wz]`` (clipped into the spec's command ranges) and, for a tracking policy,
+        the reference window ``goals_w`` ``(len(goal_offsets), 36)`` at :attr:`goal_offsets`."""
+        return run_staged(self.step_staged(state, root, cmd, goals_w))
 
-    def step_staged(self, state: RobotState, root: RootPose | None, cmd: np.ndarray) -> Staged:
+    def step_staged(self, state: RobotState, root: RootPose | None, cmd: np.ndarray,
+                    goals_w: np.ndarray | None = None) -> Staged:
         """:meth:`step` split at its network call (:class:`~rbfm_sdk.interfaces.Infer`)."""
+        if self.ref is not None:
+            if goals_w is None:
+                raise ConfigError(f"policy {self.spec.name!r} tracks a reference: step needs "
+                                  f"its window (goals_w at {self.goal_offsets})")
+            self.ref.update(goals_w)
         c = np.minimum(np.maximum(cmd, self._cmd_lo), self._cmd_hi)
         self._advance_phase(c)
         obs = self.observe(state, root, c)
@@ -292,7 +397,11 @@ class OnnxPolicy:
                           self.infer_batch if self._batches else None)
         lim = self.spec.action_clip
         a = np.maximum(np.minimum(np.asarray(raw, dtype=np.float64).reshape(-1), lim), -lim)
-        scaled = a * self.spec.action_scale
-        self._action[:] = a if self.spec.action_feedback == "clipped" else scaled
+        scaled = a * self._scale
+        feedback = self.spec.action_feedback
+        if feedback == "raw":  # TWIST2: the network's output before the clip
+            self._action[:] = np.asarray(raw, dtype=np.float64).reshape(-1)
+        else:
+            self._action[:] = a if feedback == "clipped" else scaled
         self._q_out[self._idx] = self._q0 + scaled
         return self._q_out

@@ -5,16 +5,24 @@ mjlab, BeyondMimic or holosoma needs from the robot, so that bringing your own p
 writing a YAML file, not code (see ``docs/policies.md``)::
 
     name, description
-    source:   package + resource (an installed package's file) or path (beside the spec);
-              sha256 of the model file (checked at load)
+    source:   package + resource (an installed package's file), path (beside the spec), or
+              env + get (a file the user supplies: ``--tracker-model PATH`` or the named
+              environment variable; ``get`` says where to download it); sha256 of the model
+              file (checked at load)
     model:    input / output tensor names; metadata_encoding json | csv | none
     rate_hz:  the policy's control rate (the loop's: 50)
     joints:   names (policy order) or names_metadata; kp / kd as lists or *_metadata keys;
               default_q_rad: every policy joint by name (the pose actions are relative to)
-    observation: order (listed | alphabetical), history_length, terms [{name, scale, clip}]
+    observation: order (listed | alphabetical), history_length (per term), terms
+              [{name, scale, clip, zero_joints}]; or frame_history N: the whole frame of
+              terms now, then the N previous frames oldest first, then the tail terms once
+    reference: ahead_ticks (the reference frame the ref_* terms read, ticks ahead of now;
+              velocities by central differences around it)
     phase:    period_s, offsets_rad (one per foot), stand_threshold, stand_phase_rad
-    action:   scale, clip, feedback (clipped | scaled)
-    command:  vx_m_s, vy_m_s, wz_rad_s ranges (commands are clipped into them); optional
+    action:   scale (one number) or scale_metadata (a key: one per policy joint), clip,
+              feedback (raw | clipped | scaled)
+    command:  (velocity policies) vx_m_s, vy_m_s, wz_rad_s ranges (commands are clipped into
+              them); optional
               follow_gain [vx, vy, wz]: what the policy is sent per unit of reference twist
               when it follows a reference (the inverse of how much of a command it walks)
 
@@ -26,7 +34,8 @@ from __future__ import annotations
 
 import importlib.resources
 import math
-from dataclasses import dataclass
+import os
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -48,10 +57,31 @@ TERM_DIMS: dict[str, int | None] = {
     "actions": None,  # the previous action (see action.feedback)
     "sin_phase": 0,  # one per foot: len(phase.offsets_rad)
     "cos_phase": 0,
+    "base_roll_pitch": 2,  # measured pelvis roll, pitch (rad; Z-Y-X Euler of the IMU quat)
+    # the reference (rbfm_sdk.policies.reference_terms): its frame ``reference.ahead_ticks``
+    # ahead of now, velocities by central differences of the window around it
+    "ref_root_lin_vel_xy": 2,  # reference root velocity [vx, vy] in its own root frame (m/s)
+    "ref_root_lin_vel": 3,  # the same, all three axes
+    "ref_root_height": 1,  # reference pelvis height above the floor (m)
+    "ref_roll_pitch": 2,  # reference root roll, pitch (rad)
+    "ref_yaw_rate": 1,  # reference root angular velocity about its own z (rad/s)
+    "ref_root_ang_vel": 3,  # reference root angular velocity in its own root frame (rad/s)
+    "ref_dof_pos": None,  # reference joint positions (absolute), policy order
+    "ref_dof_vel": None,  # reference joint velocities, policy order
+    "ref_anchor_ori_6d": 6,  # reference root orientation in the measured root frame: the
+    # first two columns of its rotation matrix, row by row (BeyondMimic's motion_anchor_ori_b)
 }
+COMMAND_TERMS = frozenset({"command_lin_vel", "command_ang_vel", "velocity_command"})
+JOINT_TERMS = frozenset(k for k, d in TERM_DIMS.items() if d is None)
 ORDERS = ("listed", "alphabetical")
 ENCODINGS = ("json", "csv", "none")
-FEEDBACKS = ("clipped", "scaled")
+FEEDBACKS = ("raw", "clipped", "scaled")
+NO_COMMAND = ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0))  # a policy with no command terms
+
+
+def is_reference_term(name: str) -> bool:
+    """Whether a term reads the reference window (and so needs ``reference.ahead_ticks``)."""
+    return name.startswith("ref_")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -59,6 +89,7 @@ class ObsTerm:
     name: str
     scale: float = 1.0
     clip: float | None = None
+    zero_joints: tuple[str, ...] = ()  # a joint term's entries sent as 0 (by joint name)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -105,12 +136,32 @@ class PolicySpec:
     action_feedback: str
     command_ranges: tuple[tuple[float, float], tuple[float, float], tuple[float, float]]
     follow_gain: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    env: str | None = None  # a user-supplied model: the environment variable naming it
+    get: str | None = None  # ... and where to download it (said when it is missing)
+    frame_history: int = 0  # whole-frame history: previous frames after the current one
+    tail: tuple[ObsTerm, ...] = ()  # terms after the frame history, once
+    ahead_ticks: int | None = None  # the reference frame the ref_* terms read
+    action_scale_metadata: str | None = None  # per-joint scales from the ONNX metadata
+
+    def with_model(self, path: str | Path) -> PolicySpec:
+        """This spec reading its model from ``path`` (the user's copy; still sha256-checked)."""
+        return replace(self, path=str(Path(path).expanduser().resolve()), package=None,
+                       resource=None)
 
     def model_path(self) -> Path:
-        """The model file: an installed package's resource or a path beside the spec."""
+        """The model file: a path (beside the spec unless absolute), the file named by the
+        spec's environment variable, or an installed package's resource."""
         if self.path is not None:
             p = Path(self.path)
             return p if p.is_absolute() else Path(self.source_file).parent / p
+        if self.env is not None:
+            value = os.environ.get(self.env)
+            if not value:
+                raise ConfigError(
+                    f"policy {self.name!r}: its model file is not shipped with the SDK; get "
+                    f"it from {self.get} and pass --tracker-model PATH (or set {self.env}="
+                    f"PATH); its sha256 must be {self.sha256}")
+            return Path(value).expanduser()
         assert self.package is not None and self.resource is not None
         try:
             root = importlib.resources.files(self.package)
@@ -152,9 +203,14 @@ def parse_spec(raw: Any, *, source: str) -> PolicySpec:
     package = _opt_str(src, "package")
     path = _opt_str(src, "path")
     resource = _opt_str(src, "resource")
-    if (package is None) == (path is None):
-        raise ConfigError(f"{source}: source needs exactly one of 'package' (with 'resource') "
-                          f"or 'path'")
+    env = _opt_str(src, "env")
+    get = _opt_str(src, "get")
+    if sum(v is not None for v in (package, path, env)) != 1:
+        raise ConfigError(f"{source}: source needs exactly one of 'package' (with 'resource'), "
+                          f"'path' or 'env' (with 'get': a model the user supplies)")
+    if env is not None and get is None:
+        raise ConfigError(f"{source}: source.get is missing (where a user downloads the "
+                          f"model that {env} names)")
     if package is not None and resource is None:
         raise ConfigError(f"{source}: source.resource is missing (the file inside "
                           f"{package!r})")
@@ -196,12 +252,33 @@ def parse_spec(raw: Any, *, source: str) -> PolicySpec:
     raw_terms = obs.get("terms")
     if not isinstance(raw_terms, list) or not raw_terms:
         raise ConfigError(f"{source}: observation.terms must be a non-empty list")
-    terms = tuple(_term(t, source, i) for i, t in enumerate(raw_terms))
+    terms = tuple(_term(t, source, f"terms[{i}]") for i, t in enumerate(raw_terms))
     seen = [t.name for t in terms]
     dup = sorted({n for n in seen if seen.count(n) > 1})
     if dup:
         raise ConfigError(f"{source}: observation.terms lists {', '.join(dup)} twice")
+    frame_history = obs.int("frame_history") if "frame_history" in obs.raw else 0
+    obs.require(frame_history >= 0, "frame_history", frame_history, ">= 0")
+    if frame_history and history != 1:
+        raise ConfigError(f"{source}: observation.frame_history = {frame_history} stacks whole "
+                          f"frames; history_length (per term) must then be 1, got {history}")
+    raw_tail = obs.get("tail") if "tail" in obs.raw else []
+    if not isinstance(raw_tail, list):
+        raise ConfigError(f"{source}: observation.tail must be a list of terms")
+    tail = tuple(_term(t, source, f"tail[{i}]") for i, t in enumerate(raw_tail))
     obs.done()
+    used = set(seen) | {t.name for t in tail}
+
+    ahead = None
+    if "reference" in top.raw:
+        ref = ConfigTable(top.get("reference"), source, "reference")
+        ahead = ref.int("ahead_ticks")
+        ref.require(0 <= ahead <= 20, "ahead_ticks", ahead, "an integer in [0, 20]")
+        ref.done()
+    ref_terms = sorted(n for n in used if is_reference_term(n))
+    if ref_terms and ahead is None:
+        raise ConfigError(f"{source}: observation uses {', '.join(ref_terms)} but no "
+                          f"reference: section says which frame they read (ahead_ticks)")
 
     phase = None
     if "phase" in top.raw:
@@ -214,23 +291,31 @@ def parse_spec(raw: Any, *, source: str) -> PolicySpec:
                            stand_threshold=ph.float("stand_threshold"),
                            stand_phase_rad=ph.float("stand_phase_rad"))
         ph.done()
-    if phase is None and {"sin_phase", "cos_phase"} & set(seen):
+    if phase is None and {"sin_phase", "cos_phase"} & used:
         raise ConfigError(f"{source}: observation uses sin_phase/cos_phase but no phase: "
                           f"section defines the clock")
 
     act = ConfigTable(top.get("action"), source, "action")
-    scale, clip = act.positive("scale"), act.positive("clip")
+    scale_md = _opt_str(act, "scale_metadata")
+    if (scale_md is None) == ("scale" not in act.raw):
+        raise ConfigError(f"{source}: action needs exactly one of 'scale' (a number) or "
+                          f"'scale_metadata' (a metadata key, one scale per policy joint)")
+    scale = 1.0 if scale_md is not None else act.positive("scale")
+    clip = act.positive("clip")
     feedback = act.str("feedback")
     act.require(feedback in FEEDBACKS, "feedback", feedback, f"one of {FEEDBACKS}")
     act.done()
 
-    cmd = ConfigTable(top.get("command"), source, "command")
-    ranges = tuple(_range(cmd, k) for k in ("vx_m_s", "vy_m_s", "wz_rad_s"))
+    ranges: tuple[tuple[float, float], ...] = NO_COMMAND
     follow: tuple[float, ...] = (1.0, 1.0, 1.0)
-    if "follow_gain" in cmd.raw:
-        follow = cmd.vector("follow_gain", 3)
-        cmd.require(all(g > 0 for g in follow), "follow_gain", list(follow), "three numbers > 0")
-    cmd.done()
+    if "command" in top.raw or COMMAND_TERMS & used:
+        cmd = ConfigTable(top.get("command"), source, "command")
+        ranges = tuple(_range(cmd, k) for k in ("vx_m_s", "vy_m_s", "wz_rad_s"))
+        if "follow_gain" in cmd.raw:
+            follow = cmd.vector("follow_gain", 3)
+            cmd.require(all(g > 0 for g in follow), "follow_gain", list(follow),
+                        "three numbers > 0")
+        cmd.done()
     spec = PolicySpec(
         name=top.str("name"), description=top.str("description"), source_file=source,
         package=package, distribution=distribution, resource=resource, path=path, sha256=sha,
@@ -241,7 +326,9 @@ def parse_spec(raw: Any, *, source: str) -> PolicySpec:
         history_length=history, terms=terms, phase=phase, action_scale=scale,
         action_clip=clip, action_feedback=feedback,
         command_ranges=ranges,  # type: ignore[arg-type]  # three (lo, hi) pairs
-        follow_gain=follow)  # type: ignore[arg-type]  # three numbers
+        follow_gain=follow,  # type: ignore[arg-type]  # three numbers
+        env=env, get=get, frame_history=frame_history, tail=tail, ahead_ticks=ahead,
+        action_scale_metadata=scale_md)
     top.done()
     return spec
 
@@ -271,16 +358,26 @@ def _name_map(t: ConfigTable, key: str) -> dict[str, float]:
     return out
 
 
-def _term(raw: Any, source: str, i: int) -> ObsTerm:
-    t = ConfigTable(raw, source, f"observation.terms[{i}]")
+def _term(raw: Any, source: str, where: str) -> ObsTerm:
+    t = ConfigTable(raw, source, f"observation.{where}")
     name = t.str("name")
     if name not in TERM_DIMS:
-        raise ConfigError(f"{source}: observation.terms[{i}].name = {name!r}: unknown term; "
+        raise ConfigError(f"{source}: observation.{where}.name = {name!r}: unknown term; "
                           f"valid: {', '.join(TERM_DIMS)}")
     scale = t.float("scale") if "scale" in raw else 1.0
     clip = t.positive("clip") if "clip" in raw else None
+    zero: tuple[str, ...] = ()
+    if "zero_joints" in raw:
+        value = t.get("zero_joints")
+        if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+            raise ConfigError(f"{source}: observation.{where}.zero_joints must be a list of "
+                              f"joint names")
+        if name not in JOINT_TERMS:
+            raise ConfigError(f"{source}: observation.{where}.zero_joints: {name} is not a "
+                              f"per-joint term ({', '.join(sorted(JOINT_TERMS))} are)")
+        zero = tuple(value)
     t.done()
-    return ObsTerm(name=name, scale=scale, clip=clip)
+    return ObsTerm(name=name, scale=scale, clip=clip, zero_joints=zero)
 
 
 def _range(t: ConfigTable, key: str) -> tuple[float, float]:

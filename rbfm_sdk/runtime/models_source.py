@@ -130,3 +130,52 @@ def resolve_bundle(path: str | None, *, preload_text: bool = True,
             f"`rbfm-sdk export --planner CKPT --tracker CKPT --out {p}` "
             f"or pass --bundle DIR")
     return BundleModels(path=str(p), preload_text=preload_text, engine=engine)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SpecTrackerModels:
+    """A bundle's planner with a spec policy as the tracker (``rbfm-sdk run --tracker
+    twist2 --tracker-model PATH``): ``load_tracker`` returns the
+    :class:`~rbfm_sdk.policies.reference_tracker.SpecTracker` of ``spec`` (a shipped name or
+    a YAML path) reading its model from ``model`` (else from the spec's own source), so the
+    loop hosts it as it hosts the bundle's tracker. The spec, its model file and its sha256
+    are checked when this is made, before anything starts."""
+
+    bundle: BundleModels
+    spec: str
+    model: str | None = None
+    robot: str = "g1_29dof"
+
+    def __post_init__(self) -> None:
+        from rbfm_sdk.hashing import sha256_file
+        from rbfm_sdk.policies.spec import load_spec
+
+        s = load_spec(self.spec)
+        if self.model is not None:
+            s = s.with_model(self.model)
+        path = s.model_path()
+        where = f"policy {s.name!r} ({s.source_file})"
+        if not path.is_file():
+            raise ConfigError(f"{where}: model file {path} not found" + (
+                f"; get it from {s.get}" if s.get else ""))
+        digest = sha256_file(path)
+        if digest != s.sha256:
+            raise ConfigError(f"{where}: {path} has sha256 {digest}, the spec pins {s.sha256}"
+                              + (f" (get the right file from {s.get})" if s.get else ""))
+
+    @property
+    def path(self) -> str:
+        """The bundle the planner comes from (recorded with the run)."""
+        return self.bundle.path
+
+    @property
+    def target_lead_s(self) -> float:
+        return self.bundle.target_lead_s
+
+    def load_planner(self) -> tuple[Planner, TextEncoder | None]:
+        return self.bundle.load_planner()
+
+    def load_tracker(self) -> Tracker:
+        from rbfm_sdk.policies.reference_tracker import SpecTracker
+
+        return SpecTracker.load(self.spec, load_robot_config(self.robot), self.model)
