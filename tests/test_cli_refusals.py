@@ -28,7 +28,7 @@ RUN_REFUSALS = [
     (["--planner-timeout", "inf"], ["--planner-timeout", "finite"]),
     (["--port", "99999"], ["--port", "[0, 65535]"]),
     (["--port", "-1"], ["--port", "[0, 65535]"]),
-    (["--view", "70000"], ["--view", "[0, 65535]"]),
+    (["--view", "70000"], ["--view 70000", "not a port"]),
     (["--out", "/proc/nope"], ["--out", "/proc/nope", "cannot write"]),
     (["--seed", "-1"], ["--seed", "[0, 4294967295]"]),
     (["--seed", "1.5"], ["--seed", "invalid int"]),
@@ -134,6 +134,21 @@ def test_stand_refuses_a_bad_flag_in_one_line_before_the_robot_starts(
     assert err.startswith("rbfm-sdk stand: error: ")
     for part in expected:
         assert part in err
+    assert nothing_starts == []
+
+
+def test_a_busy_command_port_is_refused_before_anything_starts(tmp_path, capsys,
+                                                                nothing_starts):
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        out = tmp_path / "run"
+        err = _refused(["run", "--hal", "mujoco", "--lockstep", "--out", str(out), "--port",
+                        str(port)], out, capsys)
+    assert f"--port {port}: port {port} on 127.0.0.1 is not free" in err
     assert nothing_starts == []
 
 
@@ -246,9 +261,13 @@ def test_a_run_that_ends_in_a_fault_without_a_fall_exits_1(tmp_path, capsys):
 
 
 def test_the_exit_statuses_are_in_the_help(capsys):
-    with pytest.raises(SystemExit):
-        main(["run", "--help"])
-    text = capsys.readouterr().out
-    assert "exit status (docs/exit_codes.md)" in text
-    for line in ("0    a clean run", "1    the run ended in a fault", "2    refused input"):
-        assert line in text
+    for verb, lines in (("run", ("0    a clean run", "1    the run ended in a fault",
+                                 "2    refused input")),
+                        ("stand", ("0    the stand ran its duration", "1    it ended early",
+                                   "2    refused input"))):
+        with pytest.raises(SystemExit):
+            main([verb, "--help"])
+        text = capsys.readouterr().out
+        assert "exit status (docs/exit_codes.md)" in text
+        for line in lines:
+            assert line in text
