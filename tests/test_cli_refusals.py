@@ -98,7 +98,9 @@ def test_run_refuses_a_bad_flag_in_one_line_before_anything_starts(argv, expecte
                                                                    capsys, nothing_starts):
     out = tmp_path / "run"
     given = ["--out", str(out)] if "--out" not in argv else []
-    err = _refused(["run", "--hal", "mujoco", "--lockstep", *given, *argv], out, capsys)
+    # --no-listen: the default command port may be held by another run on this machine
+    err = _refused(["run", "--hal", "mujoco", "--lockstep", "--no-listen", *given, *argv], out,
+                   capsys)
     assert err.startswith("rbfm-sdk run: error: ")
     for part in expected:
         assert part in err, err
@@ -111,8 +113,8 @@ def test_run_refuses_a_bad_flag_in_one_line_before_anything_starts(argv, expecte
 def test_a_push_on_a_backend_that_cannot_push_is_refused_before_it_starts(
         argv, expected, tmp_path, capsys, nothing_starts):
     out = tmp_path / "run"
-    err = _refused(["run", "--hal", "mock", "--lockstep", "--out", str(out), *argv], out,
-                   capsys)
+    err = _refused(["run", "--hal", "mock", "--lockstep", "--no-listen", "--out", str(out),
+                    *argv], out, capsys)
     for part in expected:
         assert part in err
     assert nothing_starts == []
@@ -220,7 +222,7 @@ def _cli(*argv: str, cwd: Path) -> subprocess.CompletedProcess:
     (["run", "--port", "99999"], "argument --port: '99999': must be an integer in [0, 65535]"),
 ])
 def test_the_entry_point_exits_2_with_one_line(argv, expected, tmp_path):
-    proc = _cli(*argv, "--out", str(tmp_path / "run"), cwd=tmp_path)
+    proc = _cli(*argv, "--no-listen", "--out", str(tmp_path / "run"), cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.count("\n") == 1 and expected in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr and proc.stdout == ""
