@@ -139,3 +139,30 @@ def test_cli_reads_a_reference_in_the_order_its_sidecar_states(robot, tmp_path):
     ref = np.load(tmp_path / "run" / "ticks.npz")["reference"]
     elbow = 7 + robot.joint_index("left_elbow_joint")
     assert np.nanmax(ref[:, elbow]) > 1.0
+
+
+def _run_config_states_the_reference() -> bool:
+    from dataclasses import fields
+
+    from rbfm_sdk.runtime.run_config import RunConfig
+
+    return {"reference_fps", "reference_quat_order"} <= {f.name for f in fields(RunConfig)}
+
+
+@pytest.mark.skipif(not _run_config_states_the_reference(),
+                    reason="RunConfig has no reference_fps / reference_quat_order yet: "
+                           "run --fps / --quat-order are parsed but not passed to the reader")
+def test_cli_reads_a_reference_at_the_fps_and_order_its_flags_state(robot, tmp_path):
+    from tests.test_export import make_tiny_bundle
+
+    make_tiny_bundle(robot, tmp_path / "bundle")
+    rows = motion(robot)  # written wxyz into a CSV, whose convention is xyzw
+    np.savetxt(tmp_path / "m.csv", rows, delimiter=",")
+    args = ["run", "--hal", "mock", "--lockstep", "--duration", "2", "--no-listen",
+            "--bundle", str(tmp_path / "bundle"), "--reference", str(tmp_path / "m.csv")]
+    assert main([*args, "--out", str(tmp_path / "refused")]) == 2
+    assert main([*args, "--quat-order", "wxyz", "--fps", "50",
+                 "--out", str(tmp_path / "run")]) == 0
+    ref = np.load(tmp_path / "run" / "ticks.npz")["reference"]
+    elbow = 7 + robot.joint_index("left_elbow_joint")
+    assert np.nanmax(ref[:, elbow]) > 1.0
