@@ -73,6 +73,7 @@ class MiniLMTextEncoder:
         self.load_s: float | None = None  # seconds the model took to load (None: not yet)
         self._server: _EncoderProcess | None = None  # serve_from_process()
         self._serve_elsewhere = False  # serve_from_process(), started or not
+        self._lowest_priority = True
         self._finalizer: weakref.finalize | None = None
         self.hits = 0
         self.misses = 0
@@ -82,21 +83,25 @@ class MiniLMTextEncoder:
         """How many texts the precomputed table answers without the model."""
         return len(self._known)
 
-    def serve_from_process(self, *, start: bool = True) -> None:
+    def serve_from_process(self, *, start: bool = True, lowest_priority: bool = True) -> None:
         """Load the model in a child process at the lowest CPU priority and answer every
         text the table does not know from there. A child, not a thread: loading the model in
         the loop's or the planner's process (imports that hold the interpreter lock for
         seconds) took the planner's p99 latency from 155 to 711 ms and starved the loop twice
         in a 12 s run. ``start=False``: start the child on the first text the table does not
-        know, not now. :meth:`encode` of an unknown text waits for the child's load; the
-        child exits when this process closes its pipe (also when this process dies)."""
+        know, not now. ``lowest_priority=False``: the child at normal priority (a caller
+        that waits for its load before anything else runs; at nice 19 on a loaded 2-core
+        machine the load took 15-51 s and single encodes seconds). :meth:`encode` of an
+        unknown text waits for the child's load; the child exits when this process closes
+        its pipe (also when this process dies)."""
         self._serve_elsewhere = True
+        self._lowest_priority = lowest_priority
         if start:
             self._start_server()
 
     def _start_server(self) -> _EncoderProcess:
         if self._server is None:
-            self._server = _EncoderProcess()
+            self._server = _EncoderProcess(lowest_priority=self._lowest_priority)
             # ended with this encoder, however it goes (close(), garbage, interpreter exit)
             self._finalizer = weakref.finalize(self, self._server.close)
         return self._server
@@ -178,16 +183,18 @@ def _embed(model: Any, text: str) -> np.ndarray:
 
 
 class _EncoderProcess:
-    """A ``python -c 'from rbfm_sdk.text import serve; serve()'`` child at nice 19. Protocol
+    """A ``python -c 'from rbfm_sdk.text import serve; serve()'`` child (at nice 19 unless
+    told otherwise). Protocol
     over its pipes: a whitespace-normalised text and a newline in; ``b"O"`` and the ``DIM``
     float32 embedding, or ``b"E"``, a 4-byte length and the error message, out."""
 
-    def __init__(self) -> None:
+    def __init__(self, *, lowest_priority: bool = True) -> None:
         env = dict(os.environ, OMP_NUM_THREADS="1")
+        nice = lowest_priority and hasattr(os, "nice")
         self._proc = subprocess.Popen(  # noqa: S603 - our own interpreter and module
             [sys.executable, "-c", "from rbfm_sdk.text import serve; serve()"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
-            preexec_fn=_lowest_priority if hasattr(os, "nice") else None)  # noqa: PLW1509
+            preexec_fn=_lowest_priority if nice else None)  # noqa: PLW1509
 
     @property
     def pid(self) -> int:

@@ -117,3 +117,23 @@ def test_stop_lets_the_worker_end_without_waiting_and_close_then_joins(kind, mod
         time.sleep(0.02)
     assert not worker.alive  # ended on its own, before any close()
     worker.close()
+
+
+def test_a_request_that_carries_its_embedding_is_planned_without_the_encoder(models):
+    """The runtime encodes on the command side: the request's embedding is what the planner
+    plans with, and the worker's encoder is never called (a bare text still works)."""
+    planner, encoder = models.load_planner()
+    server = _Server(planner, encoder)
+    prefix = np.tile(np.concatenate([[0, 0, 0.78, 1, 0, 0, 0], np.zeros(29)]), (20, 1))
+    emb = encoder.encode("bow")
+    encoder.calls = 0
+    given = server.serve(PlanRequest(seq=1, k0=0, prefix_w=prefix, text="bow", target_w=None,
+                                     cmd_seq=0, seed=1, text_emb=emb))
+    assert given.error is None and encoder.calls == 0
+    other = server.serve(PlanRequest(seq=1, k0=0, prefix_w=prefix, text="bow", target_w=None,
+                                     cmd_seq=0, seed=1, text_emb=-emb))
+    bare = server.serve(PlanRequest(seq=1, k0=0, prefix_w=prefix, text="bow", target_w=None,
+                                    cmd_seq=0, seed=1))
+    assert encoder.calls == 1
+    np.testing.assert_array_equal(given.chunk_w, bare.chunk_w)
+    assert not np.array_equal(given.chunk_w, other.chunk_w)  # the embedding is what counts

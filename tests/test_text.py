@@ -181,3 +181,39 @@ def test_an_encoder_dropped_without_close_ends_its_process():
     del enc
     gc.collect()
     assert proc.poll() is not None  # ended (killed mid-load, or exited at EOF)
+
+
+def test_lookup_never_loads_and_a_lazy_child_starts_on_the_first_unknown_text(monkeypatch):
+    """``lookup`` answers the table and the cache only; ``serve_from_process(start=False)``
+    starts no process until a text the table does not know (the runtime's choice for a run
+    with no live channel). The child process is replaced by a stand-in that counts starts."""
+    import rbfm_sdk.text as text_mod
+
+    started: list[object] = []
+
+    class FakeProcess:
+        pid = 4242
+
+        def __init__(self) -> None:
+            started.append(self)
+
+        def encode(self, text: str) -> np.ndarray:
+            return _unit_rows(1)[0]
+
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setattr(text_mod, "_EncoderProcess", FakeProcess)
+    rows = _unit_rows(1)
+    enc = MiniLMTextEncoder(known={"walk forward": rows[0]})
+    enc.serve_from_process(start=False)
+    try:
+        assert enc.loads_elsewhere and enc.pid is None
+        np.testing.assert_array_equal(enc.lookup(" walk  forward"), rows[0])
+        assert enc.lookup("do a cartwheel") is None
+        assert enc.encode("walk forward") is enc.lookup("walk forward") and not started
+        got = enc.encode("do a cartwheel")
+        assert len(started) == 1 and enc.pid == 4242 and enc._model is None
+        assert enc.lookup("do a  cartwheel") is got  # cached now
+    finally:
+        enc.close()

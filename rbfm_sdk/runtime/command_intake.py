@@ -36,7 +36,8 @@ from rbfm_sdk.shared_token import same_token
 
 MAX_RATE_HZ = 200.0  # accepted commands per second, all connections (a burst of as many)
 APPLY_WAIT_S = 0.5  # the longest an answer waits for the loop to apply its command
-ANSWER_MARGIN_S = 0.15  # kept of the sender's deadline for the answer's way back
+ANSWER_MARGIN_S = 0.3  # kept of the sender's deadline for the answer's way back (a busy
+# machine took the answer 0.15-0.2 s to reach a sender at normal priority)
 COUNTS = ("accepted", "malformed", "too_long", "unauthorized", "busy", "blank",
           "text_refused", "refused", "reserved", "idle_closed", "line_timeouts",
           "connections", "handler_errors")

@@ -244,8 +244,10 @@ class Runtime:
 
         encoder = self.models.text_encoder()
         close = encoder.close if isinstance(encoder, MiniLMTextEncoder) else None
-        if isinstance(encoder, MiniLMTextEncoder):
-            encoder.serve_from_process(start=self.config.port is not None)
+        if isinstance(encoder, MiniLMTextEncoder):  # waited for in real time: normal priority
+            live = self.config.port is not None
+            encoder.serve_from_process(start=live,
+                                       lowest_priority=not live or self.config.lockstep)
         return TextService(encoder, on_close=close)
 
     def _planner_models(self) -> ModelSource:
@@ -507,9 +509,12 @@ class Runtime:
         planner's at ``priority - 10``, so that on their shared CPU the 500 Hz physics steps
         preempt a chunk's computation, a thread holding the loop's interpreter lock is not
         preempted by the planner, and all of them preempt whatever else runs (a training run
-        beside the robot's software), while the loop preempts them all. The text encoder's
-        process stays at nice 19. Each says what it got (the loop process's threads get
-        their old scheduling back after the run: :meth:`run`)."""
+        beside the robot's software), while the loop preempts them all. The command side's
+        text encoder process goes at ``priority - 12``: below all of them, above the rest
+        (at nice 19 beside a loaded machine one encode took seconds and live texts were
+        refused). The planner's own encoder process, if any, stays at nice 19. Each says
+        what it got (the loop process's threads get their old scheduling back after the
+        run: :meth:`run`)."""
         got: dict[str, str] = {}
         emulator = getattr(self.backend, "pid", None) if self.backend is not None else None
         planner = getattr(getattr(self.worker, "_proc", None), "pid", None)
@@ -523,7 +528,9 @@ class Runtime:
         if said:
             got["loop_process_threads"] = " / ".join(sorted(said))
         for name, pid, prio in (("emulator", emulator, max(1, priority - 5)),
-                                ("planner", planner, max(1, priority - 10))):
+                                ("planner", planner, max(1, priority - 10)),
+                                ("text_encoder", self._text_encoder_pid(),
+                                 max(1, priority - 12))):
             if isinstance(pid, int):
                 got[name] = _set_fifo(prio, pid, all_threads=True)
         return got
