@@ -184,6 +184,35 @@ def _onnx_weights(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return init["W"], init["B"]
 
 
+def test_a_profiled_spec_tracker_marks_observe_and_infer_once_a_tick(robot, random_model,
+                                                                      tmp_path):
+    class Laps:
+        def __init__(self) -> None:
+            self.marks: list[str] = []
+
+        def lap_other(self) -> None:
+            self.marks.append("other")
+
+        def lap_observe(self) -> None:
+            self.marks.append("observe")
+
+        def lap_infer(self) -> None:
+            self.marks.append("infer")
+
+        def lap_feedforward(self) -> None:
+            self.marks.append("feedforward")
+
+    tracker = SpecTracker.load(spec_for(random_model, tmp_path), robot)
+    laps = Laps()
+    tracker.set_laps(laps)
+    state = _state(np.random.default_rng(1), robot)
+    goals = _reference(DT * np.array(tracker.goal_offsets), robot.default_q)
+    q = tracker.act(state, _root(state), goals)
+    tracker.set_laps(None)
+    assert laps.marks == ["other", "observe", "infer"]
+    np.testing.assert_array_equal(tracker.act(state, _root(state), goals).shape, q.shape)
+
+
 def test_reference_terms_read_velocities_by_central_differences(robot):
     """Seeded random constant-rate references: the terms are exact for them."""
     rng = np.random.default_rng(7)

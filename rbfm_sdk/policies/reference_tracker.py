@@ -19,7 +19,7 @@ import numpy as np
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.hal.types import RobotState, RootPose
-from rbfm_sdk.interfaces import Staged, run_staged
+from rbfm_sdk.interfaces import Staged, TrackerLaps, run_staged
 from rbfm_sdk.policies.onnx_policy import OnnxPolicy
 from rbfm_sdk.policies.spec import PolicySpec, load_spec
 
@@ -40,6 +40,7 @@ class SpecTracker:
         self.kd_nm_s_per_rad = policy.kd_nm_s_per_rad
         self.default_q = policy.default_q
         self._no_cmd = np.zeros(3)
+        self._laps: TrackerLaps | None = None
 
     @classmethod
     def load(cls, spec: str | Path | PolicySpec, robot: RobotConfig,
@@ -62,6 +63,24 @@ class SpecTracker:
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray:
         return run_staged(self.act_staged(state, root, goals_w))
 
+    def set_laps(self, laps: TrackerLaps | None) -> None:
+        """Stage marks while the loop profiles (``rbfm-sdk run --profile``): observe, infer."""
+        self._laps = laps
+
     def act_staged(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> Staged:
         """:meth:`act` split at the policy's network call (a batched engine's round)."""
-        return (yield from self.policy.step_staged(state, root, self._no_cmd, goals_w))
+        laps = self._laps
+        if laps is not None:
+            laps.lap_other()
+        steps = self.policy.step_staged(state, root, self._no_cmd, goals_w)
+        call = next(steps)  # the reference terms and the observation
+        if laps is not None:
+            laps.lap_observe()
+        raw = yield call
+        if laps is not None:
+            laps.lap_infer()
+        try:
+            steps.send(raw)
+        except StopIteration as done:
+            return done.value
+        raise AssertionError("a policy step makes one network call")
