@@ -20,6 +20,13 @@ seed, ``clock_s()`` is simulated time) or **real time** (``lockstep=False``: a t
 physics to ``time.monotonic()``; :meth:`MujocoBackend.realtime_stats` reports the real-time
 factor and step lateness). Before the first command the motors are in damping mode.
 
+The emulator does not lie: a physics instability (MuJoCo's warnings, a non-finite state,
+MuJoCo's own reset to the start pose) is flagged :attr:`Fault.EMULATOR_UNSTABLE` in every
+state from then on, named in :attr:`RobotState.fault_detail`, and the physics halts at its
+last good state (:mod:`~rbfm_sdk.hal.mujoco_stability`). The motor thermal model heats with
+the driver's clamped torque, so it saturates at ambient + 60 °C (95 °C by default) however
+hard the robot is pushed.
+
 Where real-time physics runs (``MujocoOptions.process``): ``create_backend("mujoco",
 lockstep=False)`` gives :class:`~rbfm_sdk.hal.mujoco_process.MujocoProcessBackend`, this
 emulator in its own process behind shared memory, as a real robot is outside the loop's
@@ -47,10 +54,12 @@ from rbfm_sdk.errors import ConfigError, HalError
 from rbfm_sdk.g1_model import DEFAULT_BODIES, ROOT_BODY, build_model, load_body_table
 from rbfm_sdk.hal.base import BackendOptions, RobotBackend
 from rbfm_sdk.hal.mujoco_realtime import RealtimePacer, RealtimeStats
+from rbfm_sdk.hal.mujoco_stability import StabilityWatch, describe
 from rbfm_sdk.hal.types import Fault, JointCommand, RobotState, RootPose
 
 MARKER_SIZE = np.array([0.03, 0.0, 0.0])  # render_frame markers: sphere radius (m)
 MARKER_RGBA = np.array([1.0, 0.45, 0.1, 1.0], dtype=np.float32)
+RAW_HEAD = 4  # a raw sample's leading words: step, instability code, info and step
 _THERMAL_TAU_S = 120.0  # first-order motor thermal time constant (simple model, not measured)
 _THERMAL_RISE_C = 60.0  # steady-state rise above ambient at sustained peak torque
 
@@ -172,6 +181,8 @@ class MujocoBackend(RobotBackend):
         self._pelvis = self._body_id(ROOT_BODY)
         self._sole_geoms = np.array([i for i in range(self.model.ngeom)
                                      if "_sole_" in (self.model.geom(i).name or "")])
+        self._watch = StabilityWatch(self.data)
+        self._good = np.zeros(self.model.nq + self.model.nv)  # the state before a batch
         self.reset(self._q0, o.initial_root_pos_m, o.initial_root_quat_wxyz)
         self._apply(JointCommand.damping(self.robot, self._q0))
         if o.viewer:
@@ -215,6 +226,11 @@ class MujocoBackend(RobotBackend):
 
     def _run_steps(self, n: int) -> None:
         m, d = self.model, self.data
+        if self._watch.unstable:  # halted (see mujoco_stability): time goes on, physics not
+            self._steps += n
+            return
+        nq, good = m.nq, self._good
+        good[:nq], good[nq:] = d.qpos, d.qvel
         for _ in range(n):
             if self._pushes or self._pending or self._band_body >= 0:
                 self._due_events()
@@ -225,7 +241,20 @@ class MujocoBackend(RobotBackend):
                 self._record_history()
         if self._pending:
             self._due_events()
+        if self._watch.check(self._steps):
+            self._halt()
+            return
         self._heat(n * self.options.timestep_s)
+        self._dirty = True
+
+    def _halt(self) -> None:
+        """Put back the state from before the batch that went unstable (MuJoCo may have
+        reset it to the model's reference pose meanwhile) and stop the physics there."""
+        nq, d = self.model.nq, self.data
+        d.qpos[:], d.qvel[:] = self._good[:nq], self._good[nq:]
+        d.xfrc_applied[:] = 0.0
+        self._pushes.clear()
+        self._history.clear()  # a delayed read must not show the teleport either
         self._dirty = True
 
     def _clamp(self) -> None:
@@ -264,9 +293,13 @@ class MujocoBackend(RobotBackend):
     def _heat(self, dt_s: float) -> None:
         if not self.options.thermal_model:
             return
-        load = (self.data.actuator_force / self.robot.tau_max) ** 2
+        # the motor's torque: the actuator's part and the implicit kd·dq part (g1_model),
+        # which the driver clamps to ±tau_max, so the model saturates at ambient + rise
+        tau = self.data.actuator_force - self._kd * self._joint_qvel
+        load = np.minimum(np.abs(tau) / self._tau_max, 1.0) ** 2
         target = self.options.ambient_temp_c + _THERMAL_RISE_C * load
-        self._temp += (target - self._temp) * (dt_s / _THERMAL_TAU_S)
+        # the exact first-order step: never past the target, whatever dt_s
+        self._temp += (target - self._temp) * -math.expm1(-dt_s / _THERMAL_TAU_S)
 
     # ------------------------------------------------------------------ commands
 
@@ -315,9 +348,10 @@ class MujocoBackend(RobotBackend):
         return self._state(self.sample())
 
     def sample(self) -> np.ndarray:
-        """The raw sample a read sees now (state latency applied): ``[step, qpos, qvel,
-        sensordata, kd]`` as one new float64 array; :func:`build_state` makes it a
-        :class:`RobotState`. The emulator process publishes one after every physics step."""
+        """The raw sample a read sees now (state latency applied): ``[step, instability
+        code, info, step, qpos, qvel, sensordata, kd]`` (:data:`RAW_HEAD` leading words) as
+        one new float64 array; :func:`build_state` makes it a :class:`RobotState`. The
+        emulator process publishes one after every physics step."""
         with self.lock:
             if self._lat_state > 0 and self._history:
                 return self._delayed()
@@ -329,13 +363,16 @@ class MujocoBackend(RobotBackend):
         return self._temp
 
     def _raw(self) -> np.ndarray:
-        """[step, qpos, qvel, sensordata] at the current step (sensors fresh)."""
+        """[step, instability code, info, step, qpos, qvel, sensordata, kd] at the current
+        step (sensors fresh; the instability as :class:`StabilityWatch` latched it)."""
         if self._dirty:
             self._clamp()
             mujoco.mj_forward(self.model, self.data)
             self._dirty = False
         d = self.data
-        return np.concatenate([[self._steps], d.qpos, d.qvel, d.sensordata, self._kd])
+        w = self._watch
+        return np.concatenate([[self._steps, w.code, w.info, w.step], d.qpos, d.qvel,
+                               d.sensordata, self._kd])
 
     def _record_history(self) -> None:
         self._history.append((self._steps, self._raw()))
@@ -366,7 +403,9 @@ class MujocoBackend(RobotBackend):
         the joints in SDK order). The default orientation is the config's; the
         default position is the config's x, y with the height that puts the lowest sole point
         on the floor (0.7842 m in the default pose). Pushes and in-flight commands are
-        dropped; the motors keep their current command. Time keeps running."""
+        dropped; the motors keep their current command. Time keeps running. An emulator
+        halted by an instability (:mod:`~rbfm_sdk.hal.mujoco_stability`) runs again from
+        this pose."""
         if self.data is None:
             raise HalError("mujoco: reset() before connect()")
         q = self._q0 if q_rad is None else self._checked_q(q_rad, "reset.q_rad")
@@ -389,6 +428,7 @@ class MujocoBackend(RobotBackend):
             self.data.qpos[:] = np.concatenate([pos, quat, q])
             self.data.qvel[:] = vel
             self.data.qacc_warmstart[:] = 0.0
+            self._watch.clear()  # a chosen pose: physics again, if it had halted
             self._pushes.clear()
             self._pending.clear()  # commands still in flight (command latency) are dropped
             self._history.clear()
@@ -500,8 +540,8 @@ def build_state(robot: RobotConfig, o: MujocoOptions, rng: np.random.Generator, 
     """The :class:`RobotState` of a raw sample (:meth:`MujocoBackend.sample`) with the
     options' sensor noise drawn from ``rng``; ``temp_c`` becomes the state's (not copied).
     Shared by the in-process backend and the loop's side of the emulator process."""
-    n = robot.n_joints
-    qpos, qvel, sens = raw[1:1 + nq], raw[1 + nq:1 + nq + nv], raw[1 + nq + nv:-n]
+    n, h = robot.n_joints, RAW_HEAD
+    qpos, qvel, sens = raw[h:h + nq], raw[h + nq:h + nq + nv], raw[h + nq + nv:-n]
     kd = raw[-n:]
     quat = sens[3 * n:3 * n + 4]
     if o.quat_noise_rad > 0:
@@ -510,6 +550,11 @@ def build_state(robot: RobotConfig, o: MujocoOptions, rng: np.random.Generator, 
     mujoco.mju_quat2Mat(rot, qpos[3:7])
     hot = temp_c > robot.safety.motor_temp_enter_c
     any_hot = bool(hot.any())
+    faults = Fault.OVER_TEMPERATURE if any_hot else Fault.NONE
+    detail = ""
+    if raw[1]:  # the emulator's physics broke down (mujoco_stability): it says what, here
+        faults |= Fault.EMULATOR_UNSTABLE
+        detail = describe(raw[1], raw[2], raw[3], o.timestep_s, robot.joint_names)
     return RobotState(
         timestamp_s=stamp_s,
         q_rad=sens[:n] + _noise(rng, o.q_noise_rad, n),
@@ -519,8 +564,9 @@ def build_state(robot: RobotConfig, o: MujocoOptions, rng: np.random.Generator, 
         gyro_rad_s=sens[3 * n + 4:3 * n + 7] + _noise(rng, o.gyro_noise_rad_s, 3),
         accel_m_s2=sens[3 * n + 7:3 * n + 10] + _noise(rng, o.accel_noise_m_s2, 3),
         motor_temp_c=temp_c,
-        faults=Fault.OVER_TEMPERATURE if any_hot else Fault.NONE,
+        faults=faults,
         fault_joints=tuple(np.flatnonzero(hot).tolist()) if any_hot else (),
+        fault_detail=detail,
         root=RootPose(pos_m=qpos[:3].copy(), quat_wxyz=qpos[3:7].copy(),
                       lin_vel_m_s=qvel[:3].copy(),
                       ang_vel_rad_s=rot.reshape(3, 3) @ qvel[3:6], ground_truth=True),

@@ -78,7 +78,9 @@ from rbfm_sdk.hal.types import Fault, JointCommand, RobotState
 STALE_AFTER_S = 0.06  # 3 control ticks with no new sample: MISSING_REPLY (30 physics steps)
 START_TIMEOUT_S = 60.0  # spawn + import mujoco + build the model; ~1-3 s, more when loaded
 RPC_TIMEOUT_S = 10.0  # an answering child replies in ~1 ms (a frame: ~10 ms)
-FROZEN_AFTER_S = 0.5  # no sample for this long (250 physics steps): the child is not stepping
+FROZEN_AFTER_S = 0.5  # no sample for this long from a stopped child (SIGSTOP): frozen
+HUNG_AFTER_S = 2.0  # no sample for this long whatever its state: hung (a busy child's first
+# offscreen frame holds its interpreter lock, and so its physics thread, for ~0.5 s here)
 CLOSE_TIMEOUT_S = 2.0  # close(): the child's damping handshake and exit, all told
 PARENT_POLL_S = 0.1  # the child checks its parent this often
 _SEQLOCK_TRIES = 64  # a write is a ~1 µs copy; past this the writer is stopped or dead
@@ -534,18 +536,30 @@ class MujocoProcessBackend(RobotBackend):
                 raise HalError(f"no answer in {RPC_TIMEOUT_S} s")
 
     def frozen_s(self) -> float | None:
-        """How long the child has published nothing, once that is past
-        :data:`FROZEN_AFTER_S` (stopped, hung or starved of CPU), else ``None``. A live child
-        publishes every physics step (2 ms), also while it answers a pipe operation."""
+        """How long the child has published nothing, once it counts as frozen, else
+        ``None``: past :data:`FROZEN_AFTER_S` while the process is stopped (SIGSTOP, a
+        debugger), or past :data:`HUNG_AFTER_S` in any state. A live child publishes every
+        physics step (2 ms), also while it answers a pipe operation."""
         if not self._live or self._state_in is None:
             return None  # physics not started yet (or the block is released)
         age_s = time.monotonic() - float(self._state_in[0])  # the newest sample's stamp
-        return age_s if age_s > FROZEN_AFTER_S else None
+        if age_s > HUNG_AFTER_S or (age_s > FROZEN_AFTER_S and self._stopped()):
+            return age_s
+        return None
+
+    def _stopped(self) -> bool:
+        """Whether the child process is in the stopped state (Linux ``/proc``; elsewhere
+        never, and only :data:`HUNG_AFTER_S` applies)."""
+        try:
+            with open(f"/proc/{self.pid}/stat") as f:
+                return f.read().rsplit(")", 1)[1].split()[0] in ("T", "t")
+        except (OSError, IndexError):
+            return False
 
     @staticmethod
     def _frozen_message(age_s: float) -> str:
-        return (f"the emulator process has published no state for {age_s:.2f} s (stopped "
-                f"or hung; limit {FROZEN_AFTER_S} s)")
+        return (f"the emulator process has published no state for {age_s:.2f} s (stopped: "
+                f"limit {FROZEN_AFTER_S} s; hung: {HUNG_AFTER_S} s)")
 
     def _expect(self, tag: str, timeout_s: float) -> Any:
         """The child's next start-up message, which must be ``tag``."""

@@ -30,6 +30,7 @@ class Fault(enum.IntFlag):
     COMMAND_DROPPED = enum.auto()  # a command did not reach the motors
     FOREIGN_COMMANDER = enum.auto()  # another node commands the motors (e.g. on rt/lowcmd)
     MOTOR_MISSING = enum.auto()  # a motor stopped answering: marked missing, no longer awaited
+    EMULATOR_UNSTABLE = enum.auto()  # a simulator's physics broke down (RobotState.fault_detail)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -60,6 +61,7 @@ class RobotState:
     motor_temp_c: np.ndarray
     faults: Fault = Fault.NONE
     fault_joints: tuple[int, ...] = ()  # SDK indices the fault flags refer to, where known
+    fault_detail: str = ""  # what the backend knows about its fault flags, in one line
     root: RootPose | None = None
     imu: bool = True  # False: the IMU fields are placeholders (no IMU source: no tilt check)
 

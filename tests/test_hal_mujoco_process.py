@@ -451,7 +451,7 @@ def test_a_frozen_child_is_refused_at_once_and_close_does_not_wait_for_it(robot)
         assert _wait_for(lambda: _stopped(pid), 2.0)
         t0 = time.monotonic()
         with pytest.raises(HalError, match=r"stats: the emulator process has published no "
-                                           r"state for .* s \(stopped or hung"):
+                                           r"state for .* s \(stopped: limit 0.5 s"):
             backend.realtime_stats()  # asked before it counts as frozen: waits until it does
         waited_s = time.monotonic() - t0
         assert backend.frozen_s() is not None

@@ -79,6 +79,7 @@ class FaultKind(enum.StrEnum):
     OVER_TEMPERATURE = "over_temperature"
     NO_IMU = "no_imu"
     LOCALIZATION_LOST = "localization_lost"
+    EMULATOR_UNSTABLE = "emulator_unstable"  # the simulator's physics broke down (hal)
 
 
 class JointRampLike(Protocol):
@@ -298,6 +299,9 @@ class Supervisor:
         if self.mode is Mode.DAMPING:
             return state is not None and state.finite
         fresh = state is not None and Fault.STALE not in state.faults
+        if state is not None and state.faults and Fault.EMULATOR_UNSTABLE in state.faults:
+            self._fault(FaultKind.EMULATOR_UNSTABLE, state.fault_detail or "physics unstable")
+            return False
         if state is not None and state.finite and self._too_hot(state):
             return False
         if state is not None and (not state.finite or state.faults & FATAL_FLAGS):
