@@ -28,7 +28,6 @@ RUN_REFUSALS = [
     (["--planner-timeout", "inf"], ["--planner-timeout", "finite"]),
     (["--port", "99999"], ["--port", "[0, 65535]"]),
     (["--port", "-1"], ["--port", "[0, 65535]"]),
-    (["--view", "70000"], ["--view 70000", "not a port"]),
     (["--out", "/proc/nope"], ["--out", "/proc/nope", "cannot write"]),
     (["--seed", "-1"], ["--seed", "[0, 4294967295]"]),
     (["--seed", "1.5"], ["--seed", "invalid int"]),
@@ -136,21 +135,6 @@ def test_stand_refuses_a_bad_flag_in_one_line_before_the_robot_starts(
     assert err.startswith("rbfm-sdk stand: error: ")
     for part in expected:
         assert part in err
-    assert nothing_starts == []
-
-
-def test_a_busy_command_port_is_refused_before_anything_starts(tmp_path, capsys,
-                                                                nothing_starts):
-    import socket
-
-    with socket.socket() as busy:
-        busy.bind(("127.0.0.1", 0))
-        busy.listen()
-        port = busy.getsockname()[1]
-        out = tmp_path / "run"
-        err = _refused(["run", "--hal", "mujoco", "--lockstep", "--out", str(out), "--port",
-                        str(port)], out, capsys)
-    assert f"--port {port}: port {port} on 127.0.0.1 is not free" in err
     assert nothing_starts == []
 
 

@@ -229,7 +229,6 @@ def build_config(args: argparse.Namespace) -> Any:
     from rbfm_sdk.runtime.reach_refine import ReachRefineConfig
     from rbfm_sdk.runtime.replan import ReplanConfig
     from rbfm_sdk.runtime.run_config import RunConfig, check_duration_s
-    from rbfm_sdk.view.app import check_port
 
     out = args.out or str(Path("runs") / time.strftime("%Y%m%d-%H%M%S"))
     lockstep = resolve_lockstep(args)
@@ -251,10 +250,6 @@ def build_config(args: argparse.Namespace) -> Any:
             profile=args.profile, idle_spinner=not args.no_idle_spinner,
             reach_refine=None if args.no_reach_refine else ReachRefineConfig())
     refuse.check_push_bodies(config.pushes, args.push, config.hal, config.hal_options)
-    if config.port:  # valid and free (the channel and the page bind after the models load)
-        check_port(config.port, "--port")
-    if args.view is not None:
-        check_port(args.view, "--view")
     if args.video:
         refuse.check_writable_dir(Path(args.video).parent, "--video")
     refuse.check_writable_dir(out, "--out")  # last: nothing else can refuse after it
