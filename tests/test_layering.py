@@ -157,3 +157,16 @@ def test_an_onnx_bundle_loads_and_plans_without_torch():
     done = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], cwd=ROOT,
                           capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_the_fall_rule_imports_neither_the_runtime_nor_the_training():
+    """``rbfm_sdk.falls`` is shared by the supervisor and the training code: it imports
+    nothing of the SDK, so neither side drags the other in through it."""
+    proc = _run_blocked("""
+        import rbfm_sdk.falls
+
+        others = sorted(m for m in sys.modules
+                        if m.startswith("rbfm_sdk.") and m != "rbfm_sdk.falls")
+        assert not others, others
+    """)
+    _ok(proc)

@@ -37,12 +37,13 @@ import numpy as np
 from rbfm_sdk import math3d
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.dynamics import ReferenceDynamics
+from rbfm_sdk.falls import FALLING_HEIGHT_M, is_fallen
 from rbfm_sdk.hal.types import JointCommand
 from rbfm_sdk.models.observation import FEEDFORWARD_OFFSETS
 from rbfm_sdk.motion import FPS, JOINTS, ROOT_POS, ROOT_QUAT
 
 PUSH_BODIES = ("torso_link", "pelvis")
-EARLY_STOP_HEIGHT_M = 0.5  # end a rollout early: the pelvis is this low only when falling
+EARLY_STOP_HEIGHT_M = FALLING_HEIGHT_M  # end a rollout early: a fall (rbfm_sdk.falls)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -205,7 +206,7 @@ def run_episode(robot: RobotConfig, ref: np.ndarray, spec, *, student=None, beta
         backend.advance(1.0 / spec.fps)
         state = backend.read_state()
         err_sum += float(np.abs(state.q_rad - ref[min(k + 1, len(ref) - 1), JOINTS]).mean())
-        if state.root.pos_m[2] <= EARLY_STOP_HEIGHT_M:
+        if is_fallen(state.root.pos_m[2], EARLY_STOP_HEIGHT_M):
             fell = True
             break
     return rows.episode(fell, err_sum / max(1, k + 1))

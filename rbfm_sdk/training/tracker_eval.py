@@ -1,6 +1,7 @@
 """Tracking evaluation in the emulator with the paper's failure definition (appendix "Metrics"):
-an episode fails if the pelvis drops to ≤ 0.3 m, any frame's root-relative MPJPE is ≥ 100 mm,
-or the global xy drift from the reference is ≥ 3 m.
+an episode fails if the pelvis drops to ≤ 0.3 m (a fall: :func:`rbfm_sdk.falls.is_fallen` at
+``safety.fall_height_m``), any frame's root-relative MPJPE is ≥ 100 mm, or the global xy
+drift from the reference is ≥ 3 m.
 
 Root-relative MPJPE: the tracked bodies' positions minus the pelvis position, both rotated
 into their own heading frame (so a slow yaw drift is not counted), against the same
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.falls import is_fallen
 from rbfm_sdk.hal.types import JointCommand
 from rbfm_sdk.kinematics import TrackedBodies, heading_local
 from rbfm_sdk.motion import JOINTS
@@ -58,7 +60,7 @@ def track_reference(robot: RobotConfig, backend, tracker, ref: np.ndarray, *,
         err = float(np.linalg.norm(actual - fk.local(ref[k + 1]), axis=-1).mean())
         errs.append(err)
         reason = ""
-        if root.pos_m[2] <= robot.safety.fall_height_m:
+        if is_fallen(root.pos_m[2], robot.safety.fall_height_m):
             reason = "fall"
         elif err >= MPJPE_FAIL_M:
             reason = "mpjpe"
@@ -77,7 +79,7 @@ def _falls(backend, robot: RobotConfig, tracker, reason: str) -> bool:
         return True
     for _ in range(100):
         backend.advance(0.02)
-        if backend.read_state().root.pos_m[2] <= robot.safety.fall_height_m:
+        if is_fallen(backend.read_state().root.pos_m[2], robot.safety.fall_height_m):
             return True
     return False
 
