@@ -56,6 +56,9 @@ RUN_REFUSALS = [
     (["--target", "circle:radius=500"], ["--target", "±100 m"]),
     (["--target", "circle:radius=abc"], ["--target", "radius='abc'", "float"]),
     (["--cmd-vel", "9,0,0", "--policy", "holosoma-loco"], ["cmd_vel", "[-5, 5]"]),
+    (["--script", "x:walk"], ["--script entry 0 'x:walk'", "SECONDS >= 0"]),
+    (["--script", "0:walk;1e308:turn left"], ["--script", "1e+308 s", "within the run"]),
+    (["--text", "x" * 501], ["--text", "at most 500 characters"]),
 ]
 
 
@@ -92,7 +95,7 @@ def _refused(argv: list[str], out: Path, capsys) -> str:
 
 
 @pytest.mark.parametrize(("argv", "expected"), RUN_REFUSALS,
-                         ids=[" ".join(a) for a, _ in RUN_REFUSALS])
+                         ids=[" ".join(a)[:60] for a, _ in RUN_REFUSALS])
 def test_run_refuses_a_bad_flag_in_one_line_before_anything_starts(argv, expected, tmp_path,
                                                                    capsys, nothing_starts):
     out = tmp_path / "run"

@@ -8,7 +8,8 @@ Three kinds of check, each failure one line naming the flag and the valid range:
   (the config dataclasses are the one place their ranges are written) into an error naming
   the flag that set the field;
 * checks that need several flags or the robot's model: :func:`push_from_spec` and
-  :func:`check_push_bodies`, :func:`check_target_bounds`, :func:`check_writable_dir`.
+  :func:`check_push_bodies`, :func:`check_script`, :func:`check_target_bounds`,
+  :func:`check_writable_dir`.
 """
 
 from __future__ import annotations
@@ -143,6 +144,16 @@ def push_from_spec(spec: str, run_s: float) -> Any:
         raise ConfigError(f"--push {spec!r}: t_s = {t!r}: must be within the run, "
                           f"[0, {run_s:g}) s (--duration)")
     return push
+
+
+def check_script(script: str, run_s: float) -> None:
+    """``--script``: well formed (errors name the entry), every entry within the run."""
+    from rbfm_sdk.runtime.commands import parse_script
+
+    for t_s, _ in parse_script(script):
+        if not t_s < run_s:
+            raise ConfigError(f"--script {script!r}: an entry at {t_s:g} s: must be within the "
+                              f"run, [0, {run_s:g}) s (--duration)")
 
 
 def pushable_bodies(hal: str, hal_options: Mapping[str, Any]) -> tuple[str, ...] | None:

@@ -250,6 +250,8 @@ def build_config(args: argparse.Namespace) -> Any:
             profile=args.profile, idle_spinner=not args.no_idle_spinner,
             reach_refine=None if args.no_reach_refine else ReachRefineConfig())
     refuse.check_push_bodies(config.pushes, args.push, config.hal, config.hal_options)
+    if args.script:
+        refuse.check_script(args.script, args.duration)
     if args.video:
         refuse.check_writable_dir(Path(args.video).parent, "--video")
     refuse.check_writable_dir(out, "--out")  # last: nothing else can refuse after it
