@@ -46,6 +46,11 @@ re-run alone (resume) or in another worker's batch is a valid run but not bit-id
 the first. ``--exact`` makes one call per episode (slower): then every episode is the
 ``rbfm-sdk run --lockstep`` run of its config, and a resumed or ``--workers W`` bench gives
 exactly the results of one uninterrupted ``--workers 1`` run.
+
+This module is the verb (its flags, their checks, the run and what it prints); the rest is
+in :mod:`rbfm_sdk.bench`: the job every share gets (``job``), a share's episodes (``share``),
+where the shares run (``executor``), the record store (``records``), the progress
+(``progress``) and ``results.json`` (``results``).
 """
 
 from __future__ import annotations
