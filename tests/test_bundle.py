@@ -483,3 +483,17 @@ def test_a_run_on_a_nan_engine_never_starts(nan_tracker, tmp_path, capsys):
     assert code == 2, err
     assert "tracker on engine 'onnx' fails its smoke inference" in err
     assert not (out / "ticks.npz").exists()
+
+
+def test_inspect_skips_an_engine_whose_runtime_is_missing_and_says_so(pristine_onnx, capsys,
+                                                                      monkeypatch):
+    from rbfm_sdk.exporters.onnx import OnnxFormat
+
+    monkeypatch.setattr(OnnxFormat, "available", classmethod(lambda cls: "pip install x"))
+    assert main(["inspect", str(pristine_onnx), "--runs", "1"]) == 0
+    out = capsys.readouterr().out
+    assert ("skipped: the onnx engine is not available here (engine 'onnx' is not available: "
+            "pip install x)") in out
+    assert "planner chunk  p50" in out  # TorchScript ran
+    assert main(["inspect", str(pristine_onnx), "--runs", "1", "--engine", "onnx"]) == 2
+    assert "engine 'onnx' is not available: pip install x" in capsys.readouterr().err

@@ -52,6 +52,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             lines = smoke_engine(args.bundle, robot, engine, args.runs, args.text)
         except BundleError as exc:
+            if args.engine != ALL:
+                raise  # the one engine asked for: its own message is the error
             failed.append(engine)
             print(f"  FAILED: {exc}")
             continue
