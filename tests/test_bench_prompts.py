@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from rbfm_sdk.bench.job import BenchJob
+from rbfm_sdk.bench.records import record_key
 from rbfm_sdk.bench.suite import (
     PROMPTS,
     Case,
@@ -16,7 +18,6 @@ from rbfm_sdk.bench.suite import (
     prompt_texts,
     run_config,
 )
-from rbfm_sdk.commands.bench import _key
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.localization.targets import Static, parse_target_spec
 
@@ -109,14 +110,14 @@ def test_each_kind_becomes_its_run_config():
 
 
 def test_the_resume_key_holds_the_prompt(tmp_path):
-    job = {"out": str(tmp_path), "duration_s": 3.0, "bundle": "b", "engine": "torchscript",
-           "exact": True, "variants": {}}
-    c = cases(2, 0, pushes=False, duration_s=3.0)[1]
-    key = _key(job, "closed", c)
+    job = BenchJob(out=str(tmp_path), episodes=2, seed=0, pushes=False, duration_s=3.0,
+                   bundle="b", engine="torchscript", exact=True)
+    c = job.cases()[1]
+    key = record_key(job, "closed", c)
     assert (key["kind"], key["script"], key["text"], key["target"]) == \
         ("script", c.script, None, None)
     other = Case(**{**c.__dict__, "script": c.script.replace("4:", "5:")})
-    assert _key(job, "closed", other) != key
+    assert record_key(job, "closed", other) != key
 
 
 @pytest.mark.parametrize("body, words", [

@@ -56,8 +56,6 @@ where the shares run (``executor``), the record store (``records``), the progres
 from __future__ import annotations
 
 import argparse
-from collections.abc import Mapping
-from typing import Any
 
 from rbfm_sdk.bench.job import BenchJob, BundleChoice, encode_texts
 from rbfm_sdk.bench.progress import MILLI, progress_bar
@@ -150,16 +148,6 @@ def check_bundle(name: str, path: str, engine: str) -> tuple[str, str]:
         raise ConfigError(f"--variant {name}={path}: the bundle at {path} does not load: "
                           f"{type(exc).__name__}: {exc}") from exc
     return models.path, models.engine
-
-
-def _key(job: Mapping[str, Any], system: str, case: Any) -> dict[str, Any]:
-    """:func:`rbfm_sdk.bench.records.record_key` of a job given as a mapping of
-    :class:`BenchJob`'s fields (those the key reads suffice); kept for
-    tests/test_bench_prompts.py, which calls it so."""
-    from rbfm_sdk.bench.records import record_key
-
-    fields = {"episodes": 0, "seed": 0, "pushes": False, **job}
-    return record_key(BenchJob(**fields), system, case)
 
 
 def _systems(args: argparse.Namespace) -> tuple[list[str], dict[str, str]]:
