@@ -234,6 +234,7 @@ def _run(out: Path, *argv: str) -> tuple[int, dict]:
 def test_a_clean_run_exits_0(bundle, tmp_path, capsys):
     rc, s = _run(tmp_path / "clean", "--hal", "mock", "--duration", "1", "--bundle", bundle)
     assert s["faults"] == 0 and s["falls"] == 0 and s["final_mode"] == "DAMPING"
+    assert s["transitions"][0] == "PASSIVE->RAMP"  # engaged
     assert s["transitions"][-1] == "STOPPING->DAMPING"  # the end of the run, not a fault
     assert rc == 0
 
@@ -247,6 +248,34 @@ def test_a_run_that_ends_in_a_fault_without_a_fall_exits_1(tmp_path, capsys):
     assert s["final_mode"] == "DAMPING"
     assert rc == 1
     assert "faults 1 ['joint_velocity']; falls 0" in capsys.readouterr().out
+
+
+def test_a_run_the_supervisor_never_engaged_is_not_clean(robot, tmp_path):
+    """Motors above ``safety.motor_temp_exit_c`` from the first state: the supervisor
+    refuses to engage, the run stays PASSIVE with no fault, and its status is 1."""
+    import dataclasses
+
+    import numpy as np
+
+    from rbfm_sdk.commands.run import EXIT_FAULT, exit_status
+    from rbfm_sdk.hal.mock import MockBackend
+    from rbfm_sdk.runtime.runner import RunConfig, Runtime
+    from tests.fixtures.models import write_fixture_models
+
+    hot_c = robot.safety.motor_temp_exit_c + 5.0
+
+    class HotMotors(MockBackend):
+        def _state(self, q, dq, root):  # noqa: ANN001, ANN202
+            state = super()._state(q, dq, root)
+            return dataclasses.replace(state, motor_temp_c=np.full(len(state.q_rad), hot_c))
+
+    models = write_fixture_models(tmp_path / "models", robot)
+    config = RunConfig(hal="mock", lockstep=True, worker="thread", duration_s=0.5)
+    with Runtime(config, models, backend=HotMotors(robot), robot=robot) as rt:
+        s = rt.run()
+        refused = [e for e in rt.recorder.events if e["kind"] == "engage_refused"]
+    assert s["faults"] == 0 and s["transitions"] == ["PASSIVE->DAMPING"] and len(refused) == 1
+    assert exit_status(s) == EXIT_FAULT
 
 
 def test_the_exit_statuses_are_in_the_help(capsys):

@@ -31,7 +31,8 @@ EPILOG = """\
 exit status (docs/exit_codes.md):
   0    a clean run: it ran its duration (or was stopped by a command) with no fault
   1    the run ended in a fault (a fall or any other: joint velocity, planner
-       starvation, stale state, ...): the robot was damped; summary.json says which
+       starvation, stale state, ...): the robot was damped; summary.json says which;
+       or the supervisor refused to engage (a motor too hot)
   2    refused input: a bad flag or config, a missing bundle, an unknown backend
        (one line on stderr, before any model loads or the robot starts), or an
        SDK error
@@ -296,16 +297,21 @@ def run(args: argparse.Namespace) -> int:
         if page is not None:
             page.close()
     _print_summary(summary, config.out_dir)
+    if not summary.get("faults") and "PASSIVE->RAMP" not in summary.get("transitions", ()):
+        print("  the robot never engaged: the supervisor refused (events.jsonl, "
+              "engage_refused)")
     if config.profile:
         _print_profile(summary)
     return exit_status(summary)
 
 
 def exit_status(summary: dict[str, Any]) -> int:
-    """:data:`EXIT_CLEAN` for a run with no fault, else :data:`EXIT_FAULT` (a fall or any
-    other fault: the supervisor damped the robot)."""
-    return EXIT_CLEAN if summary.get("faults", 0) == 0 and summary.get("falls", 0) == 0 \
-        else EXIT_FAULT
+    """:data:`EXIT_CLEAN` for a run that engaged and had no fault, else :data:`EXIT_FAULT`
+    (a fall or any other fault: the supervisor damped the robot; or it never engaged: the
+    supervisor refused to, e.g. a motor too hot)."""
+    engaged = "PASSIVE->RAMP" in summary.get("transitions", ())
+    faults = summary.get("faults", 0) + summary.get("falls", 0)
+    return EXIT_CLEAN if engaged and faults == 0 else EXIT_FAULT
 
 
 def _open_view(port: int | None, robot: str) -> Any:
