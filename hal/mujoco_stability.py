@@ -12,9 +12,9 @@ it had published and stops integrating (time goes on), so what is recorded is th
 physical state plus the fault, never a teleport.
 
 :class:`StabilityWatch` is checked after every batch of physics steps (a control tick in
-lockstep, one step in real time): the warning counters are a live view (a few indexed reads),
-and a non-finite state is caught by one sum of the positions and velocities (MuJoCo itself
-only notices it at the next step's start).
+lockstep, one step in real time): the warning counters are a live view, and a non-finite
+state is caught by one sum of the velocities (MuJoCo itself only notices it at the next
+step's start): a few µs a tick against ~1.7 ms of physics.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ WATCHED: dict[int, str] = {
     int(W.mjWARN_CONTACTFULL): "contact buffer full (contacts dropped)",
     int(W.mjWARN_CNSTRFULL): "constraint buffer full (constraints dropped)",
 }
-NON_FINITE = 100  # code: a non-finite position or velocity that no warning counted yet
+NON_FINITE = 100  # code: a non-finite velocity that no warning counted yet
 NAMES = {int(w): w.name for w in (getattr(W, n) for n in dir(W) if n.startswith("mjWARN_"))}
 
 
@@ -46,10 +46,9 @@ class StabilityWatch:
     BAD* warnings) and :attr:`step` (the physics step count it was seen at)."""
 
     def __init__(self, data: Any) -> None:
-        self._data = data
         self._number = data.warning.number  # live views into mjData.warning
         self._lastinfo = data.warning.lastinfo
-        self._watched = tuple(WATCHED)
+        self._qvel = data.qvel  # a live view too
         self.code, self.info, self.step = 0, -1, -1
 
     @property
@@ -60,14 +59,15 @@ class StabilityWatch:
         """Whether the physics is (now or already) unstable; latches the first cause."""
         if self.code:
             return True
-        number = self._number
-        for w in self._watched:
-            if number[w]:
+        counts = self._number.tolist()  # ~1 µs; a numpy reduction of 7 ints costs ~3
+        for w in WATCHED:
+            if counts[w]:
                 self.code, self.info, self.step = 1 + w, int(self._lastinfo[w]), step
                 return True
-        d = self._data
-        if not math.isfinite(float(d.qpos.sum()) + float(d.qvel.sum())):
-            bad = np.flatnonzero(~np.isfinite(d.qvel))
+        # positions only go non-finite through the velocities (qpos += qvel·dt), so the
+        # velocities' sum is the one check (MuJoCo's own comes at the next step's start)
+        if not math.isfinite(self._qvel.sum()):
+            bad = np.flatnonzero(~np.isfinite(self._qvel))
             self.code, self.info, self.step = NON_FINITE, int(bad[0]) if bad.size else -1, step
             return True
         return False
@@ -83,7 +83,7 @@ def describe(code: float, info: float, step: float, timestep_s: float,
     """The one-line fault detail of a latched instability (from a state's raw sample)."""
     code, info = int(code), int(info)
     if code == NON_FINITE:
-        what = "mujoco: non-finite position or velocity"
+        what = "mujoco: non-finite velocity"
     else:
         w = code - 1
         what = f"MuJoCo {NAMES.get(w, f'warning {w}')}: {WATCHED.get(w, 'unknown warning')}"

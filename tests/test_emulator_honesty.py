@@ -163,3 +163,22 @@ def test_mujoco_itself_resets_without_the_watch(robot):
         mujoco.mj_step(m, d)
         assert d.time < 0.01 and d.warning.number[mujoco.mjtWarning.mjWARN_BADQACC] == 1
         np.testing.assert_allclose(d.qpos, m.qpos0, atol=1e-3)  # one step after the reset
+
+
+def test_a_non_finite_velocity_is_caught_before_mujoco_sees_it(robot):
+    """The state a batch of steps ends in can be non-finite before MuJoCo's next step
+    counts it: the watch catches it itself and names the joint."""
+    from rbfm_sdk.hal.mujoco_stability import NON_FINITE, StabilityWatch, describe
+
+    with MujocoBackend(robot) as sim:
+        watch = StabilityWatch(sim.data)
+        assert not watch.check(10)
+        sim.data.qvel[7] = np.inf
+        assert watch.check(12) and watch.code == NON_FINITE and watch.info == 7
+        sim.data.qvel[7] = 0.0
+        assert watch.check(13) and watch.step == 12  # latched: the first cause stays
+        detail = describe(watch.code, watch.info, watch.step, 0.002, robot.joint_names)
+        assert detail.startswith("mujoco: non-finite velocity at dof 7 (left_hip_roll_joint) "
+                                 "by t = 0.024 s")
+        watch.clear()
+        assert not watch.unstable and not watch.check(14)
