@@ -51,6 +51,15 @@ This module is the verb (its flags, their checks, the run and what it prints); t
 in :mod:`rbfm_sdk.bench`: the job every share gets (``job``), a share's episodes (``share``),
 where the shares run (``executor``), the record store (``records``), the progress
 (``progress``) and ``results.json`` (``results``).
+
+The tracker evaluation (``--suite tracking``, :mod:`rbfm_sdk.bench.tracking`): every motion
+file of a directory tracked open loop, with a push on half of them, under each tracker of
+``--trackers`` (``bundle``: ``--bundle DIR``'s tracker, e.g. a candidate's; ``pd``: the
+reference joints straight to the joint PD; a spec policy such as ``twist2`` with
+``--tracker-model PATH``), scored by the paper's criteria (appendix "Metrics")::
+
+    rbfm-sdk bench --suite tracking --motions DIR --trackers bundle,twist2,pd \
+        --tracker-model twist2_1017_20k.onnx --out runs/tracking
 """
 
 from __future__ import annotations
@@ -67,8 +76,30 @@ HELP = "evaluate many episodes together (batched lockstep engine): success, fall
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--episodes", type=int, default=8, metavar="N",
-                        help="episodes per system (default: 8)")
+    parser.add_argument("--suite", choices=("system", "tracking"), default="system",
+                        help="system (default): closed-loop and open-loop systems on the "
+                             "shipped prompts; tracking: the tracker evaluation, every "
+                             "motion of --motions DIR tracked open loop under each of "
+                             "--trackers")
+    parser.add_argument("--motions", default=None, metavar="DIR",
+                        help="--suite tracking: the directory of motion files (LAFAN1 CSV, "
+                             "GMR pkl, BeyondMimic npz, corpus npz; searched recursively)")
+    parser.add_argument("--trackers", default="bundle,pd", metavar="LIST",
+                        help="--suite tracking: comma-separated rows: bundle (the bundle's "
+                             "tracker), pd (reference joints to the joint PD, no policy), "
+                             "or a spec policy (e.g. twist2, or a YAML path); default "
+                             "bundle,pd")
+    parser.add_argument("--tracker-model", default=None, metavar="PATH",
+                        help="--suite tracking: your copy of the spec policy's model file "
+                             "(sha256 checked against the spec)")
+    parser.add_argument("--fps", type=float, default=None, metavar="N",
+                        help="--suite tracking: the motion files' frame rate, where they "
+                             "do not say (or say wrong)")
+    parser.add_argument("--quat-order", choices=("wxyz", "xyzw"), default=None,
+                        help="--suite tracking: the files' root quaternion order")
+    parser.add_argument("--episodes", type=int, default=None, metavar="N",
+                        help="episodes per system (default: 8; --suite tracking: one per "
+                             "motion file)")
     parser.add_argument("--systems", default="closed,open",
                         help="comma-separated, or 'all': closed (the closed loop), open (the "
                              "planner's own rollout tracked open loop), latest / act / "
@@ -76,8 +107,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "n-buf=20 (with that replan threshold), no-ego-reset (planning "
                              "in the episode's start frame); default: closed,open")
     parser.add_argument("--seed", type=int, default=0, help="first seed (default: 0)")
-    parser.add_argument("--duration", type=float, default=10.0, metavar="S",
-                        help="seconds per episode (default: 10)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="seconds per episode (default: 10; --suite tracking: each "
+                             "motion's own)")
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="where results.json, table.md and the per-episode records go; "
                              "episodes already recorded there for the same config are skipped")
@@ -91,7 +123,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         choices=("auto", "torchscript", "onnx"),
                         help="inference engine (default: torchscript, whose BFM tracker "
                              "takes a batch)")
-    parser.add_argument("--no-pushes", action="store_true", help="no pushes")
+    parser.add_argument("--pushes", action=argparse.BooleanOptionalAction, default=True,
+                        help="a 100 N, 0.1 s push per episode (--suite tracking: on half "
+                             "the episodes, drawn from --seed); default on")
     parser.add_argument("--workers", type=int, default=1, metavar="W",
                         help="local worker processes splitting the episodes (default: 1)")
     parser.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
@@ -164,6 +198,10 @@ def _systems(args: argparse.Namespace) -> tuple[list[str], dict[str, str]]:
         raise ConfigError(f"--systems {args.systems!r}: valid: {', '.join(SYSTEMS)}, or all "
                           "(each at most once)")
     variant_dirs = parse_variants(args.variant, systems)
+    if args.episodes is None:
+        args.episodes = 8
+    if args.duration is None:
+        args.duration = 10.0
     if args.episodes < 1:
         raise ConfigError(f"--episodes {args.episodes}: must be >= 1")
     if not args.duration > 0:
@@ -184,8 +222,15 @@ def run(args: argparse.Namespace) -> int:
     from rbfm_sdk.bench.records import load_record
     from rbfm_sdk.bench.results import system_results
     from rbfm_sdk.bench.suite import table
+    from rbfm_sdk.errors import ConfigError
     from rbfm_sdk.runtime.runner import resolve_bundle
 
+    if args.suite == "tracking":
+        return _run_tracking(args)
+    for flag, given in (("--motions", args.motions), ("--tracker-model", args.tracker_model),
+                        ("--fps", args.fps), ("--quat-order", args.quat_order)):
+        if given is not None:
+            raise ConfigError(f"{flag} belongs to --suite tracking")
     systems, variant_dirs = _systems(args)
     if args.ray is not None:
         import_ray()  # refused before any episode runs
@@ -198,7 +243,7 @@ def run(args: argparse.Namespace) -> int:
         variants[name] = BundleChoice(bundle=vpath, engine=vengine)
     systems += list(variants)
     job = BenchJob(out=str(out.resolve()), episodes=args.episodes, seed=args.seed,
-                   pushes=not args.no_pushes, duration_s=args.duration, bundle=models.path,
+                   pushes=args.pushes, duration_s=args.duration, bundle=models.path,
                    engine=models.engine, exact=args.exact, variants=variants)
     todo = job.cases()
     pending = [(s, c.index) for s in systems for c in todo
@@ -235,4 +280,35 @@ def run(args: argparse.Namespace) -> int:
     (out / "table.md").write_text(md)
     write_plots(results, out)
     print(md, end="")
+    return 0
+
+
+def _run_tracking(args: argparse.Namespace) -> int:
+    """``--suite tracking``: :func:`rbfm_sdk.bench.tracking.run_suite` with the flags
+    checked (the system suite's own flags refused by name)."""
+    import time
+
+    from rbfm_sdk.bench.tracking import parse_trackers, run_suite, table
+    from rbfm_sdk.errors import ConfigError
+    from rbfm_sdk.runtime.runner import resolve_bundle
+
+    if not args.motions:
+        raise ConfigError("--suite tracking needs --motions DIR (a directory of motion files)")
+    for flag, bad in (("--episodes", args.episodes is not None),
+                      ("--duration", args.duration is not None),
+                      ("--variant", bool(args.variant)), ("--workers", args.workers != 1),
+                      ("--ray", args.ray is not None),
+                      ("--systems", args.systems != "closed,open")):
+        if bad:
+            raise ConfigError(f"{flag} is not an option of --suite tracking (one episode "
+                              "per motion file, its own length; rows: --trackers; "
+                              "candidate tracker: --bundle DIR)")
+    t0 = time.perf_counter()
+    trackers = parse_trackers(args.trackers, args.tracker_model)
+    bundle = resolve_bundle(args.bundle, engine=args.engine, preload_text=False)
+    results = run_suite(motions=args.motions, out=args.out, trackers=trackers, bundle=bundle,
+                        seed=args.seed, pushes=args.pushes, exact=args.exact, fps=args.fps,
+                        quat_order=args.quat_order, log=lambda m: print(m, flush=True))
+    print(table(results), end="")
+    print(f"wall {time.perf_counter() - t0:.1f} s")
     return 0
