@@ -87,7 +87,10 @@ def export_bundle(
             }
             for file, err in errs.items():
                 parity[f"{fmt.name}/{file}"] = err
-                if not err <= parity_tol:  # also catches NaN
+                if err == float("inf"):
+                    failures.append(f"{fmt.name} {file}: a non-finite output (exported or "
+                                    f"eager) or a wrong shape")
+                elif not err <= parity_tol:
                     failures.append(f"{fmt.name} {file}: max relative error {err:.3g} > "
                                     f"{parity_tol:.0e}")
             engines[fmt.name] = {**names, "format_version": fmt.version}
@@ -145,8 +148,12 @@ def tracker_parity(exported: StepFn, eager: StepFn, cfg: TrackerConfig, seed: in
 
 
 def relative_error(value: np.ndarray, reference: np.ndarray) -> float:
+    """``max|value − reference| / max|reference|``; ``inf`` for a shape mismatch or any
+    non-finite entry on either side (a NaN would otherwise vanish in the callers' ``max``:
+    ``max(0.0, nan)`` is 0.0, and a NaN model passed parity)."""
     value, reference = np.asarray(value, np.float64), np.asarray(reference, np.float64)
-    if value.shape != reference.shape:
+    if (value.shape != reference.shape or not np.isfinite(value).all()
+            or not np.isfinite(reference).all()):
         return float("inf")
     scale = max(float(np.max(np.abs(reference))), 1e-12)
     return float(np.max(np.abs(value - reference))) / scale

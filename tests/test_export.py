@@ -264,3 +264,20 @@ def test_onnx_copy_matches_torchscript_engine(robot, tmp_path):
             rng.normal(size=(obs.history_len - 1, 29)).astype(np.float32),
             rng.normal(size=(obs.n_goals, obs.goal_dim)).astype(np.float32))
     assert relative_error(ox_tracker.forward_raw(*args), ts_tracker.forward_raw(*args)) <= 1e-5
+
+
+def test_a_model_with_a_non_finite_output_fails_parity_and_nothing_is_written(robot, tmp_path):
+    """A NaN anywhere, eager or exported, is never 'at parity' (``max(0.0, nan)`` is 0.0:
+    the worst-case fold used to drop it and such a tracker was exported)."""
+    assert relative_error(np.array([1.0, np.nan]), np.array([1.0, 2.0])) == float("inf")
+    assert relative_error(np.array([1.0, 2.0]), np.array([np.inf, 2.0])) == float("inf")
+    assert relative_error(np.array([1.0, 2.0]), np.array([1.0, 2.0])) == 0.0
+    planner, tracker = tiny_models(0)
+    with torch.no_grad():
+        next(tracker.parameters()).fill_(float("nan"))
+    with pytest.raises(BundleError, match=r"parity check against eager failed, bundle not "
+                                          r"written: torchscript tracker.pt: a non-finite "
+                                          r"output \(exported or eager\) or a wrong shape"):
+        export_bundle(planner=planner, planner_cfg=TINY_PLANNER, tracker=tracker,
+                      tracker_cfg=TINY_TRACKER, robot=robot, out_dir=tmp_path / "b")
+    assert not (tmp_path / "b").exists()
