@@ -57,7 +57,8 @@ def test_cli_run_writes_a_run_directory_and_a_video(robot, tmp_path):
                "--duration", "1", "--worker", "thread", "--no-listen", "--out", str(out),
                "--video", str(tmp_path / "run.mp4"), "--push", "0.5:pelvis:50,0,0:0.1"])
     summary = json.loads((out / "summary.json").read_text())
-    assert rc == (0 if summary["falls"] == 0 else 1)  # the tiny bundle's tracker is untrained
+    # the tiny bundle's tracker is untrained: a run that ends in any fault exits 1
+    assert rc == (0 if not summary["faults"] else 1)
     assert summary["meta"]["worker"] == "thread" and summary["ticks"] > 0
     assert (tmp_path / "run.mp4").stat().st_size > 1000
 

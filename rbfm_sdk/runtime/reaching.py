@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from rbfm_sdk import config_checks as check
 from rbfm_sdk import math3d
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import ConfigError, RbfmError
@@ -88,9 +89,11 @@ class ReachingConfig:
         parse_localization(self.localization)
         if self.target is not None:
             parse_target_spec(self.target)  # errors name the bad parameter
-        for name in ("radius_m", "within_s", "connect_timeout_s"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"ReachingConfig.{name} = {getattr(self, name)}: must be > 0")
+        check.real("ReachingConfig", "radius_m", self.radius_m, lo=0.0, hi=10.0, lo_open=True)
+        check.real("ReachingConfig", "within_s", self.within_s, lo=0.0, hi=60.0, lo_open=True)
+        check.real("ReachingConfig", "connect_timeout_s", self.connect_timeout_s, lo=0.0,
+                   hi=600.0, lo_open=True)
+        check.integer("ReachingConfig", "seed", self.seed, lo=0, hi=2**32 - 1)
 
     def path(self) -> Target | None:
         return None if self.target is None else parse_target_spec(self.target)
