@@ -27,6 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
     parser.add_argument("--robot", default="g1_29dof")
+    from rbfm_sdk.training.tracker_distill_cli import add_distill_arguments
+
+    add_distill_arguments(parser)  # --teacher SPEC: tracker_distill
 
 
 def references(corpus, split: str, kind: str = "all") -> list:
@@ -46,6 +49,10 @@ def references(corpus, split: str, kind: str = "all") -> list:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.teacher:  # distil a spec policy (rbfm_sdk.training.tracker_distill)
+        from rbfm_sdk.training.tracker_distill_cli import run_distill
+
+        return run_distill(args)
     from rbfm_sdk.config import load_robot_config
     from rbfm_sdk.errors import ConfigError
     from rbfm_sdk.training.corpus import load_corpus
