@@ -147,6 +147,14 @@ class RobotBackend(abc.ABC):
         finally:
             self._io_lock.release()
 
+    @property
+    def instability(self) -> str | None:
+        """Why a simulated backend's physics is no longer trustworthy (the
+        :attr:`~rbfm_sdk.hal.types.Fault.EMULATOR_UNSTABLE` detail), once it happened, also
+        after the supervisor stopped looking (a robot flung into DAMPING may blow the physics
+        up later); ``None`` for a healthy or a real backend."""
+        return None
+
     def clock_s(self) -> float:
         """Now, in the clock domain of :attr:`RobotState.timestamp_s`."""
         return time.monotonic()

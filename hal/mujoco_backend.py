@@ -358,6 +358,13 @@ class MujocoBackend(RobotBackend):
             return self._raw()
 
     @property
+    def instability(self) -> str | None:
+        w = getattr(self, "_watch", None)  # made by connect()
+        if w is None or not w.unstable:
+            return None
+        return describe(w.code, w.info, w.step, self.options.timestep_s, self.robot.joint_names)
+
+    @property
     def motor_temp_c(self) -> np.ndarray:
         """The thermal model's motor temperatures (a live array: copy it to keep it)."""
         return self._temp

@@ -390,6 +390,14 @@ class MujocoProcessBackend(RobotBackend):
             pass
 
     @property
+    def instability(self) -> str | None:
+        """As :attr:`MujocoBackend.instability`, from the newest state read."""
+        last = self._last
+        if last is None or Fault.EMULATOR_UNSTABLE not in last.faults:
+            return None
+        return last.fault_detail
+
+    @property
     def shm_name(self) -> str | None:
         """The shared-memory block's name (``/dev/shm/<name>`` on Linux), while connected."""
         return None if self._shm is None else self._shm.name

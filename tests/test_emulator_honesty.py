@@ -43,6 +43,7 @@ def test_a_1e308_n_push_is_a_named_fault_and_the_physics_halts_where_it_was(robo
         _stand(sim, robot, 0.2)
         later = sim.read_state()
         assert _counted(sim)  # MuJoCo saw it (and reset its data meanwhile)
+        assert sim.instability == later.fault_detail  # for the run's summary
         sim.reset()  # a chosen pose: the physics runs again, the flag is gone
         _stand(sim, robot, 0.1)
         again = sim.read_state()
@@ -56,6 +57,7 @@ def test_a_1e308_n_push_is_a_named_fault_and_the_physics_halts_where_it_was(robo
         np.testing.assert_array_equal(s.q_rad, before.q_rad)
     assert later.timestamp_s == pytest.approx(hit.timestamp_s + 0.2)  # time goes on
     assert again.faults == Fault.NONE and again.root.pos_m[2] > 0.7
+    assert sim.instability is None
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -146,6 +148,8 @@ def test_the_emulator_process_passes_the_instability_through(robot):
             s = backend.read_state()
         time.sleep(0.1)
         later = backend.read_state()
+        said = backend.instability
+    assert said == later.fault_detail
     assert Fault.EMULATOR_UNSTABLE in s.faults, s.faults
     assert "mjWARN_BADQACC" in s.fault_detail and "halted" in s.fault_detail
     assert Fault.EMULATOR_UNSTABLE in later.faults and later.timestamp_s > s.timestamp_s
