@@ -103,7 +103,27 @@ def one_run(label: str, seed: int, texts: dict[str, np.ndarray] | None,
         raise RuntimeError(done[1])
     summary = done[1]
     with np.load(out_dir / "ticks.npz") as z:
-        cmd_seq, t_wall = z["cmd_seq"], z["t_wall_s"]
+        cmd_seq, t_wall, ticks = z["cmd_seq"], z["t_wall_s"], z["tick"]
+    events = [json.loads(line) for line in (out_dir / "events.jsonl").read_text().splitlines()]
+    replans = [e for e in events if e["kind"] == "replan"]
+    lat = np.array([e["latency_s"] for e in replans]) * 1e3
+    summary["planner_latency_ms"] = {"p50": round(float(np.percentile(lat, 50)), 1),
+                                     "p99": round(float(np.percentile(lat, 99)), 1),
+                                     "max": round(float(lat.max()), 1)}
+    starved = []
+    for e in events:
+        if e["kind"] == "starvation":  # what the planner was doing then, and the last send
+            k = e["tick"]
+            t = float(t_wall[np.searchsorted(ticks, k)])
+            last = max((sd for sd in sends if sd["sent_s"] <= t), key=lambda sd: sd["sent_s"],
+                       default=None)
+            before = [r for r in replans if r["tick"] <= k + 40]
+            starved.append({"tick": k, "since_last_send_s": None if last is None
+                            else round(t - last["sent_s"], 2),
+                            "replans_around": [{x: r[x] for x in ("tick", "k0", "latency_s",
+                                                                  "compute_s", "cmd_seq")}
+                                               for r in before[-3:]]})
+    summary["starved"] = starved
     for s in sends:
         a = s["answer"]
         s["reaction_s"] = None
@@ -123,10 +143,16 @@ def _row(r: dict[str, Any]) -> str:
     worst = max(got) if got else float("nan")
     react = " ".join("-" if x is None else f"{x:.2f}" for x in reactions)
     ans = max(s["answer_s"] for s in r["sends"])
+    errors = "".join(f"\n    {s['at_s']:5.2f} s {s['text']!r}: {s['answer'].get('error')}"
+                     for s in r["sends"] if not s["answer"].get("ok"))
+    starved = "".join(f"\n    starvation at tick {x['tick']}, {x['since_last_send_s']} s after "
+                      f"the last send; replans then: {x['replans_around']}"
+                      for x in r["starved"])
     return (f"{r['label']:<10} starvations {r['starvations']}  faults {r['faults']}  "
             f"planner failures {r['planner_failures']}  falls {r['falls']}  answered "
             f"{answered}/{len(r['sends'])} (accepted {ok}, slowest answer {ans:.2f} s)  "
-            f"reaction max {worst:.2f} s: [{react}]")
+            f"reaction max {worst:.2f} s: [{react}]  planner latency ms "
+            f"{r['planner_latency_ms']}{errors}{starved}")
 
 
 def main() -> int:
@@ -135,6 +161,8 @@ def main() -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-baseline", action="store_true")
     p.add_argument("--json", default=None, help="write the results here")
+    p.add_argument("--out", default=None, help="keep the run directories here (default: a "
+                   "new temporary directory, kept)")
     args = p.parse_args()
     from rbfm_sdk.runtime.runner import resolve_bundle
 
@@ -147,22 +175,22 @@ def main() -> int:
     print(f"machine: {os.cpu_count()} CPUs, load average {load[0]:.2f} {load[1]:.2f} "
           f"{load[2]:.2f} at start", flush=True)
     results = []
-    with tempfile.TemporaryDirectory(prefix="bench_streaming_") as tmp:
-        root = Path(tmp)
-        for i in range(args.runs):
-            r = one_run(f"novel-{i}", args.seed + i, None, root)
-            print(_row(r), flush=True)
-            results.append(r)
-        if not args.no_baseline:
-            from rbfm_sdk.text import MiniLMTextEncoder, encode_table
+    root = Path(args.out or tempfile.mkdtemp(prefix="bench_streaming_"))
+    print(f"run directories under {root}", flush=True)
+    for i in range(args.runs):
+        r = one_run(f"novel-{i}", args.seed + i, None, root)
+        print(_row(r), flush=True)
+        results.append(r)
+    if not args.no_baseline:
+        from rbfm_sdk.text import MiniLMTextEncoder, encode_table
 
-            enc = MiniLMTextEncoder()
-            enc.serve_from_process()
-            pre = encode_table(enc, list(TEXTS))
-            enc.close()
-            r = one_run("table", args.seed, pre, root)
-            print(_row(r), flush=True)
-            results.append(r)
+        enc = MiniLMTextEncoder()
+        enc.serve_from_process(lowest_priority=False)
+        pre = encode_table(enc, list(TEXTS))
+        enc.close()
+        r = one_run("table", args.seed, pre, root)
+        print(_row(r), flush=True)
+        results.append(r)
     load = os.getloadavg()
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} at the end")
     novel = [r for r in results if r["label"].startswith("novel")]

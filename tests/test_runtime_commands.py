@@ -260,10 +260,12 @@ def test_a_flood_of_valid_commands_is_rate_limited():
         assert 200 <= ok <= 200 + MAX_RATE_HZ * elapsed + 1
         assert busy and all("busy: more than 200 commands/s" in a["error"] for a in busy)
         assert server.stats().busy == len(busy) == server.malformed and server.accepted == ok
+        assert send_command({"stop": True}, port=server.port, token_env=None)["ok"]  # never busy
         time.sleep(0.05)  # the bucket refills: served again
         assert send_command({"text": "after"}, port=server.port, token_env=None)["ok"]
     state.poll(0.0, 0)
     assert len(state.applied) == ok + 1  # only accepted commands reach the loop
+    assert state.stop_requested
 
 
 def test_a_shared_token_is_required_when_configured(monkeypatch, capsys):

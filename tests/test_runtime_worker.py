@@ -13,9 +13,9 @@ import pytest
 from rbfm_sdk.errors import PlannerError
 from rbfm_sdk.runtime.planner_worker import (
     PlanRequest,
+    PlanServer,
     ProcessPlannerWorker,
     ThreadPlannerWorker,
-    _Server,
 )
 from rbfm_sdk.runtime.replan import ReplanConfig
 from tests.fixtures.models import FixtureModels, write_fixture_models
@@ -57,7 +57,7 @@ def test_a_planner_that_cannot_load_is_refused_at_start(tmp_path):
 
 def test_text_is_encoded_once_and_cached(models):
     planner, encoder = models.load_planner()
-    server = _Server(planner, encoder)
+    server = PlanServer(planner, encoder)
     prefix = np.tile(np.concatenate([[0, 0, 0.78, 1, 0, 0, 0], np.zeros(29)]), (20, 1))
     for seq in range(3):
         reply = server.serve(PlanRequest(seq=seq, k0=0, prefix_w=prefix, text="bow",
@@ -123,7 +123,7 @@ def test_a_request_that_carries_its_embedding_is_planned_without_the_encoder(mod
     """The runtime encodes on the command side: the request's embedding is what the planner
     plans with, and the worker's encoder is never called (a bare text still works)."""
     planner, encoder = models.load_planner()
-    server = _Server(planner, encoder)
+    server = PlanServer(planner, encoder)
     prefix = np.tile(np.concatenate([[0, 0, 0.78, 1, 0, 0, 0], np.zeros(29)]), (20, 1))
     emb = encoder.encode("bow")
     encoder.calls = 0

@@ -194,7 +194,7 @@ def test_lookup_never_loads_and_a_lazy_child_starts_on_the_first_unknown_text(mo
     class FakeProcess:
         pid = 4242
 
-        def __init__(self) -> None:
+        def __init__(self, *, lowest_priority: bool = True) -> None:
             started.append(self)
 
         def encode(self, text: str) -> np.ndarray:

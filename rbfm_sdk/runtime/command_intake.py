@@ -92,7 +92,7 @@ class CommandIntake:
             self.count("refused")
             return refused("too many connections: every command slot is in use; this "
                            "reserved slot takes only {\"stop\": true}; closing"), True
-        if not self._take_allowance():
+        if not cmd.stop and not self._take_allowance():  # a stop is never "busy"
             self.count("malformed", "busy")
             return refused(f"busy: more than {MAX_RATE_HZ:g} commands/s; slow down"), False
         end = t0 + deadline_s - ANSWER_MARGIN_S

@@ -235,8 +235,10 @@ class Runtime:
 
     def _make_texts(self) -> TextService | None:
         """The command side's text service over the bundle's encoder (its table answers the
-        bundle's texts; the model serves from a child process, started now where the run
-        listens for live commands, else on the first text the table does not know).
+        bundle's texts; the model serves from a child process at normal priority, started
+        now where the run listens for live commands in real time (it is warmed before the
+        robot engages), else on the first text the table does not know: at nice 19 beside a
+        loaded 2-core machine its load took 15-51 s and a live text waited seconds).
         ``None`` for a model source that gives no encoder: its worker encodes bare texts."""
         if not isinstance(self.models, CommandTextSource):
             return None
@@ -244,10 +246,9 @@ class Runtime:
 
         encoder = self.models.text_encoder()
         close = encoder.close if isinstance(encoder, MiniLMTextEncoder) else None
-        if isinstance(encoder, MiniLMTextEncoder):  # waited for in real time: normal priority
-            live = self.config.port is not None
-            encoder.serve_from_process(start=live,
-                                       lowest_priority=not live or self.config.lockstep)
+        if isinstance(encoder, MiniLMTextEncoder):  # at normal priority: a text waits on it
+            encoder.serve_from_process(start=self.config.port is not None
+                                       and not self.config.lockstep, lowest_priority=False)
         return TextService(encoder, on_close=close)
 
     def _planner_models(self) -> ModelSource:
