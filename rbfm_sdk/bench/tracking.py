@@ -221,6 +221,8 @@ def load_cases(directory: str | Path, out: str | Path, *, seed: int, pushes: boo
     for i, (name, digest, frames) in enumerate(read):
         path = refs / f"{i:03d}.npz"
         np.savez(path, frames=frames)
+        # stated, so that the runtime's reader need not say which convention it assumed
+        path.with_name(path.name + ".json").write_text('{"fps": 50, "quat_order": "wxyz"}\n')
         push = None
         if i in pushed:
             rng = np.random.default_rng([seed, i])

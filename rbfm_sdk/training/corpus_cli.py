@@ -46,6 +46,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "later at its velocity then (export the planner trained on it with "
                         "the same target_lead_s); default 0")
     p.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
+    p.add_argument("--verify", action="store_true",
+                   help="execute every clip of --motions DIR under a tracker in the emulator "
+                        "and keep the measured 50 Hz frames of those that neither fall, "
+                        "drift >= 3 m, exceed 100 mm root-relative MPJPE in a frame nor "
+                        "fault; a card says why each dropped one was dropped")
+    p.add_argument("--motions", default=None, metavar="DIR",
+                   help="with --verify: the directory of motion files (every format the "
+                        "importers read, searched recursively)")
+    p.add_argument("--tracker", default="bundle", metavar="NAME",
+                   help="with --verify: bundle (the bundle's tracker, default), pd, or a spec "
+                        "policy (e.g. twist2, or a YAML path) with --tracker-model")
+    p.add_argument("--tracker-model", default=None, metavar="PATH",
+                   help="with --verify: your copy of the spec policy's model file")
+    p.add_argument("--bundle", default=None, metavar="DIR",
+                   help="with --verify: the bundle whose tracker runs (default: the demo)")
+    p.add_argument("--held-out", type=float, default=0.1, metavar="F",
+                   help="with --verify: the share of kept clips held out as the test split "
+                        "(by a hash of the name; default 0.1)")
 
 
 def _expert_overrides(args: argparse.Namespace) -> dict:
@@ -70,6 +88,10 @@ def run(args: argparse.Namespace) -> int:
     from rbfm_sdk.config import load_robot_config
     from rbfm_sdk.errors import ConfigError
 
+    if args.verify:
+        return _verify(args)
+    if args.motions is not None:
+        raise ConfigError("--motions DIR is read by --verify: give both")
     if not args.files and (args.fps is not None or args.quat_order is not None):
         raise ConfigError("--fps and --quat-order describe the --import files: give them "
                           "with --import FILE ...")
@@ -122,3 +144,34 @@ def _import(args: argparse.Namespace, robot) -> dict:  # noqa: ANN001
     results = [curator.curate(m) for m in motions]
     kept = [r.motion for r in results if r.motion is not None]
     return write_corpus(kept, args.out, name="imported", curation=curation_report(results))
+
+
+def _verify(args: argparse.Namespace) -> int:
+    """``--verify``: :func:`rbfm_sdk.training.verify.verify_corpus` with its flags checked."""
+    from rbfm_sdk.bench.tracking import parse_trackers
+    from rbfm_sdk.errors import ConfigError
+    from rbfm_sdk.runtime.runner import resolve_bundle
+    from rbfm_sdk.training.verify import verify_corpus
+
+    if not args.motions:
+        raise ConfigError("--verify needs --motions DIR (a directory of motion files)")
+    if args.files or args.expert:
+        raise ConfigError("--verify reads --motions DIR; --import and --expert are other "
+                          "sources")
+    if "," in args.tracker:
+        raise ConfigError(f"--tracker {args.tracker!r}: one tracker (bundle, pd or a spec)")
+    t0 = time.monotonic()
+    (tracker,) = parse_trackers(args.tracker, args.tracker_model)
+    bundle = resolve_bundle(args.bundle, engine="torchscript", preload_text=False)
+    card = verify_corpus(args.motions, args.out, tracker=tracker, bundle=bundle,
+                         held_out=args.held_out, fps=args.fps, quat_order=args.quat_order,
+                         log=lambda m: print(m, flush=True))
+    cur = card["curation"]
+    print(f"wrote {args.out}: {cur['kept']} of {cur['checked']} clips kept "
+          f"({cur['kept_s']:.1f} s; train {cur['splits']['train']}, test "
+          f"{cur['splits']['test']}), {cur['dropped']} dropped, {cur['refused']} refused, "
+          f"under {tracker.name} ({time.monotonic() - t0:.0f} s); card: "
+          f"{args.out}/VERIFY.md")
+    for name, why in cur["dropped_clips"].items():
+        print(f"  dropped {name}: {why}")
+    return 0
