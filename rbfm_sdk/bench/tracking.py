@@ -33,12 +33,12 @@ so it is no longer tracking). Metrics per episode: ``success``, ``fell``, ``faul
 ``failure`` (which criterion first, ``t_fail_s`` when), ``mpjpe_rel_mm`` (mean root-relative
 MPJPE: the :data:`~rbfm_sdk.kinematics.TRACKED_BODIES` relative to the root in its heading
 frame), ``max_mpjpe_rel_mm``, ``mpjpe_abs_mm`` (mean absolute MPJPE: the same bodies in the
-world, so the root's drift counts), ``drift_m`` (the largest global xy drift) and
-``final_drift_m``, ``joint_err_rad`` (mean absolute joint error), ``survival_s`` (seconds of
-the motion before a fall or fault; the whole motion without one) and ``survival`` (its share
-of the motion). The errors are means over the ticks before a fall or fault. Aggregates:
-rates with their 95 % Wilson interval, means with Student's t interval
-(:mod:`rbfm_sdk.bench.stats`).
+world, so the root's drift counts), ``drift_m`` (the largest global xy drift),
+``final_drift_m`` and ``mean_drift_m``, ``joint_err_rad`` (mean absolute joint error),
+``survival_s`` (seconds of the motion before a fall or fault; the whole motion without
+one) and ``survival`` (its share of the motion). The errors are means over the ticks
+before a fall or fault. Aggregates: rates with their 95 % Wilson interval, means with
+Student's t interval (:mod:`rbfm_sdk.bench.stats`).
 
 Resumable like the bench's other records: each episode's row goes to
 ``OUT/episodes/TRACKER/NNN.json`` with its key (the tracker and its model's sha256, the
@@ -352,6 +352,7 @@ def tracking_metrics(arrays: dict[str, np.ndarray], events: Sequence[dict[str, A
             "mpjpe_abs_mm": mean("abs_mm"),
             "drift_m": max((e["drift_m"] for e in errs), default=None),
             "final_drift_m": errs[-1]["drift_m"] if errs else None,
+            "mean_drift_m": mean("drift_m"),
             "joint_err_rad": float(np.abs(m[:, JOINTS] - r_[:, JOINTS]).mean())
             if len(rows) else None,
             "motion_s": round(motion_s, 2), "survival_s": round(survival_s, 2),
@@ -369,7 +370,8 @@ def aggregate(episodes: Sequence[dict[str, Any]]) -> dict[str, Any]:
         ci = wilson(k, len(episodes))
         out[key + "_ci"] = None if ci is None else list(ci)
     for key, high in (("mpjpe_rel_mm", None), ("mpjpe_abs_mm", None), ("drift_m", None),
-                      ("joint_err_rad", None), ("survival", 1.0), ("survival_s", None)):
+                      ("mean_drift_m", None), ("joint_err_rad", None), ("survival", 1.0),
+                      ("survival_s", None)):
         vals = [float(e[key]) for e in episodes if e.get(key) is not None]
         out[key] = float(np.mean(vals)) if vals else None
         ci = t_interval(vals, low=0.0, high=high)
