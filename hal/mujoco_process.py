@@ -31,6 +31,9 @@ The loop's side, :class:`MujocoProcessBackend`:
   loop turns into a fault and damping on that tick.
 * ``write_command()`` validates, then copies the five arrays into the command region
   (no allocation).
+* A frozen child (stopped by SIGSTOP or a debugger, or hung: :meth:`~MujocoProcessBackend.
+  frozen_s`) never holds the caller: the pipe operations give up on it at once, and
+  ``close()`` kills it instead of waiting; ``close()`` takes at most :data:`CLOSE_TIMEOUT_S`.
 * The child exits when the parent dies (the pipe reaches end-of-file, or its parent pid
   changes) after damping its motors; the parent owns the shared memory and unlinks it on
   every exit path (``close()``, a failed ``connect()``, a dead child); if the parent itself
@@ -512,8 +515,8 @@ class MujocoProcessBackend(RobotBackend):
 
     def _call(self, op: str, *args: Any) -> Any:
         """``op`` in the child and its answer; a :class:`HalError` after
-        :data:`RPC_TIMEOUT_S`, or as soon as the child is seen frozen (no new sample for
-        :data:`FROZEN_AFTER_S`: it cannot answer, so nobody waits longer for it)."""
+        :data:`RPC_TIMEOUT_S`, or as soon as the child counts as frozen (:meth:`frozen_s`:
+        it cannot answer, so nobody waits longer for it)."""
         self._require_connected(op)
         if self._conn is None or self._dead is not None:
             raise HalError(f"mujoco process: {op}: {self._dead or 'not connected'}")
