@@ -158,6 +158,16 @@ class PlannerWorker(abc.ABC):
         requests after it. Nothing to do for a worker that holds nothing."""
         return None
 
+    @property
+    def pid(self) -> int | None:
+        """The worker's own process, if it has one (CPU placement pins it)."""
+        return None
+
+    @property
+    def exitcode(self) -> int | None:
+        """How the worker's process ended (``None``: running, or no process of its own)."""
+        return None
+
     def wait_ready(self, timeout_s: float) -> None:
         """Block until the planner has loaded; :class:`PlannerError` if it failed to load,
         died or took longer than ``timeout_s``."""
@@ -294,6 +304,10 @@ class ProcessPlannerWorker(PlannerWorker):
     @property
     def alive(self) -> bool:
         return self._proc is not None and not self._broken and self._proc.is_alive()
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._proc is None else int(self._proc.pid)
 
     @property
     def exitcode(self) -> int | None:

@@ -217,7 +217,7 @@ class Replanner:
             return f"planner failed to load: {self.worker.load_error.splitlines()[0]}"
         if not self.worker.alive:
             self.dead = True
-            code = getattr(self.worker, "exitcode", None)
+            code = self.worker.exitcode
             return f"planner worker died (exit code {code})"
         if not self.worker.ready:
             self.worker.poll(0.0)

@@ -485,15 +485,14 @@ class Runtime:
                 placed.setdefault("loop_process_threads", {})[tid] = _set_affinity(
                     tid, other)
         placed["emulator"] = _set_affinity(emulator, other, all_threads=True)
-        planner = getattr(self.worker, "_proc", None)  # planner_worker exposes no pid (yet)
-        pid = getattr(planner, "pid", None)
+        pid = None if self.worker is None else self.worker.pid
         if isinstance(pid, int):
             placed["planner"] = _set_affinity(pid, other, all_threads=True)
-            for child in _children(pid):  # its text encoder's process, loading at nice 19
+            for child in _children(pid):  # its own text encoder's process, if any (nice 19)
                 placed.setdefault("planner_children", {})[child] = _set_affinity(
                     child, other, all_threads=True)
         text_pid = self._text_encoder_pid()
-        if text_pid is not None:  # the command side's encoder process, at nice 19
+        if text_pid is not None:  # the command side's encoder process
             placed["text_encoder"] = _set_affinity(text_pid, other, all_threads=True)
         self.placement = placed
         return before
@@ -518,7 +517,7 @@ class Runtime:
         run: :meth:`run`)."""
         got: dict[str, str] = {}
         emulator = getattr(self.backend, "pid", None) if self.backend is not None else None
-        planner = getattr(getattr(self.worker, "_proc", None), "pid", None)
+        planner = None if self.worker is None else self.worker.pid
         helpers = self.placement.get("loop_process_threads", {})
         for tid in helpers:
             try:
