@@ -18,9 +18,10 @@ supervisor fault; a file the importers refuse is dropped with their reason.
 The output is a corpus directory (:func:`rbfm_sdk.training.corpus.write_corpus`: what
 ``rbfm-sdk train planner`` reads), each kept clip labelled from its file name
 (:func:`~rbfm_sdk.training.importers.label_from_name`) and assigned to ``train`` or to the
-held-out ``test`` split by a hash of its name (``held_out``: the share held out), with the
-dataset card (``card.json`` / ``CARD.md``) and the verification card (``VERIFY.md`` /
-``verify.json``): how many clips were kept, and for each dropped one why.
+held-out ``test`` split by a hash of its name (:func:`held_out_names`; ``held_out``: the
+share held out), with the dataset card (``card.json`` / ``CARD.md``) and the verification
+card (``VERIFY.md`` / ``verify.json``): how many clips were kept, and for each dropped one
+why.
 """
 
 from __future__ import annotations
@@ -130,6 +131,19 @@ def clip_name(case: MotionCase) -> str:
     return str(p.with_suffix("")).replace("/", "__")
 
 
+def held_out_names(names: list[str], share: float) -> set[str]:
+    """The names of the held-out split: ``round(share * len(names))`` of them (at least one
+    where ``share > 0`` and there are two or more), those whose name hashes lowest — so a
+    clip's split depends on its name and the directory's size only, not on file order."""
+    import hashlib
+
+    if share <= 0.0 or len(names) < 2:
+        return set()
+    k = min(len(names) - 1, max(1, round(share * len(names))))
+    ranked = sorted(names, key=lambda n: hashlib.sha256(n.encode()).hexdigest())
+    return set(ranked[:k])
+
+
 def verify_corpus(motions: str | Path, out: str | Path, *, tracker: TrackerChoice,
                   bundle: Any, held_out: float = 0.1, fps: float | None = None,
                   quat_order: str | None = None, exact: bool = False,
@@ -137,7 +151,7 @@ def verify_corpus(motions: str | Path, out: str | Path, *, tracker: TrackerChoic
     """Verify every clip of ``motions`` (module docstring) and write the corpus of the kept
     ones to ``out``; returns the dataset card (its ``curation`` the verification card).
     :class:`ConfigError` when no clip is kept (the verification card is written anyway)."""
-    from rbfm_sdk.training.corpus import hash_split, single_label, write_corpus
+    from rbfm_sdk.training.corpus import single_label, write_corpus
     from rbfm_sdk.training.importers import label_from_name
 
     if not 0.0 <= held_out < 1.0:
@@ -147,9 +161,10 @@ def verify_corpus(motions: str | Path, out: str | Path, *, tracker: TrackerChoic
                                          quat_order=quat_order, exact=exact, log=log)
     motions_out = []
     rows = []
+    test = held_out_names([clip_name(r.case) for r in clips if r.kept], held_out)
     for r in clips:
         name = clip_name(r.case)
-        split = hash_split(name, (1.0 - held_out, 0.0, held_out))
+        split = "test" if name in test else "train"
         m = r.metrics
         rows.append({"clip": r.case.name, "name": name, "kept": r.kept, "reason": r.reason,
                      "split": split if r.kept else None, "seconds": m["motion_s"],
