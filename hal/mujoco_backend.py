@@ -252,7 +252,7 @@ class MujocoBackend(RobotBackend):
         reset it to the model's reference pose meanwhile) and stop the physics there."""
         nq, d = self.model.nq, self.data
         d.qpos[:], d.qvel[:] = self._good[:nq], self._good[nq:]
-        d.xfrc_applied[:] = 0.0
+        d.xfrc_applied[:] = 0.0  # (the sensors' mj_forward never resets: only mj_step)
         self._pushes.clear()
         self._history.clear()  # a delayed read must not show the teleport either
         self._dirty = True

@@ -186,3 +186,4 @@ def test_a_non_finite_velocity_is_caught_before_mujoco_sees_it(robot):
                                  "by t = 0.024 s")
         watch.clear()
         assert not watch.unstable and not watch.check(14)
+
