@@ -21,7 +21,7 @@ from rbfm_sdk.hal.base import RobotBackend
 #: the SCHED_FIFO priority of the loop's thread in real time, where the OS permits it
 #: (``RunConfig.rt_priority``; ros2_control's default too): the loop's ticks then preempt
 #: whatever else runs on its CPU. Measured, ``benchmarks/bench_realtime.py --beside both
-#: --sched both``: see the README ("Real-time scheduling").
+#: --sched both``: see docs/realtime.md ("Real-time scheduling").
 DEFAULT_RT_PRIORITY = 50
 
 

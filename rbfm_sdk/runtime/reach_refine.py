@@ -7,7 +7,7 @@ The paper's planner alone brings the hand to the target (§3.2); ours brings it 
 joints in the tracker's goal window toward an inverse-kinematics solution that puts the palm
 (:data:`~rbfm_sdk.kinematics.HAND_POINT_M`) on the target, solved from the *measured* frame:
 the body the arm hangs from as it is, not as planned, so a walk that lags its plan still
-reaches. The README's "Reach refinement" has what it does to the reaching benchmarks.
+reaches. docs/reaching.md ("Reach refinement") has what it does to the reaching benchmarks.
 
 Each tick, after the command is written, the loop calls :meth:`ReachRefiner.update` with the
 measured frame and the target seen then; :meth:`ReachRefiner.apply` changes the goal
