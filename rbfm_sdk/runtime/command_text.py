@@ -23,7 +23,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from rbfm_sdk.errors import RbfmError
+from rbfm_sdk.errors import ConfigError, RbfmError
 from rbfm_sdk.interfaces import TextEncoder
 
 MAX_PENDING = 8  # texts waiting for the encoder; more are refused at once
@@ -59,11 +59,14 @@ class TextService:
     """See the module docstring. ``encoder``: any
     :class:`~rbfm_sdk.interfaces.TextEncoder` (one with ``lookup``, as
     :class:`~rbfm_sdk.text.MiniLMTextEncoder`, answers its table without the queue).
-    ``on_close``: called by :meth:`close` (the encoder's child process ends there)."""
+    ``on_close``: called by :meth:`close` (the encoder's child process ends there);
+    ``pid``: that process's pid, if any (the runtime places it)."""
 
     def __init__(self, encoder: TextEncoder, *, max_pending: int = MAX_PENDING,
-                 on_close: Callable[[], None] | None = None) -> None:
+                 on_close: Callable[[], None] | None = None,
+                 pid: Callable[[], int | None] | None = None) -> None:
         self.encoder = encoder
+        self._pid = pid
         self.dim = int(encoder.dim)
         self._lookup = encoder.lookup if isinstance(encoder, TableTextEncoder) else None
         self._max_pending = max_pending
@@ -76,6 +79,37 @@ class TextService:
         self.error: str | None = None  # the warm-up's failure, if any
         self.warm_s: float | None = None
         self.encoded = 0  # texts the model encoded (not the table)
+
+    @classmethod
+    def for_models(cls, models: object, *, eager: bool) -> TextService | None:
+        """The service over ``models``' encoder (``None`` for a model source that gives
+        none: its planner worker encodes bare texts). A bundle's MiniLM model serves from a
+        child process at normal priority (a text waits on it: at nice 19 beside a loaded
+        2-core machine its load took 15-51 s and one encode seconds), started now with
+        ``eager`` (a run that warms it before the robot engages), else on the first text
+        the table does not know."""
+        if not isinstance(models, CommandTextSource):
+            return None
+        from rbfm_sdk.text import MiniLMTextEncoder
+
+        encoder = models.text_encoder()
+        if not isinstance(encoder, MiniLMTextEncoder):
+            return cls(encoder)
+        encoder.serve_from_process(start=eager, lowest_priority=False)
+        return cls(encoder, on_close=encoder.close, pid=lambda: encoder.pid)
+
+    @property
+    def pid(self) -> int | None:
+        """The encoder's own process, if it has one and it has started."""
+        return None if self._pid is None else self._pid()
+
+    def encode_given(self, text: str) -> np.ndarray:
+        """A text given before the run (``--text``, ``--script``, a replay's commands),
+        encoded now; :class:`~rbfm_sdk.errors.ConfigError` names it if it cannot be."""
+        try:
+            return self.encode_now(text)
+        except TextRefused as exc:
+            raise ConfigError(f"text {text!r}: cannot be encoded before the run: {exc}") from exc
 
     def known(self, text: str) -> np.ndarray | None:
         """The embedding of ``text`` if it is answered without the model, else ``None``."""

@@ -44,7 +44,7 @@ from rbfm_sdk.runtime.clock import Clock, StepClock, WallClock
 from rbfm_sdk.runtime.command_model import parse_script
 from rbfm_sdk.runtime.command_server import CommandServer
 from rbfm_sdk.runtime.command_state import CommandState
-from rbfm_sdk.runtime.command_text import CommandTextSource, TextRefused, TextService
+from rbfm_sdk.runtime.command_text import TextService
 from rbfm_sdk.runtime.loop import ControlLoop
 from rbfm_sdk.runtime.models_source import (  # noqa: F401  (re-exported)
     DEMO_BUNDLE,
@@ -53,6 +53,13 @@ from rbfm_sdk.runtime.models_source import (  # noqa: F401  (re-exported)
     ModelSource,
     pick_engine,
     resolve_bundle,
+)
+from rbfm_sdk.runtime.placement import (
+    children_of,
+    set_affinity,
+    set_fifo,
+    spawn_spinner,
+    threads_of,
 )
 from rbfm_sdk.runtime.planner_worker import PlannerWorker, make_worker
 from rbfm_sdk.runtime.profile import StartupTimer, TickProfiler
@@ -126,7 +133,8 @@ class Runtime:
             policy = PolicyTracker.load(c.policy, r)  # checked (hash, shapes, joints) first
             mark("policy_load")
         elif reference is None:
-            self.texts = self._make_texts()
+            self.texts = TextService.for_models(
+                self.models, eager=c.port is not None and not c.lockstep)
             self.worker = self._worker_given or make_worker(c.worker, self._planner_models(),
                                                             torch_threads=c.torch_threads)
             self.worker.start()  # the planner loads in parallel with everything below
@@ -150,7 +158,7 @@ class Runtime:
         mark("hal_create")
         commands = CommandState(text=c.text, target_w=c.target_w, cmd_vel=c.cmd_vel,
                                 schedule=parse_script(c.script) if c.script else None,
-                                encode=None if self.texts is None else self._encode_given)
+                                encode=None if self.texts is None else self.texts.encode_given)
         if self.texts is not None:
             mark("text_encode")  # the initial and scripted texts (the table answers most)
         if c.port is not None:
@@ -233,39 +241,12 @@ class Runtime:
                                        if isinstance(self.models, BundleModels) else None},
                                       bundle=bundle)
 
-    def _make_texts(self) -> TextService | None:
-        """The command side's text service over the bundle's encoder (its table answers the
-        bundle's texts; the model serves from a child process at normal priority, started
-        now where the run listens for live commands in real time (it is warmed before the
-        robot engages), else on the first text the table does not know: at nice 19 beside a
-        loaded 2-core machine its load took 15-51 s and a live text waited seconds).
-        ``None`` for a model source that gives no encoder: its worker encodes bare texts."""
-        if not isinstance(self.models, CommandTextSource):
-            return None
-        from rbfm_sdk.text import MiniLMTextEncoder
-
-        encoder = self.models.text_encoder()
-        close = encoder.close if isinstance(encoder, MiniLMTextEncoder) else None
-        if isinstance(encoder, MiniLMTextEncoder):  # at normal priority: a text waits on it
-            encoder.serve_from_process(start=self.config.port is not None
-                                       and not self.config.lockstep, lowest_priority=False)
-        return TextService(encoder, on_close=close)
-
     def _planner_models(self) -> ModelSource:
         """The planner worker's model source: with a text service on the command side the
         worker loads no encoder model of its own (requests carry their embeddings)."""
         if self.texts is not None and isinstance(self.models, BundleModels):
             return dataclasses.replace(self.models, preload_text=False)
         return self.models
-
-    def _encode_given(self, text: str) -> np.ndarray:
-        """A text given before the run (``--text``, ``--script``, a replay's commands),
-        encoded now: refused here, by name, if it cannot be."""
-        assert self.texts is not None
-        try:
-            return self.texts.encode_now(text)
-        except TextRefused as exc:
-            raise ConfigError(f"text {text!r}: cannot be encoded before the run: {exc}") from exc
 
     def _warm_up_texts(self) -> None:
         """Real time with a live channel: load the text encoder's model before the robot
@@ -395,7 +376,7 @@ class Runtime:
         sched = None  # the calling thread's scheduling before the run, given back after it
         if self.config.rt_priority is not None and realtime:
             sched = os.sched_getscheduler(0), os.sched_getparam(0)
-            self.recorder.meta["rt_priority"] = _set_fifo(self.config.rt_priority)
+            self.recorder.meta["rt_priority"] = set_fifo(self.config.rt_priority)
         restore = self._place_cpus() if realtime else None
         prio = self.config.rt_priority
         if (sched is not None and prio is not None
@@ -405,7 +386,7 @@ class Runtime:
             gc.freeze()  # _open): full collections on a tick traverse only the run's own
         if self.watchdog is not None:
             self.watchdog.start()
-        spinner = (_spinner(self.placement["loop"])
+        spinner = (spawn_spinner(self.placement["loop"])
                    if self.placement.get("pinned") and self.config.idle_spinner else None)
         if spinner is not None:
             self.placement["idle_spinner"] = spinner
@@ -433,7 +414,7 @@ class Runtime:
                 os.kill(spinner, signal.SIGKILL)
                 os.waitpid(spinner, 0)
             for tid, cpus in (restore or {}).items():
-                _set_affinity(tid, cpus)  # a thread that ended meanwhile: refused, ignored
+                set_affinity(tid, cpus)  # a thread that ended meanwhile: refused, ignored
             if sched is not None:  # not FIFO for the write-out, nor for a next run
                 os.sched_setscheduler(0, *sched)
             for tid, old in self._helper_sched.items():
@@ -474,34 +455,28 @@ class Runtime:
         loop_cpus, other = {cpus[-1]}, set(cpus[:-1])
         before = {0: os.sched_getaffinity(0)}
         placed: dict[str, Any] = {"pinned": True, "cpus": cpus}
-        placed["loop"] = _set_affinity(0, loop_cpus)
+        placed["loop"] = set_affinity(0, loop_cpus)
         me = threading.get_native_id()
-        for tid in _threads(os.getpid()):
+        for tid in threads_of(os.getpid()):
             if tid != me:
                 try:
                     before[tid] = os.sched_getaffinity(tid)
                 except OSError:  # ended meanwhile
                     continue
-                placed.setdefault("loop_process_threads", {})[tid] = _set_affinity(
+                placed.setdefault("loop_process_threads", {})[tid] = set_affinity(
                     tid, other)
-        placed["emulator"] = _set_affinity(emulator, other, all_threads=True)
+        placed["emulator"] = set_affinity(emulator, other, all_threads=True)
         pid = None if self.worker is None else self.worker.pid
         if isinstance(pid, int):
-            placed["planner"] = _set_affinity(pid, other, all_threads=True)
-            for child in _children(pid):  # its own text encoder's process, if any (nice 19)
-                placed.setdefault("planner_children", {})[child] = _set_affinity(
+            placed["planner"] = set_affinity(pid, other, all_threads=True)
+            for child in children_of(pid):  # its own text encoder's process, if any (nice 19)
+                placed.setdefault("planner_children", {})[child] = set_affinity(
                     child, other, all_threads=True)
-        text_pid = self._text_encoder_pid()
+        text_pid = None if self.texts is None else self.texts.pid
         if text_pid is not None:  # the command side's encoder process
-            placed["text_encoder"] = _set_affinity(text_pid, other, all_threads=True)
+            placed["text_encoder"] = set_affinity(text_pid, other, all_threads=True)
         self.placement = placed
         return before
-
-    def _text_encoder_pid(self) -> int | None:
-        from rbfm_sdk.text import MiniLMTextEncoder
-
-        enc = None if self.texts is None else self.texts.encoder
-        return enc.pid if isinstance(enc, MiniLMTextEncoder) else None
 
     def _raise_others(self, priority: int) -> dict[str, str]:
         """With the loop's thread at SCHED_FIFO ``priority``: the emulator's threads at
@@ -524,15 +499,16 @@ class Runtime:
                 self._helper_sched[tid] = os.sched_getscheduler(tid), os.sched_getparam(tid)
             except OSError:  # ended meanwhile
                 pass
-        said = {_set_fifo(max(1, priority - 8), tid) for tid in self._helper_sched}
+        said = {set_fifo(max(1, priority - 8), tid) for tid in self._helper_sched}
         if said:
             got["loop_process_threads"] = " / ".join(sorted(said))
         for name, pid, prio in (("emulator", emulator, max(1, priority - 5)),
                                 ("planner", planner, max(1, priority - 10)),
-                                ("text_encoder", self._text_encoder_pid(),
+                                ("text_encoder", None if self.texts is None
+                                 else self.texts.pid,
                                  max(1, priority - 12))):
             if isinstance(pid, int):
-                got[name] = _set_fifo(prio, pid, all_threads=True)
+                got[name] = set_fifo(prio, pid, all_threads=True)
         return got
 
     def _finish(self) -> dict[str, Any]:
@@ -646,94 +622,6 @@ def _emulator_kind(backend: RobotBackend | None) -> str | None:
     return None
 
 
-#: the spinner's whole program: on the given CPU at SCHED_IDLE, spin while its parent lives
-_SPIN = ("import os, sys\n"
-         "parent = int(sys.argv[2])\n"
-         "os.sched_setaffinity(0, {int(sys.argv[1])})\n"
-         "os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))\n"
-         "while os.getppid() == parent:\n"
-         "    pass\n")
-
-
-def _spinner(cpus: object) -> int | None:
-    """A process that keeps the loop's CPU (``cpus``: the one it is pinned to) busy between
-    ticks at SCHED_IDLE, below every other task: any thread that wants the CPU preempts it
-    at once, and the CPU never halts. On this project's 2-core virtual machine a tick that
-    follows a halted CPU runs slower than one that follows a busy CPU (the loop was faster
-    beside a training run than quiet). ``python benchmarks/bench_realtime.py --duration 60
-    --only process --pin on --idle both --repeat 2``, quiet: tick compute p50 2.32 / 2.64 ms
-    with the spinner against 2.44 / 3.42 ms without, tracker p99 1.84 / 2.13 against 1.88 /
-    2.33 ms. Beside a training run the trainer kept its rate (2.95 optimiser steps/s; 0.80
-    when instead the loop's thread polled its CPU under SCHED_FIFO, which no normal task
-    preempts).
-    It is spawned under normal scheduling and drops itself to SCHED_IDLE (a child of the
-    loop's SCHED_FIFO thread would otherwise start its interpreter at the loop's priority, on
-    its CPU; ``posix_spawn`` refuses SCHED_IDLE itself), ends with the run, or by itself
-    when its parent is gone. Returns its pid; ``None`` (the CPU halts between ticks,
-    as before) where it cannot start."""
-    if not (isinstance(cpus, list) and len(cpus) == 1 and hasattr(os, "posix_spawn")
-            and hasattr(os, "SCHED_IDLE")):
-        return None
-    try:
-        return os.posix_spawn(sys.executable, [sys.executable, "-S", "-c", _SPIN,
-                                               str(cpus[0]), str(os.getpid())], os.environ,
-                              scheduler=(os.SCHED_OTHER, os.sched_param(0)),
-                              file_actions=[(os.POSIX_SPAWN_OPEN, fd, os.devnull, os.O_RDWR, 0)
-                                            for fd in (0, 1, 2)])
-    except OSError:
-        return None
-
-
-def _set_affinity(pid: int, cpus: set[int], *, all_threads: bool = False) -> list[int] | str:
-    """``sched_setaffinity`` of ``pid`` (0: the calling thread), with ``all_threads`` of
-    every thread of that process (Linux sets one thread's; ``/proc/PID/task`` lists them).
-    Returns the CPUs set, or why not."""
-    tids = (_threads(pid) or [pid]) if all_threads else [pid]
-    try:
-        for tid in tids:
-            os.sched_setaffinity(tid, cpus)
-    except (OSError, AttributeError) as exc:
-        return f"refused: {exc}"
-    return sorted(cpus)
-
-
-def _threads(pid: int) -> list[int]:
-    """The thread ids of process ``pid`` (Linux ``/proc/PID/task``; ``[]`` where
-    unreadable)."""
-    try:
-        return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-    except OSError:
-        return []
-
-
-def _children(pid: int) -> list[int]:
-    """The child processes of ``pid`` (Linux ``/proc/PID/task/TID/children``; ``[]`` where
-    unreadable)."""
-    found: list[int] = []
-    try:
-        for tid in _threads(pid):
-            with open(f"/proc/{pid}/task/{tid}/children") as f:
-                found += [int(c) for c in f.read().split()]
-    except (OSError, ValueError):
-        pass
-    return found
-
-
-def _set_fifo(priority: int, pid: int = 0, *, all_threads: bool = False) -> str:
-    """Real-time scheduling for thread ``pid`` (0: the calling thread, the loop's), as the
-    paper isolates its controller process; with ``all_threads`` every thread of process
-    ``pid``. :meth:`Runtime.run` gives the loop's thread, and the other threads of its
-    process (:meth:`Runtime._raise_others`), their old scheduling back when the loop ends
-    (the child processes end with the run)."""
-    tids = (_threads(pid) or [pid]) if all_threads else [pid]
-    try:
-        for tid in tids:
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError) as exc:
-        return f"refused: {exc}"
-    return f"SCHED_FIFO {priority}"
-
-
 def run_once(config: RunConfig, models: ModelSource | None = None) -> dict[str, Any]:
     """Build, run and close a runtime; return its summary."""
     with Runtime(config, models) as rt:
@@ -745,3 +633,6 @@ def first_tick_reflecting(arrays: dict[str, np.ndarray], cmd_seq: int) -> int | 
     prediction planned with command ``cmd_seq`` or later, or ``None``."""
     hits = np.flatnonzero(arrays["cmd_seq"] >= cmd_seq)
     return int(hits[0]) if hits.size else None
+
+
+_spinner, _children = spawn_spinner, children_of  # the old names (tests/test_hal_mujoco_process.py)
