@@ -17,15 +17,20 @@ holds.
   otherwise; every visited state is labelled.
 * **Labels live in the student's action space.** The student is the bundle's BFM with its
   observation spec *and its PD gains* (so a candidate bundle runs in the unchanged runtime,
-  gait blend and supervisor): its target is ``default_q + action_scale·a + tau_ff/kp_s``
-  (``feedforward = "inverse_dynamics"``, computed by the runtime from the reference). The
-  teacher's target ``q_t`` is for *its* gains (TWIST2: kp 100/150/40/4, softer than the
-  bundle's 350/300/200/40), so it is first mapped to the student's gains by matching the PD
-  torque at the labelled state, ``kp_s(q_s − q) − kd_s·dq = kp_t(q_t − q) − kd_t·dq``
+  gait blend and supervisor): its target is ``default_q + action_scale·a + ff`` with
+  ``ff = tau_ff/kp_s`` under ``feedforward = "inverse_dynamics"`` and 0 under ``"none"``.
+  The teacher's target ``q_t`` is for *its* gains (TWIST2: kp 100/150/40/4, softer than
+  the bundle's 350/300/200/40), so it is first mapped to the student's gains by matching
+  the PD torque at the labelled state, ``kp_s(q_s − q) − kd_s·dq = kp_t(q_t − q) − kd_t·dq``
   (:func:`student_target`), clamped into the joint limits; the label is then that target
   minus the student's feed-forward, in raw action units (:func:`distill_label`). Executing
   the teacher's ``q_t`` under the student's stiffer gains instead over-drives every joint
-  by ``kp_s/kp_t`` (3.5× on the hips).
+  by ``kp_s/kp_t`` (3.5× on the hips). By default the student's spec is changed to
+  ``feedforward = "none"`` (:func:`train_distill`): the demo's inverse-dynamics
+  feed-forward, small on the synthetic corpus (≤ 0.22 rad), is 0.3-0.6 rad (median tick)
+  and up to 10 rad on the ankles of TWIST2's retargeted human walks — a model-based term
+  that the teacher's labels would have to cancel, and that slams the ankles into their
+  limits whenever the student does not.
 * **Training** fine-tunes the tracker it is given (by default the demo bundle's,
   ``rbfm_sdk/bundles/demo``) with a fixed number of minibatch steps per iteration drawn
   uniformly from the aggregated data (the newest ``max_shards`` iterations), so an
@@ -42,7 +47,7 @@ import json
 import math
 import shutil
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -156,6 +161,8 @@ def run_distill_episode(robot: RobotConfig, ref: np.ndarray, spec, teacher: Teac
     """Roll out reference ``ref`` ``(T, 36)`` (already cut to the episode's window) and
     label every visited state with the teacher's action in the student's action space.
     ``student``: ``(proprio, actions, goals) -> raw action`` or None (teacher only)."""
+    ref = ref.copy()  # a corpus frame at a limit in float32 is outside it in float64
+    ref[:, JOINTS] = np.clip(ref[:, JOINTS], robot.q_min, robot.q_max)
     backend, friction, mass = cached_emulator(
         robot, float(rng.uniform(0.0, cfg.max_command_latency_s)))
     n_ticks = min(len(ref), int(cfg.episode_s * spec.fps))
@@ -227,10 +234,11 @@ def beta_at(cfg: DistillConfig, it: int) -> float:
 def train_distill(robot: RobotConfig, sources: list[MotionSource], teacher: TeacherPolicy,
                   out_dir: str | Path, *, cfg: DistillConfig | None = None,
                   init: str | Path | None = DEFAULT_INIT, resume: bool = True,
-                  progress=print) -> Path:
+                  feedforward: str | None = "none", progress=print) -> Path:
     """DAgger from ``teacher`` over ``sources`` into the tracker of ``init`` (a bundle or a
-    checkpoint; None: fresh demo-size weights); see the module docstring. Returns the
-    checkpoint path."""
+    checkpoint; None: fresh demo-size weights), its observation spec's ``feedforward`` set
+    to ``feedforward`` (None: kept as ``init`` has it); see the module docstring. Returns
+    the checkpoint path."""
     import torch
 
     from rbfm_sdk.models.checkpoint import load_tracker_checkpoint, save_checkpoint
@@ -253,6 +261,9 @@ def train_distill(robot: RobotConfig, sources: list[MotionSource], teacher: Teac
     else:
         tracker_cfg = TrackerConfig.demo()
         net = build_tracker(tracker_cfg)
+    if not start and feedforward is not None and feedforward != tracker_cfg.obs.feedforward:
+        tracker_cfg = replace(tracker_cfg, obs=replace(tracker_cfg.obs, feedforward=feedforward))
+        progress(f"student feed-forward: {feedforward}")
     spec = tracker_cfg.obs
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     if start and optim_path.exists():

@@ -28,12 +28,17 @@ def add_distill_arguments(parser: argparse.ArgumentParser) -> None:
                         f"(repeatable; default: {', '.join(DEFAULT_HOLDOUT)})")
     g.add_argument("--expert-corpus", action="append", default=[], metavar="DIR",
                    help="an expert-recorded corpus to add (repeatable)")
-    g.add_argument("--teacher-weight", type=float, default=2.0)
-    g.add_argument("--corpus-weight", type=float, default=1.0)
-    g.add_argument("--expert-weight", type=float, default=1.0)
+    g.add_argument("--teacher-weight", type=float, default=2.0,
+                   help="relative share of episodes on --teacher-motions (default 2)")
+    g.add_argument("--corpus-weight", type=float, default=1.0, help="... on --corpus (1)")
+    g.add_argument("--expert-weight", type=float, default=1.0,
+                   help="... on the --expert-corpus motions (1)")
     g.add_argument("--init", default="demo", metavar="BUNDLE|CKPT",
                    help="tracker to fine-tune (default: the shipped demo bundle's; 'none': "
                         "fresh weights)")
+    g.add_argument("--feedforward", choices=("none", "inverse_dynamics", "keep"),
+                   default="none", help="the student's feed-forward (default none: the "
+                   "inverse dynamics of retargeted human motion reaches 10 rad on the ankles)")
     g.add_argument("--beta-decay", type=int, default=12,
                    help="iterations over which the teacher's share decays to 0")
 
@@ -94,6 +99,7 @@ def run_distill(args: argparse.Namespace) -> int:
     teacher = TeacherPolicy.load(robot, args.teacher, args.teacher_model)
     init = {"none": None, "demo": DEFAULT_INIT}.get(args.init, args.init)
     ckpt = train_distill(robot, sources, teacher, Path(args.out), cfg=cfg, init=init,
-                         resume=not args.fresh)
+                         resume=not args.fresh,
+                         feedforward=None if args.feedforward == "keep" else args.feedforward)
     print(f"wrote {ckpt} (curve: {Path(args.out) / 'curve.csv'})")
     return 0
