@@ -54,7 +54,7 @@ from rbfm_sdk.errors import ConfigError, HalError
 from rbfm_sdk.g1_model import DEFAULT_BODIES, ROOT_BODY, build_model, load_body_table
 from rbfm_sdk.hal.base import BackendOptions, RobotBackend
 from rbfm_sdk.hal.mujoco_realtime import RealtimePacer, RealtimeStats
-from rbfm_sdk.hal.mujoco_stability import StabilityWatch, describe
+from rbfm_sdk.hal.mujoco_stability import StabilityWatch, describe, route_warnings
 from rbfm_sdk.hal.types import Fault, JointCommand, RobotState, RootPose
 
 MARKER_SIZE = np.array([0.03, 0.0, 0.0])  # render_frame markers: sphere radius (m)
@@ -160,6 +160,7 @@ class MujocoBackend(RobotBackend):
     # ------------------------------------------------------------------ lifecycle hooks
 
     def _connect(self) -> None:
+        route_warnings()  # MuJoCo's messages to logging, not MUJOCO_LOG.TXT in the cwd
         o = self.options
         self.model = build_model(self.robot, load_body_table(o.body_table), timestep_s=o.timestep_s)
         self.data = mujoco.MjData(self.model)

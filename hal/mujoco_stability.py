@@ -19,6 +19,7 @@ step's start): a few µs a tick against ~1.7 ms of physics.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -38,6 +39,20 @@ WATCHED: dict[int, str] = {
 }
 NON_FINITE = 100  # code: a non-finite velocity that no warning counted yet
 NAMES = {int(w): w.name for w in (getattr(W, n) for n in dir(W) if n.startswith("mjWARN_"))}
+_log = logging.getLogger("rbfm_sdk.hal.mujoco")
+
+
+def _log_warning(message: str) -> None:
+    _log.warning("MuJoCo: %s", message.strip())
+
+
+def route_warnings() -> None:
+    """Send MuJoCo's warning messages to this module's logger. Without a handler MuJoCo
+    prints them and appends them to ``MUJOCO_LOG.TXT`` in the current directory, a file in
+    the user's working tree; the warning *counters* that :class:`StabilityWatch` reads are
+    kept either way. Idempotent; called when an emulator connects."""
+    if mujoco.get_mju_user_warning() is not _log_warning:
+        mujoco.set_mju_user_warning(_log_warning)
 
 
 class StabilityWatch:

@@ -32,7 +32,9 @@ def _counted(sim: MujocoBackend) -> bool:
     return bool(sim.data.warning.number[list(WATCHED)].any())
 
 
-def test_a_1e308_n_push_is_a_named_fault_and_the_physics_halts_where_it_was(robot):
+def test_a_1e308_n_push_is_a_named_fault_and_the_physics_halts_where_it_was(
+        robot, tmp_path, monkeypatch, caplog):
+    monkeypatch.chdir(tmp_path)
     with MujocoBackend(robot) as sim:
         _stand(sim, robot, 0.5)
         before = sim.read_state()
@@ -58,6 +60,9 @@ def test_a_1e308_n_push_is_a_named_fault_and_the_physics_halts_where_it_was(robo
     assert later.timestamp_s == pytest.approx(hit.timestamp_s + 0.2)  # time goes on
     assert again.faults == Fault.NONE and again.root.pos_m[2] > 0.7
     assert sim.instability is None
+    # MuJoCo's message went to the log, not to a MUJOCO_LOG.TXT in the working directory
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    assert any("MuJoCo: Nan, Inf or huge value in QACC" in r.getMessage() for r in caplog.records)
 
 
 @pytest.mark.parametrize("seed", range(4))
