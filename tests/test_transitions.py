@@ -28,33 +28,35 @@ def _smooth_chunk(rng: np.random.Generator, start: np.ndarray, rows: int,
     return start + amp * np.sin(w * t + rng.uniform(0, 2 * np.pi, N))
 
 
-def _bounds(q0, dq0, ddq0, chunk):
-    """The bounds the limiter applies: the config's, raised per joint to the start state's
-    and the chunk's own speed (never below the config's)."""
+def _bounds(dq0, chunk):
+    """The bounds the limiter applies: the config's, the velocity's raised per joint to the
+    start's and the chunk's own speed (never below the config's)."""
     speed = np.max(np.abs(np.gradient(chunk, DT, axis=0)), axis=0)
     vmax = np.maximum(CFG.max_vel_rad_s, 1.05 * np.maximum(np.abs(dq0), speed))
-    amax = np.maximum(CFG.max_acc_rad_s2, 1.05 * np.abs(ddq0))
-    return vmax, amax
+    return vmax, CFG.max_acc_rad_s2
 
 
 @pytest.mark.parametrize("seed", range(40))
 def test_transition_keeps_its_bounds_and_lands_on_the_chunk(seed):
-    """Seeded random seams: start state within the bounds, a chunk up to 2.5 rad away. The
-    sampled transition never moves a joint faster than its velocity bound nor changes its
-    velocity faster than its acceleration bound (finite differences of a jerk-limited
-    trajectory are averages of its velocity / acceleration), starts from the given state,
-    and where it lands within the chunk it equals the chunk there."""
+    """Seeded random seams: start velocity within the bound, start acceleration anything
+    (a 50 Hz reference's second difference: up to hundreds of rad/s²), a chunk up to
+    2.5 rad away. The sampled transition never moves a joint faster than its velocity
+    bound (plus what a start acceleration at the bound adds before the jerk bound brings it
+    down) nor changes its velocity faster than its acceleration bound (finite differences
+    of a jerk-limited trajectory are averages of its velocity / acceleration), starts from
+    the given state, and where it lands within the chunk it equals the chunk there."""
     rng = np.random.default_rng(seed)
     q0 = rng.uniform(-1.0, 1.0, N)
     dq0 = rng.uniform(-2.0, 2.0, N)
-    ddq0 = rng.uniform(-10.0, 10.0, N)
+    ddq0 = rng.uniform(-300.0, 300.0, N)
     rows = int(rng.integers(20, 60))
     chunk = _smooth_chunk(rng, q0 + rng.uniform(-2.5, 2.5, N), rows, speed=2.0)
     lim = SeamLimiter(N, CFG, DT)
     out = np.zeros_like(chunk)
     m = lim.plan(q0, dq0, ddq0, chunk, out)
     assert 1 <= m <= rows
-    vmax, amax = _bounds(q0, dq0, ddq0, chunk)
+    vmax, amax = _bounds(dq0, chunk)
+    vmax = vmax + amax**2 / (2 * CFG.max_jerk_rad_s3)  # a start at the acceleration bound
     path = np.vstack([q0, out[:m]])
     vel = np.diff(path, axis=0) / DT
     assert np.all(np.abs(vel) <= vmax + TOL), np.max(np.abs(vel) - vmax)
@@ -62,7 +64,13 @@ def test_transition_keeps_its_bounds_and_lands_on_the_chunk(seed):
     assert np.all(np.abs(acc) <= amax + TOL), np.max(np.abs(acc) - amax)
     # starts from the given state: the first step is the start velocity, changed by at
     # most the acceleration bound over one tick
-    assert np.all(np.abs(vel[0] - dq0) <= (np.abs(ddq0) + amax) * DT + TOL)
+    assert np.all(np.abs(vel[0] - dq0) <= amax * DT + TOL)
+    # never runs away: within the span of start and chunk, plus braking from dq0 (at
+    # worst gently, its velocity falling over the whole transition)
+    v = np.abs(dq0) + amax**2 / (2 * CFG.max_jerk_rad_s3)
+    brake = v * (lim.last_duration_s / 2 + amax / CFG.max_jerk_rad_s3) + v**2 / (2 * amax) + 0.01
+    assert np.all(out[:m] >= np.minimum(q0, chunk.min(0)) - brake)
+    assert np.all(out[:m] <= np.maximum(q0, chunk.max(0)) + brake)
     if m < rows or lim.last_duration_s <= rows * DT + 1e-9:
         np.testing.assert_allclose(out[m - 1], chunk[m - 1], atol=1e-9)
         # and goes on with the chunk: no step into it faster than the bounds

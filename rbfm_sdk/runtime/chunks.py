@@ -180,7 +180,7 @@ class ChunkBuffer:
         start = max(first_tick, now_tick, self.executed + 1)
         dropped = start - first_tick
         source = frames_w
-        replaced = self._bounded(frames_w, first_tick, start)
+        replaced = self._bounded(frames_w, first_tick, start, tag)
         if replaced:
             source = self._chunk[: frames_w.shape[0]]
         serial = self._new_serial(start, tag)
@@ -220,17 +220,22 @@ class ChunkBuffer:
         return InsertResult(used=used, dropped_late=min(dropped, frames_w.shape[0]),
                             overlapped=overlapped, evicted=evicted, transition=replaced)
 
-    def _bounded(self, frames_w: np.ndarray, first_tick: int, start: int) -> int:
+    def _bounded(self, frames_w: np.ndarray, first_tick: int, start: int, tag: int) -> int:
         """Where the chunk's seam at ``start`` needs a transition (see the module
-        docstring): write the chunk with it into ``self._chunk`` and return the frames it
-        replaced; else 0 (nothing written)."""
+        docstring; a chunk whose ``tag`` differs from the newest prediction's at ``start``
+        is a command's first): write the chunk with it into ``self._chunk`` and return the
+        frames it replaced; else 0 (nothing written)."""
         lim, t_rows = self._limiter, frames_w.shape[0]
         if lim is None or start >= first_tick + t_rows or not self.covers(start):
             return 0
         i0 = start - first_tick
         old, old_n = self._old, self._old_n
         self.frame(start, old[0])
-        if not lim.needed(frames_w[i0, JOINTS] - old[0, JOINTS], self.config.crossfade_ticks):
+        s0 = start % self.capacity
+        newest = int(self._pred_chunk[s0, self._n[s0] - 1])
+        switch = self._chunk_tag.get(newest, tag) != tag
+        if not lim.needed(frames_w[i0, JOINTS] - old[0, JOINTS], self.config.crossfade_ticks,
+                          switch):
             return 0
         rows = t_rows - i0
         for j in range(rows):  # the old blend over the chunk's ticks

@@ -9,19 +9,24 @@ crossfade's 8 ticks turn that into a 13.5 rad/s arm whip that the tracker oversh
 (``docs/transitions.md``).
 
 :class:`SeamLimiter` replaces such a seam with a jerk-limited transition (ruckig, all joints
-time-synchronised) from the reference's own state at the seam — position, velocity and
-acceleration of the last executed ticks — to the new chunk's state a few ticks later: its
-position and velocity there, at rest acceleration. Where the new chunk moves faster than the
-bounds (a walk's knee), a joint's bound is raised to what the chunk itself asks at the
-landing, so a transition never brakes a motion that the planner plans. A transition
+time-synchronised) from the reference's own state at the seam — the position and velocity
+of the last executed ticks, their acceleration clipped into the bound — to the new chunk's
+state a few ticks later: its position and velocity there, at rest acceleration. Where the
+new chunk moves faster than the bound (a walk's knee), a joint's velocity bound is raised to
+what the chunk itself asks at the landing, so a transition never brakes a motion that the
+planner plans. A transition that would leave the span of its start and the chunk by more
+than braking from the start velocity takes is refused (``ValueError``; the buffer then
+blends the seam as it comes and counts it). A transition
 longer than the chunk lands on its last frame; the chunk covers the first part, and the
 next replan (planned from the robot mid-way) meets a reference that still moves: its own
 seam is bounded from there on, with velocity and acceleration continuous.
 
 Which seams: those whose disagreement the ensemble could not absorb within the velocity
 bound, ``|Δq_j| > max_vel_rad_s · (crossfade_ticks + 1) · dt`` on some joint (the
-crossfade's added velocity). The demo planner's ordinary replans disagree by < 0.1 rad
-(0.5 rad/s under the crossfade), so runs without a command change are unchanged.
+crossfade's added velocity), and for the first chunk of a new command (its tag differs
+from the prediction it meets) within ``switch_vel_rad_s``. The demo planner's replans of one
+command disagree by < 0.1 rad standing and up to 0.39 rad walking, under the first bound,
+so runs without a command change are unchanged.
 """
 
 from __future__ import annotations
@@ -46,9 +51,17 @@ class TransitionConfig:
     max_vel_rad_s: float = 3.0
     max_acc_rad_s2: float = 15.0
     max_jerk_rad_s3: float = 150.0
+    # the most the first chunk of a new command may add to a joint's velocity under the
+    # crossfade before its seam is bounded (a replan of the same command: max_vel_rad_s).
+    # The demo walk's own replans disagree by up to 0.39 rad (2.2 rad/s under the
+    # crossfade), so a same-command seam is left alone below 3 rad/s; stand still -> walk
+    # to a target, a 0.36 rad seam (2 rad/s) blended as it came, threw the robot up 9 cm
+    # under the BFM and it fell (docs/transitions.md)
+    switch_vel_rad_s: float = 1.5
 
     def __post_init__(self) -> None:
-        for name in ("max_vel_rad_s", "max_acc_rad_s2", "max_jerk_rad_s3"):
+        for name in ("max_vel_rad_s", "max_acc_rad_s2", "max_jerk_rad_s3",
+                     "switch_vel_rad_s"):
             check.real("TransitionConfig", name, getattr(self, name), lo=0.0, lo_open=True)
 
 
@@ -70,11 +83,13 @@ class SeamLimiter:
         self._zeros = [0.0] * n
         self.last_duration_s = 0.0  # the last plan's transition (s)
 
-    def needed(self, jump: np.ndarray, crossfade_ticks: int) -> bool:
+    def needed(self, jump: np.ndarray, crossfade_ticks: int, switch: bool = False) -> bool:
         """Whether a seam disagreeing by ``jump`` ``(n,)`` rad needs a transition: the
-        crossfade over ``crossfade_ticks`` would add more than the velocity bound."""
-        limit = self.config.max_vel_rad_s * (crossfade_ticks + 1) * self.dt_s
-        return bool(np.max(np.abs(jump)) > limit)
+        crossfade over ``crossfade_ticks`` would add more than the velocity bound (for the
+        first chunk of a new command, ``switch``: more than ``switch_vel_rad_s``)."""
+        c = self.config
+        v = min(c.switch_vel_rad_s, c.max_vel_rad_s) if switch else c.max_vel_rad_s
+        return bool(np.max(np.abs(jump)) > v * (crossfade_ticks + 1) * self.dt_s)
 
     def plan(self, q0: np.ndarray, dq0: np.ndarray, ddq0: np.ndarray,
              chunk: np.ndarray, out: np.ndarray) -> int:
@@ -100,24 +115,46 @@ class SeamLimiter:
         for j in range(m):
             pos, _, _ = self._traj.at_time((j + 1) * self.dt_s)
             out[j] = pos
+        self._check_span(q0, dq0, chunk, out[:m])
         if ticks == land + 1:
             out[land] = chunk[land]  # lands exactly (not to ruckig's rounding)
         return m
+
+    def _check_span(self, q0: np.ndarray, dq0: np.ndarray, chunk: np.ndarray,
+                    path: np.ndarray) -> None:
+        """Raise ``ValueError`` if ``path`` leaves the span of ``q0`` and ``chunk`` by more
+        than braking from ``dq0`` can take (with margin): a transition that runs away. A
+        joint stretched to the others' duration ``T`` may brake gently, over up to
+        ``v·T/2`` (its velocity falling linearly over the whole transition), ``v`` the
+        start speed plus what the start acceleration (at most the bound) adds before the
+        jerk bound brings it down."""
+        c = self.config
+        v = np.abs(dq0) + c.max_acc_rad_s2 ** 2 / (2.0 * c.max_jerk_rad_s3)
+        t_s = self.last_duration_s
+        slack = v * (0.5 * t_s + v / c.max_acc_rad_s2 + 2.0 * c.max_acc_rad_s2
+                     / c.max_jerk_rad_s3) + 0.05
+        lo = np.minimum(q0, chunk.min(axis=0)) - slack
+        hi = np.maximum(q0, chunk.max(axis=0)) + slack
+        if not (np.all(np.isfinite(path)) and np.all(path >= lo) and np.all(path <= hi)):
+            raise ValueError("the seam's transition leaves the span of its start and chunk")
 
     def _calculate(self, q0: np.ndarray, dq0: np.ndarray, ddq0: np.ndarray,
                    q1: np.ndarray, dq1: np.ndarray, min_duration_s: float) -> float:
         c, inp = self.config, self._inp
         # a joint already moving faster (or a chunk that plans it so) keeps its own pace
         vmax = np.maximum(c.max_vel_rad_s, 1.05 * np.maximum(np.abs(dq0), np.abs(dq1)))
-        amax = np.maximum(c.max_acc_rad_s2, 1.05 * np.abs(ddq0))
+        # the start acceleration within the bound: a 50 Hz reference's second difference
+        # is noisy (a walk's knee: hundreds of rad/s²), and braking 250 rad/s² at the jerk
+        # bound takes 1.7 s, over which the joint runs away by tens of radians
+        a_lim = c.max_acc_rad_s2
         inp.current_position = q0.tolist()
         inp.current_velocity = dq0.tolist()
-        inp.current_acceleration = ddq0.tolist()
+        inp.current_acceleration = np.clip(ddq0, -a_lim, a_lim).tolist()
         inp.target_position = q1.tolist()
         inp.target_velocity = dq1.tolist()
         inp.target_acceleration = self._zeros
         inp.max_velocity = vmax.tolist()
-        inp.max_acceleration = amax.tolist()
+        inp.max_acceleration = [a_lim] * self.n
         inp.max_jerk = [c.max_jerk_rad_s3] * self.n
         inp.minimum_duration = min_duration_s if min_duration_s > 0 else None
         result = self._otg.calculate(inp, self._traj)
