@@ -103,19 +103,21 @@ def _frames(q: np.ndarray, rows: int) -> np.ndarray:
     return f
 
 
-def _run_buffer(config: EnsembleConfig, jump: np.ndarray, ticks: int = 120
-                ) -> tuple[np.ndarray, ChunkBuffer, int]:
+def _run_buffer(config: EnsembleConfig, jump: np.ndarray, ticks: int = 120,
+                switch: bool = True) -> tuple[np.ndarray, ChunkBuffer, int]:
     """A buffer fed a still chunk at 0, replanned every 30 ticks (a chunk of 40 from the
-    tick after the replan, as the loop does), the replan at tick 30 ``jump`` away and the
-    later ones at the same place; returns the references taken, the buffer and the
-    transition rows of the tick-30 insert."""
+    tick after the replan, as the loop does), the replan at tick 30 ``jump`` away (with
+    ``switch`` the first of a new command: another tag) and the later ones at the same
+    place; returns the references taken, the buffer and the transition rows of the tick-30
+    insert."""
     buf = ChunkBuffer(config)
-    buf.insert(_frames(np.zeros(N), 40), 0, now_tick=0)
+    buf.insert(_frames(np.zeros(N), 40), 0, now_tick=0, tag=1)
     out = np.zeros((ticks, FRAME_DIM))
     replaced = 0
     for k in range(ticks):
         if k and k % 30 == 0:
-            res = buf.insert(_frames(jump if k >= 30 else np.zeros(N), 40), k, now_tick=k)
+            res = buf.insert(_frames(jump if k >= 30 else np.zeros(N), 40), k, now_tick=k,
+                             tag=2 if switch else 1)
             replaced = res.transition if k == 30 else replaced
         assert buf.take(k, out[k])
     return out, buf, replaced
@@ -148,6 +150,22 @@ def test_buffer_leaves_an_ordinary_seam_to_the_ensemble():
     bounded, buf, replaced = _run_buffer(EnsembleConfig(), jump)
     np.testing.assert_array_equal(free, bounded)
     assert replaced == 0 and buf.transitions == 0
+
+
+def test_a_command_change_is_bounded_from_a_smaller_seam():
+    """0.35 rad (2 rad/s under the crossfade): a replan of the same command is left to the
+    ensemble (the demo walk's own replans disagree by up to 0.39 rad), the first chunk of
+    a new command is bounded (its switch bound, 1.5 rad/s, is exceeded)."""
+    jump = np.zeros(N)
+    jump[9] = 0.35
+    free, _, _ = _run_buffer(EnsembleConfig(transition=None), jump, switch=False)
+    same, _, same_rows = _run_buffer(EnsembleConfig(), jump, switch=False)
+    np.testing.assert_array_equal(free, same)
+    assert same_rows == 0
+    switched, buf, rows = _run_buffer(EnsembleConfig(), jump, switch=True)
+    assert rows > 0 and buf.transitions == 1
+    assert np.abs(np.diff(switched[:, JOINTS], axis=0)).max() / DT <= CFG.max_vel_rad_s + TOL
+    np.testing.assert_allclose(switched[-1, JOINTS], jump, atol=1e-9)
 
 
 def test_transition_config_names_a_bad_bound():
