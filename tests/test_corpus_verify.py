@@ -80,3 +80,22 @@ def test_verify_refuses_without_motions_and_names_the_flag(tmp_path, capsys):
     assert main(["train", "corpus", "--verify", "--motions", str(tmp_path), "--held-out",
                  "1.5", "--out", str(tmp_path / "c")]) == 2
     assert "--held-out" in capsys.readouterr().err
+
+
+def test_the_tracking_suite_reads_a_split_of_the_verified_corpus(verified, tmp_path, capsys):
+    d, corpus = verified
+    out = tmp_path / "bench"
+    assert main(["bench", "--suite", "tracking", "--motions", str(corpus), "--split", "train",
+                 "--trackers", "pd", "--no-pushes", "--out", str(out)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    (ep,) = res["trackers"]["pd"]["episodes"]
+    # the measured sway, played back under the same PD: tracked as closely as before
+    assert ep["motion"] == "sway" and ep["success"], ep
+    assert res["config"]["split"] == "train"
+    capsys.readouterr()
+    assert main(["bench", "--suite", "tracking", "--motions", str(corpus), "--split", "test",
+                 "--trackers", "pd", "--out", str(out)]) == 2
+    assert "no motion in split 'test'" in capsys.readouterr().err
+    assert main(["bench", "--suite", "tracking", "--motions", str(d), "--split", "test",
+                 "--trackers", "pd", "--out", str(out)]) == 2
+    assert "not a corpus directory" in capsys.readouterr().err

@@ -2,10 +2,12 @@
 
 Every motion file of a directory (every format the importers read: LAFAN1 CSV, GMR pickle,
 BeyondMimic npz, the corpus's ``frames`` npz; :func:`rbfm_sdk.motion_files.read_motion_frames`,
-plausibility-checked, at 50 fps) is tracked open loop in the emulator (lockstep MuJoCo, the
-runtime's :class:`~rbfm_sdk.runtime.reference.ReferencePlayer`: the motion anchored at the
-robot's heading frame, a 1 s lead-in from its stance to the first frame, then the motion),
-under each tracker given as a row:
+plausibility-checked, at 50 fps) — or every motion of a corpus directory, e.g. the held-out
+``test`` split of ``rbfm-sdk train corpus --verify`` (``--split test``) — is tracked open
+loop in the emulator (lockstep MuJoCo, the runtime's
+:class:`~rbfm_sdk.runtime.reference.ReferencePlayer`: the motion anchored at the robot's
+heading frame, a 1 s lead-in from its stance to the first frame, then the motion), under
+each tracker given as a row:
 
 * ``bundle`` — the bundle's tracker (``--bundle DIR``, default the shipped demo bundle);
 * a spec policy (e.g. ``twist2``: a shipped spec name or a YAML path, its model from
@@ -182,25 +184,64 @@ def motion_files(directory: str | Path) -> list[Path]:
     return sorted(p for p in d.rglob("*") if p.is_file() and p.suffix.lower() in SUFFIXES)
 
 
+def is_corpus(directory: str | Path) -> bool:
+    """Whether ``directory`` is a corpus directory (``rbfm-sdk train corpus``'s output)."""
+    return (Path(directory) / "index.json").is_file()
+
+
+def corpus_motions(directory: str | Path, split: str | None
+                   ) -> tuple[list[tuple[str, str, np.ndarray]], dict[str, str]]:
+    """The motions of a corpus directory (those of ``split``; ``None``: all) as ``(name,
+    sha256 of the frames, frames)``, checked for plausibility as the corpus reader does."""
+    import hashlib
+
+    from rbfm_sdk.training.corpus import SPLITS, load_corpus
+
+    if split is not None and split not in SPLITS:
+        raise ConfigError(f"--split {split}: valid: {', '.join(SPLITS)}")
+    try:
+        corpus = load_corpus(directory)
+    except (ValueError, RbfmError) as exc:
+        raise ConfigError(f"--motions {directory}: {exc}") from exc
+    out = []
+    for i in corpus.indices(split):
+        f = np.asarray(corpus.motion_frames(int(i)), dtype=np.float64)
+        out.append((str(corpus.records[int(i)]["name"]),
+                    hashlib.sha256(np.ascontiguousarray(f).tobytes()).hexdigest(), f))
+    if not out:
+        raise ConfigError(f"--motions {directory}: no motion in split {split!r}")
+    return out, {}
+
+
 def load_cases(directory: str | Path, out: str | Path, *, seed: int, pushes: bool,
                fps: float | None = None, quat_order: str | None = None,
-               log: Callable[[str], Any] | None = None
+               split: str | None = None, log: Callable[[str], Any] | None = None
                ) -> tuple[list[MotionCase], dict[str, str]]:
     """The episodes of every readable motion under ``directory`` (their 50 fps frames
     written to ``out/references/NNN.npz``) and, by name, the files refused with the
     importer's reason (the file, the frame, the fix). ``fps`` / ``quat_order``: what the
-    user states of the files (``--fps``, ``--quat-order``)."""
+    user states of the files (``--fps``, ``--quat-order``). A corpus directory
+    (:func:`is_corpus`) gives its motions, those of ``split`` where given (e.g. ``test``,
+    the held-out split of ``train corpus --verify``)."""
     from rbfm_sdk.hashing import sha256_file
     from rbfm_sdk.motion_files import read_motion_frames
 
     d = Path(directory)
-    files = motion_files(d)
-    if not files:
-        raise ConfigError(f"--motions {directory}: no motion file (.csv, .pkl, .npz) in it")
     refs = Path(out) / "references"
-    refs.mkdir(parents=True, exist_ok=True)
     read: list[tuple[str, str, np.ndarray]] = []
     refused: dict[str, str] = {}
+    if is_corpus(d):
+        read, refused = corpus_motions(d, split)
+        files = []
+    else:
+        if split is not None:
+            raise ConfigError(f"--split {split}: --motions {directory} is not a corpus "
+                              "directory (no index.json)")
+        files = motion_files(d)
+        if not files:
+            raise ConfigError(f"--motions {directory}: no motion file (.csv, .pkl, .npz) "
+                              "in it")
+    refs.mkdir(parents=True, exist_ok=True)
     for p in files:
         name = str(p.relative_to(d))
         try:
@@ -503,16 +544,18 @@ def run_episodes(source: Any, cases: Sequence[MotionCase], *, exact: bool,
 def run_suite(*, motions: str | Path, out: str | Path, trackers: Sequence[TrackerChoice],
               bundle: Any, seed: int = 0, pushes: bool = True, exact: bool = False,
               fps: float | None = None, quat_order: str | None = None,
+              split: str | None = None,
               log: Callable[[str], Any] = print) -> dict[str, Any]:
     """The whole suite: every motion of ``motions`` under every tracker, records in
     ``out/episodes`` (resumed), ``out/results.json`` and ``out/table.md``; the results."""
     t0 = time.perf_counter()
     out = Path(out)
     cases, refused = load_cases(motions, out, seed=seed, pushes=pushes, fps=fps,
-                                quat_order=quat_order, log=log)
+                                quat_order=quat_order, split=split, log=log)
     fk = BodyFK()
     results: dict[str, Any] = {"config": {
-        "suite": "tracking", "motions_dir": str(motions), "motions": len(cases) + len(refused),
+        "suite": "tracking", "motions_dir": str(motions), "split": split,
+        "motions": len(cases) + len(refused),
         "motions_run": len(cases), "motion_s": sum(c.n_frames for c in cases) / FPS,
         "refused": refused, "seed": seed, "pushes": pushes, "exact": exact,
         "bundle": bundle.path, "engine": bundle.engine, "fps": fps, "quat_order": quat_order,

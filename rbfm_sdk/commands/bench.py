@@ -97,6 +97,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "do not say (or say wrong)")
     parser.add_argument("--quat-order", choices=("wxyz", "xyzw"), default=None,
                         help="--suite tracking: the files' root quaternion order")
+    parser.add_argument("--split", choices=("train", "val", "test"), default=None,
+                        help="--suite tracking with a corpus directory as --motions: only "
+                             "the motions of this split (test: the held-out split of "
+                             "train corpus --verify); default: all")
     parser.add_argument("--episodes", type=int, default=None, metavar="N",
                         help="episodes per system (default: 8; --suite tracking: one per "
                              "motion file)")
@@ -228,7 +232,8 @@ def run(args: argparse.Namespace) -> int:
     if args.suite == "tracking":
         return _run_tracking(args)
     for flag, given in (("--motions", args.motions), ("--tracker-model", args.tracker_model),
-                        ("--fps", args.fps), ("--quat-order", args.quat_order)):
+                        ("--fps", args.fps), ("--quat-order", args.quat_order),
+                        ("--split", args.split)):
         if given is not None:
             raise ConfigError(f"{flag} belongs to --suite tracking")
     systems, variant_dirs = _systems(args)
@@ -308,7 +313,8 @@ def _run_tracking(args: argparse.Namespace) -> int:
     bundle = resolve_bundle(args.bundle, engine=args.engine, preload_text=False)
     results = run_suite(motions=args.motions, out=args.out, trackers=trackers, bundle=bundle,
                         seed=args.seed, pushes=args.pushes, exact=args.exact, fps=args.fps,
-                        quat_order=args.quat_order, log=lambda m: print(m, flush=True))
+                        quat_order=args.quat_order, split=args.split,
+                        log=lambda m: print(m, flush=True))
     print(table(results), end="")
     print(f"wall {time.perf_counter() - t0:.1f} s")
     return 0
