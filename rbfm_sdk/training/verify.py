@@ -216,9 +216,11 @@ def verify_markdown(card: dict[str, Any]) -> str:
              f"{card['kept']} of {card['checked']} clips kept ({card['kept_s']:.1f} s: train "
              f"{card['splits']['train']}, held-out test {card['splits']['test']}), "
              f"{card['dropped']} dropped, {card['refused']} files refused by the importers; "
-             f"executed open loop under `{v['tracker']}` ({v['kind']}"
-             + (f", spec {v['spec']}, model sha256 {v['model_sha256'][:12]}…" if v["spec"]
-                else "") + f") in the emulator, bundle {v['bundle']} ({v['engine']}), no "
+             f"executed open loop under `{v['tracker']}` ("
+             + (f"spec policy {v['spec']}, model sha256 {v['model_sha256'][:12]}…"
+                if v["spec"] else {"bundle": "the bundle's tracker",
+                                   "pd": "reference joints to the joint PD"}[v["kind"]])
+             + f") in the emulator, bundle {v['bundle']} ({v['engine']}), no "
              f"pushes; wall {card['wall_s']:.0f} s.", "",
              "Kept frames: the *measured* 50 Hz state of the robot over the clip's ticks "
              "(root position, root quaternion wxyz, 29 joints), not the reference. Dropped "
