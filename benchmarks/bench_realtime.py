@@ -55,9 +55,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from rbfm_sdk.runtime.clock import DEFAULT_RT_PRIORITY  # noqa: E402
 from rbfm_sdk.runtime.runner import RunConfig, Runtime, resolve_bundle  # noqa: E402
 
-# gestures the demo bundle holds in lockstep (docs/demo_bundle.md); "raise both arms" and "squat down" make
-# its BFM stumble backwards, and in real time under load every path (thread and process)
-# faulted on them within 1 s of the command, ending the runs at 20 s
+# gestures the demo bundle holds in lockstep (docs/demo_bundle.md); "raise both arms" and
+# "squat down" make its BFM stumble backwards, and in real time under load every path
+# (thread and process) faulted on them within 1 s of the command, ending the runs at 20 s
 TEXTS = ("wave right hand", "wave left hand", "bow", "punch forward")
 
 

@@ -59,6 +59,7 @@ from rbfm_sdk.hal.types import Fault, JointCommand, RobotState, RootPose
 
 MARKER_SIZE = np.array([0.03, 0.0, 0.0])  # render_frame markers: sphere radius (m)
 MARKER_RGBA = np.array([1.0, 0.45, 0.1, 1.0], dtype=np.float32)
+SKY_RGBA = (0.75, 0.82, 0.9, 1.0)  # render_frame: the fog the floor fades into, the video's sky
 RAW_HEAD = 4  # a raw sample's leading words: step, instability code, info and step
 _THERMAL_TAU_S = 120.0  # first-order motor thermal time constant (simple model, not measured)
 _THERMAL_RISE_C = 60.0  # steady-state rise above ambient at sustained peak torque
@@ -519,17 +520,19 @@ class MujocoBackend(RobotBackend):
         try:
             if self._renderer is None or (self._renderer.width, self._renderer.height) != (
                     width, height):
+                _light_for_video(self.model, width, height)
                 self._renderer = mujoco.Renderer(self.model, height, width)
                 self._camera = mujoco.MjvCamera()
                 self._camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
                 self._camera.trackbodyid = self._pelvis
-                self._camera.distance, self._camera.azimuth, self._camera.elevation = 3.0, 135, -15
+                self._camera.distance, self._camera.azimuth, self._camera.elevation = 3.2, 135, -12
             with self.lock:
                 if self._dirty:
                     mujoco.mj_forward(self.model, self.data)
                     self._dirty = False
                 self._renderer.update_scene(self.data, camera=self._camera)
             scene = self._renderer.scene
+            scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = 1  # a horizon, not a hard edge
             for point in markers:
                 if scene.ngeom >= scene.maxgeom:
                     break
@@ -541,6 +544,20 @@ class MujocoBackend(RobotBackend):
         except Exception as exc:
             raise HalError(f"mujoco.render_frame: no GL context ({exc}); set MUJOCO_GL=egl "
                            "or osmesa before importing mujoco") from exc
+
+
+def _light_for_video(model: Any, width: int, height: int) -> None:
+    """Rendering-only settings of ``model`` (nothing the physics reads): an offscreen buffer
+    of at least ``width`` × ``height``, a brighter headlight, and fog that fades the floor's
+    far edge into a sky colour (no shadows: the sun is overhead, and they cost 60 % more
+    time a 720p frame on a CPU)."""
+    model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
+    model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
+    model.vis.headlight.ambient[:] = 0.35
+    model.vis.headlight.diffuse[:] = 0.55
+    model.vis.headlight.specular[:] = 0.2
+    model.vis.rgba.fog[:] = SKY_RGBA
+    model.vis.map.fogstart, model.vis.map.fogend = 3.0, 12.0
 
 
 def build_state(robot: RobotConfig, o: MujocoOptions, rng: np.random.Generator, nq: int,

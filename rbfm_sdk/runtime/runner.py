@@ -125,7 +125,9 @@ class Runtime:
     def _open(self) -> None:
         c, r, mark = self.config, self.robot, self.startup.mark
         mark("runtime_init")  # robot config, recorder (and before it, the caller's set-up)
-        reference = load_reference(c.reference) if c.reference else None
+        reference = (load_reference(c.reference, fps=c.reference_fps,
+                                    quat_order=c.reference_quat_order)
+                     if c.reference else None)
         policy = None
         if c.policy is not None:
             from rbfm_sdk.policies import PolicyTracker
@@ -211,7 +213,8 @@ class Runtime:
             from rbfm_sdk.runtime.video import VideoRecorder
 
             self._video = VideoRecorder(self.backend, c.video, fps=25,
-                                        markers=None if reach is None else reach.markers)
+                                        markers=None if reach is None else reach.markers,
+                                        caption=_caption(self.loop))
             hooks.insert(0, self._video.on_tick)
         self.loop.on_tick = _chain(hooks)
         self.recorder.meta.update(self._meta())
@@ -524,6 +527,10 @@ class Runtime:
                      "command_channel": None if self.server is None
                      else dataclasses.asdict(self.server.stats())}
         extra["emulator"] = _emulator_kind(self.backend)
+        # the physics broke down (also after the supervisor stopped looking, e.g. a robot
+        # flung into DAMPING): the summary says so (hal/mujoco_stability.py)
+        extra["emulator_instability"] = (self.backend.instability
+                                         if self.backend is not None else None)
         extra["placement"] = self.placement
         # the loop thread's scheduling in real time: "SCHED_FIFO N", "refused: …" or normal
         extra["scheduling"] = (None if self.config.lockstep else {
@@ -610,6 +617,20 @@ def _chain(hooks: list[Any]) -> Any:
     return on_tick
 
 
+def _caption(loop: ControlLoop) -> Any:
+    """The video's overlay: run time, the supervisor's mode, the command."""
+
+    def caption(tick: int) -> str:
+        s = loop.status()
+        target = loop.commands.target_w
+        what = (f'"{s.text}"' if s.text else "") + (
+            f"  target ({target[0]:.2f}, {target[1]:.2f}, {target[2]:.2f}) m"
+            if target is not None else "")
+        return f"t {s.run_time_s:6.2f} s   {s.mode}   {what}".rstrip()
+
+    return caption
+
+
 def _emulator_kind(backend: RobotBackend | None) -> str | None:
     """Where the emulator's physics ran: ``process``, ``thread`` (real time, in the loop's
     process), ``lockstep``, or ``None`` for a backend that is no emulator."""
@@ -635,4 +656,3 @@ def first_tick_reflecting(arrays: dict[str, np.ndarray], cmd_seq: int) -> int | 
     return int(hits[0]) if hits.size else None
 
 
-_spinner, _children = spawn_spinner, children_of  # the old names (tests/test_hal_mujoco_process.py)
