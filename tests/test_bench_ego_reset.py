@@ -12,7 +12,7 @@ from rbfm_sdk import math3d
 from rbfm_sdk.bench.engine import BatchedEngine
 from rbfm_sdk.bench.suite import cases, run_config
 from rbfm_sdk.motion import JOINTS, ROOT_POS, ROOT_QUAT
-from rbfm_sdk.runtime.planner_worker import PlannerWorker, PlanReply, PlanRequest, _Server
+from rbfm_sdk.runtime.planner_worker import PlannerWorker, PlanReply, PlanRequest, PlanServer
 from rbfm_sdk.runtime.replan import ReplanConfig, Replanner
 from rbfm_sdk.runtime.runner import RunConfig
 from tests.fixtures.models import write_fixture_models
@@ -75,7 +75,7 @@ def _plan_two(robot, frame: str) -> tuple[list[np.ndarray], list[np.ndarray], np
         rp.submit(k0, p, None, None, 0)
         rp._in_flight = None  # answered (by hand, below)
     planner = SpyPlanner()
-    server = _Server(planner, None)
+    server = PlanServer(planner, None)
     replies = [server.serve(r) for r in worker.requests]
     assert all(r.error is None for r in replies)
     return planner.seen, [r.chunk_w for r in replies], first

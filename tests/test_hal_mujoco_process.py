@@ -307,11 +307,11 @@ def test_an_unpinned_loop_runs_no_spinner(robot, models):
 
 def test_the_spinner_ends_with_its_parent():
     """A loop process killed outright (SIGKILL: no finally) leaves no spinner behind."""
-    from rbfm_sdk.runtime.runner import _spinner
+    from rbfm_sdk.runtime.placement import spawn_spinner as _spinner
 
     code = ("import os, sys, time\n"
             "sys.path.insert(0, sys.argv[1])\n"
-            "from rbfm_sdk.runtime.runner import _spinner\n"
+            "from rbfm_sdk.runtime.placement import spawn_spinner as _spinner\n"
             "print(_spinner([os.sched_getaffinity(0).pop()]), flush=True)\n"
             "time.sleep(60)\n")
     root = str(Path(__file__).resolve().parents[1])
@@ -427,7 +427,7 @@ def test_the_planner_placement_finds_a_process_children():
     import subprocess
     import sys
 
-    from rbfm_sdk.runtime.runner import _children
+    from rbfm_sdk.runtime.placement import children_of as _children
 
     child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
     try:

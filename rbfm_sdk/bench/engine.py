@@ -57,7 +57,13 @@ from rbfm_sdk.config import RobotConfig, load_robot_config
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.interfaces import Infer, Planner, StagedTracker, TextEncoder, Tracker
 from rbfm_sdk.runtime.loop import ControlLoop
-from rbfm_sdk.runtime.planner_worker import PlannerWorker, PlanReply, PlanRequest, _load
+from rbfm_sdk.runtime.planner_worker import (
+    PlannerWorker,
+    PlanReply,
+    PlanRequest,
+    PlanServer,
+    load_server,
+)
 from rbfm_sdk.runtime.runner import ModelSource, RunConfig, Runtime, resolve_bundle
 from rbfm_sdk.runtime.telemetry import RunRecorder
 
@@ -76,9 +82,7 @@ class PlanPool:
     the last call, one planner call each (the exported planners take one request a call)."""
 
     def __init__(self, planner: Planner, encoder: TextEncoder | None) -> None:
-        from rbfm_sdk.runtime.planner_worker import _Server
-
-        self.server = _Server(planner, encoder)
+        self.server = PlanServer(planner, encoder)
         self.pending: list[tuple[PlanHandle, PlanRequest]] = []
         self.requests = 0
         self.compute_s = 0.0
@@ -210,7 +214,7 @@ class BatchedEngine:
 
     def _load(self, torch_threads: int) -> None:
         if self._pool is None:
-            server, _ = _load(self.models, torch_threads)
+            server, _ = load_server(self.models, torch_threads)
             self._pool = PlanPool(server.planner, server.encoder)
         if self._proto is None:
             self._proto = self.models.load_tracker()

@@ -42,7 +42,8 @@ FLAG_OF_FIELD = {
     "RunConfig.duration_s": "--duration", "RunConfig.torch_threads": "--threads",
     "RunConfig.port": "--port", "RunConfig.rt_priority": "--rt-priority",
     "RunConfig.cmd_vel": "--cmd-vel", "RunConfig.text": "--text", "RunConfig.robot": "--robot",
-    "RunConfig.hal": "--hal",
+    "RunConfig.hal": "--hal", "RunConfig.reference_fps": "--fps",
+    "RunConfig.reference_quat_order": "--quat-order",
     "ReplanConfig.n_buf": "--n-buf", "ReplanConfig.lockstep_latency_ticks": "--latency-ticks",
     "ReplanConfig.timeout_s": "--planner-timeout", "ReplanConfig.seed": "--seed",
     "EnsembleConfig.act_m": "--act-m", "EnsembleConfig.mode": "--ensemble",
@@ -119,6 +120,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="track this motion with no planner (the open-loop baseline): a "
                              "corpus .npz ('frames' (T, 36)), a LAFAN1 .csv, a GMR .pkl or a "
                              "BeyondMimic .npz")
+    parser.add_argument("--fps", dest="reference_fps", type=refuse.positive(1000.0, "Hz"),
+                        default=None, metavar="N",
+                        help="--reference: the file's frame rate, overriding the file and the "
+                             "format's convention (LAFAN1 CSV 30; GMR pkl and npz carry "
+                             "theirs; or a sidecar FILE.json {\"fps\": N}); docs/motion_files.md")
+    parser.add_argument("--quat-order", dest="reference_quat_order", choices=("wxyz", "xyzw"),
+                        default=None, help="--reference: the root quaternion's component "
+                                           "order in the file (default the format's: xyzw "
+                                           "for CSV and GMR pkl, wxyz for npz)")
     parser.add_argument("--tracker", default=None, metavar="NAME|SPEC.yaml",
                         help="track the reference (--reference or the planner's) with a "
                              "reference-driven policy spec instead of the bundle's tracker "
@@ -245,6 +255,7 @@ def build_config(args: argparse.Namespace) -> Any:
             pushes=tuple(refuse.push_from_spec(p, args.duration) for p in args.push),
             port=None if args.no_listen else args.port, out_dir=out, video=args.video,
             rt_priority=args.rt_priority or None, reference=args.reference,
+            reference_fps=args.reference_fps, reference_quat_order=args.reference_quat_order,
             policy=args.policy,
             cmd_vel=parse_cmd_vel(args.cmd_vel) if args.cmd_vel else (0.0, 0.0, 0.0),
             profile=args.profile, idle_spinner=not args.no_idle_spinner,

@@ -44,6 +44,7 @@ import re
 from dataclasses import dataclass
 
 from rbfm_sdk.errors import RbfmError
+from rbfm_sdk.shared_token import TOKEN_RULE, is_token
 
 PROTOCOL_VERSION = 1
 MAX_LINE_BYTES = 512
@@ -60,7 +61,6 @@ FIELDS = (
 _INT_RE = re.compile(r"[0-9]{1,20}")
 _FLOAT_RE = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]{1,4})?")
 _TRACKER_RE = re.compile(r"[A-Za-z0-9_-]{1,32}")
-_TOKEN_RE = re.compile(r"[A-Za-z0-9._~+/=-]{0,128}")
 _REASON_RE = re.compile(r"[ -~]{0,200}")  # printable ASCII
 
 
@@ -207,8 +207,8 @@ def encode_sample(s: PoseSample) -> bytes:
 
 def encode_hello(token: str | None) -> bytes:
     token = token or ""
-    if not _TOKEN_RE.fullmatch(token):
-        raise ProtocolError("token", "must match [A-Za-z0-9._~+/=-]{0,128}")
+    if not is_token(token, allow_empty=True):
+        raise ProtocolError("token", f"must match {TOKEN_RULE}, or be empty (none)")
     return f"HELLO,{PROTOCOL_VERSION},{token}\n".encode("ascii")
 
 
@@ -217,8 +217,8 @@ def parse_hello(line: bytes | str) -> Hello:
     if parts[0] != "HELLO" or len(parts) != 3:
         raise ProtocolError("tag", "expected HELLO,<version>,<token>")
     version = _int("version", parts[1], 2**16)
-    if not _TOKEN_RE.fullmatch(parts[2]):
-        raise ProtocolError("token", "must match [A-Za-z0-9._~+/=-]{0,128}")
+    if not is_token(parts[2], allow_empty=True):
+        raise ProtocolError("token", f"must match {TOKEN_RULE}, or be empty (none)")
     return Hello(version=version, token=parts[2])
 
 

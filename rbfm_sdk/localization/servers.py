@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import hmac
 import ipaddress
-import re
 import socket
 import threading
 import time
@@ -29,8 +28,7 @@ from typing import Self
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.localization import protocol
 from rbfm_sdk.localization.emulator import Impairments, PoseSource, StreamEmulator
-
-_TOKEN_RE = re.compile(r"[A-Za-z0-9._~+/=-]{1,128}")
+from rbfm_sdk.shared_token import TOKEN_RULE, is_token
 
 
 def is_loopback(host: str) -> bool:
@@ -66,8 +64,8 @@ class ServerConfig:
     send_timeout_s: float = 0.5
 
     def __post_init__(self) -> None:
-        if self.token is not None and not _TOKEN_RE.fullmatch(self.token):
-            raise ConfigError("ServerConfig.token must match [A-Za-z0-9._~+/=-]{1,128}")
+        if self.token is not None and not is_token(self.token):
+            raise ConfigError(f"ServerConfig.token must match {TOKEN_RULE}")
         if not is_loopback(self.host) and not self.token:
             raise ConfigError(
                 f"ServerConfig.host = {self.host!r} is not loopback: a shared token is required "

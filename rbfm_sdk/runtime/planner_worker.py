@@ -230,8 +230,6 @@ def load_server(source: PlannerSource,
     return PlanServer(planner, encoder), stages
 
 
-_Server = PlanServer  # the old private names (rbfm_sdk.bench.engine imports them)
-_load = load_server
 
 
 def _process_main(conn: Connection, source: PlannerSource, torch_threads: int) -> None:

@@ -92,6 +92,10 @@ class RunConfig:
     # (else normal scheduling, said in the summary's meta); None: normal scheduling
     rt_priority: int | None = DEFAULT_RT_PRIORITY
     reference: str | None = None  # track this motion (.npz 'frames') open loop: no planner
+    # what the user states of the reference file (else its sidecar, the file, the format's
+    # convention: rbfm_sdk.motion_files.read_motion)
+    reference_fps: float | None = None
+    reference_quat_order: str | None = None
     policy: str | None = None  # an RL velocity policy (spec name or YAML) instead of the pair
     cmd_vel: tuple[float, float, float] = (0.0, 0.0, 0.0)  # its command [vx, vy, wz]
     profile: bool = False  # time every tick's stages (summary "profile", profile.npz)
@@ -152,6 +156,17 @@ class RunConfig:
             raise check.FieldError(name, "text", self.text[:40] + "...",
                                    f"at most {MAX_TEXT_LEN} characters")
         check_duration_s(self.duration_s)
+        if self.reference_fps is not None:
+            check.real(name, "reference_fps", self.reference_fps, lo=0.0, hi=1000.0,
+                       lo_open=True)
+        if self.reference_quat_order is not None:
+            check.choice(name, "reference_quat_order", self.reference_quat_order,
+                         ("wxyz", "xyzw"))
+        if (self.reference_fps or self.reference_quat_order) and not self.reference:
+            raise check.FieldError(name, "reference_fps" if self.reference_fps
+                                   else "reference_quat_order",
+                                   self.reference_fps or self.reference_quat_order,
+                                   "states what a reference file holds: give reference too")
         check.choice(name, "worker", self.worker, ("process", "thread"))
         check.integer(name, "torch_threads", self.torch_threads, lo=1, hi=MAX_TORCH_THREADS)
         check.integer(name, "loop_torch_threads", self.loop_torch_threads, lo=0,
