@@ -125,6 +125,14 @@ def test_mpjpe_of_a_known_pair_of_frames_by_hand():
     e = frame_errors(fk, c, a)
     assert e["rel_mm"] == pytest.approx(1e3 * 2 * r * math.sin(0.1) / 14, rel=1e-6)
     assert e["abs_mm"] == pytest.approx(e["rel_mm"], rel=1e-6)  # the root did not move
+    # the same root-relative MPJPE as the system suite's (rbfm_sdk.bench.suite)
+    from rbfm_sdk.bench.suite import _mpjpe_mm
+
+    d = c.copy()
+    d[3:7] = [math.cos(0.3), 0.0, 0.0, math.sin(0.3)]  # and turned 0.6 rad: no error
+    d[0] += 1.0
+    assert frame_errors(fk, d, a)["rel_mm"] == pytest.approx(_mpjpe_mm(fk.fk, d, a), rel=1e-9)
+    assert frame_errors(fk, d, a)["rel_mm"] == pytest.approx(e["rel_mm"], rel=1e-6)
 
 
 def _arrays(ref: np.ndarray, meas: np.ndarray) -> dict[str, np.ndarray]:
