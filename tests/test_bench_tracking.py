@@ -210,6 +210,8 @@ def test_pushes_land_on_half_the_motions_the_same_for_every_seed_run(tmp_path):
 def test_refusals_name_the_flag(tmp_path):
     with pytest.raises(ConfigError, match="--trackers 'nope'"):
         parse_trackers("bundle,nope", None)
+    with pytest.raises(ConfigError, match="--trackers holosoma-loco: .* reads no reference"):
+        parse_trackers("holosoma-loco", None)
     with pytest.raises(ConfigError, match="--tracker-model"):
         parse_trackers("bundle,pd", "/some/model.onnx")
     with pytest.raises(ConfigError, match="--motions"):

@@ -119,6 +119,9 @@ def parse_trackers(text: str, model: str | None) -> list[TrackerChoice]:
         except RbfmError as exc:
             raise ConfigError(f"--trackers {n!r}: not bundle or pd, and not a spec policy: "
                               f"{exc}") from exc
+        if s.ahead_ticks is None:
+            raise ConfigError(f"--trackers {n}: the policy {s.name!r} ({s.source_file}) reads "
+                              "no reference (a velocity policy): it cannot track a motion")
         if model is not None:
             s = s.with_model(model)
         path = s.model_path()
