@@ -52,7 +52,11 @@ def load_record(job: BenchJob, system: str, case: Any) -> dict[str, Any] | None:
 
 def write_record(job: BenchJob, system: str, index: int, record: dict[str, Any]) -> None:
     """Write a finished episode's record (a killed run leaves no half-written one)."""
-    path = record_path(job, system, index)
+    write_json(record_path(job, system, index), record)
+
+
+def write_json(path: Path, record: dict[str, Any]) -> None:
+    """Write ``record`` to ``path`` as JSON atomically (a temporary file, then a rename)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{os.getpid()}")
     tmp.write_text(json.dumps(record) + "\n")

@@ -100,7 +100,7 @@ def measured_frames(arrays: dict[str, np.ndarray], n_frames: int,
 
 def verify_clips(motions: str | Path, *, tracker: TrackerChoice, bundle: Any,
                  fps: float | None = None, quat_order: str | None = None, exact: bool = False,
-                 log: Callable[[str], Any] = print
+                 log: Callable[[str], Any] | None = None
                  ) -> tuple[list[ClipResult], dict[str, str], dict[str, Any]]:
     """Execute every clip of ``motions`` under ``tracker``; the results in file order, the
     files refused by the importers (name → reason) and the engine's counts."""
@@ -147,7 +147,7 @@ def held_out_names(names: list[str], share: float) -> set[str]:
 def verify_corpus(motions: str | Path, out: str | Path, *, tracker: TrackerChoice,
                   bundle: Any, held_out: float = 0.1, fps: float | None = None,
                   quat_order: str | None = None, exact: bool = False,
-                  log: Callable[[str], Any] = print) -> dict[str, Any]:
+                  log: Callable[[str], Any] | None = None) -> dict[str, Any]:
     """Verify every clip of ``motions`` (module docstring) and write the corpus of the kept
     ones to ``out``; returns the dataset card (its ``curation`` the verification card).
     :class:`ConfigError` when no clip is kept (the verification card is written anyway)."""
