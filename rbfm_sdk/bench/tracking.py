@@ -133,17 +133,52 @@ def parse_trackers(text: str, model: str | None) -> list[TrackerChoice]:
 
 
 def model_source(choice: TrackerChoice, bundle: Any) -> Any:
-    """The runtime's model source for ``choice`` on ``bundle`` (a ``BundleModels``)."""
+    """The runtime's model source for ``choice`` on ``bundle`` (a ``BundleModels``), as a
+    :class:`TrackerOnly`: open-loop episodes need no planner."""
     if choice.kind == "bundle":
-        return bundle
+        return TrackerOnly(source=bundle)
     if choice.kind == "pd":
         from rbfm_sdk.bench.pd_tracker import PDModels
 
-        return PDModels(bundle=bundle)
+        return TrackerOnly(source=PDModels(bundle=bundle))
     from rbfm_sdk.runtime.models_source import SpecTrackerModels
 
     assert choice.spec is not None
-    return SpecTrackerModels(bundle=bundle, spec=choice.spec, model=choice.model)
+    return TrackerOnly(source=SpecTrackerModels(bundle=bundle, spec=choice.spec,
+                                                model=choice.model))
+
+
+class _NoPlanner:
+    """The planner of :class:`TrackerOnly`: a reference episode never asks it to plan."""
+
+    prefix_len, chunk_len, text_dim = 20, 40, 0
+
+    def plan(self, prefix_h: np.ndarray, text_emb: np.ndarray | None,
+             target_h: np.ndarray | None, seed: int = 0) -> np.ndarray:
+        raise AssertionError("the tracking suite plays references: nothing plans")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrackerOnly:
+    """``source``'s tracker with no planner loaded (the batched engine loads one planner
+    per engine; the demo bundle's took 15-43 s on the loaded 2-core machine, for nothing
+    in an open-loop episode). Picklable."""
+
+    source: Any
+
+    @property
+    def path(self) -> str | None:
+        return getattr(self.source, "path", None)
+
+    @property
+    def engine(self) -> str | None:
+        return getattr(self.source, "engine", None)
+
+    def load_planner(self) -> tuple[Any, None]:
+        return _NoPlanner(), None
+
+    def load_tracker(self) -> Any:
+        return self.source.load_tracker()
 
 
 # --------------------------------------------------------------------------- the episodes
