@@ -290,3 +290,28 @@ def test_the_system_suite_flags_are_refused_under_tracking(tmp_path, capsys):
     assert "--episodes" in capsys.readouterr().err
     assert main(["bench", "--motions", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
     assert "--motions belongs to --suite tracking" in capsys.readouterr().err
+
+
+def test_a_changed_bundle_reruns_its_row_only(tmp_path, capsys):
+    """The bundle row's records are keyed by the bundle's manifest: a candidate exported
+    again into the same directory is measured again; the PD row is reused."""
+    import shutil
+
+    from rbfm_sdk.runtime.models_source import DEMO_BUNDLE
+
+    bundle = tmp_path / "candidate"
+    shutil.copytree(DEMO_BUNDLE, bundle)
+    d = tmp_path / "m"
+    d.mkdir()
+    np.savez(d / "sway.npz", frames=sway(1.0))
+    args = ["bench", "--suite", "tracking", "--motions", str(d), "--trackers", "bundle,pd",
+            "--bundle", str(bundle), "--no-pushes", "--out", str(tmp_path / "o")]
+    assert main(args) == 0
+    capsys.readouterr()
+    m = json.loads((bundle / "manifest.json").read_text())
+    m["note"] = "re-exported"
+    (bundle / "manifest.json").write_text(json.dumps(m))
+    assert main(args) == 0
+    said = capsys.readouterr().out
+    assert "pd: 1 episodes already recorded" in said
+    assert "bundle: 1 episodes in" in said and "bundle: 1 episodes already" not in said

@@ -327,10 +327,14 @@ def push_row(case: MotionCase) -> dict[str, Any] | None:
 
 
 def record_key(choice: TrackerChoice, case: MotionCase, *, bundle: str, engine: str,
-               exact: bool, fps: float | None, quat_order: str | None) -> dict[str, Any]:
-    """What an episode's result depends on; a record is reused only if its key is equal."""
+               exact: bool, fps: float | None, quat_order: str | None,
+               bundle_sha256: str | None = None) -> dict[str, Any]:
+    """What an episode's result depends on; a record is reused only if its key is equal.
+    ``bundle_sha256``: the bundle's ``manifest.json`` (which pins its model files), for the
+    ``bundle`` row: a candidate re-exported into the same directory reruns."""
     return {"suite": "tracking", "tracker": choice.name, "kind": choice.kind,
             "spec": choice.spec, "model_sha256": choice.model_sha256,
+            "bundle_sha256": bundle_sha256 if choice.kind == "bundle" else None,
             "motion": case.name, "sha256": case.sha256, "n_frames": case.n_frames,
             "fps": fps, "quat_order": quat_order, "seed": case.seed, "push": push_row(case),
             "bundle": bundle, "engine": engine, "exact": exact, "lead_in_s": LEAD_IN_S,
@@ -411,10 +415,15 @@ def run_suite(*, motions: str | Path, out: str | Path, trackers: Sequence[Tracke
         "criteria": {"fall_height_m": FALL_HEIGHT_M, "mpjpe_fail_mm": MPJPE_FAIL_MM,
                      "drift_fail_m": DRIFT_FAIL_M}},
         "trackers": {}}
+    from rbfm_sdk.hashing import sha256_file
+
+    manifest = sha256_file(Path(bundle.path) / "manifest.json")
+    results["config"]["bundle_sha256"] = manifest
     for choice in trackers:
         def key(c: MotionCase, choice: TrackerChoice = choice) -> dict[str, Any]:
             return record_key(choice, c, bundle=bundle.path, engine=bundle.engine,
-                              exact=exact, fps=fps, quat_order=quat_order)
+                              exact=exact, fps=fps, quat_order=quat_order,
+                              bundle_sha256=manifest)
 
         rows: dict[int, dict[str, Any]] = {}
         for c in cases:
