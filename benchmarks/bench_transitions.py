@@ -210,7 +210,8 @@ def worst_per_pair(results: list[dict[str, Any]]) -> dict[tuple[str, str], dict[
 
 def print_matrix(cells: dict[tuple[str, str], dict[str, Any]]) -> None:
     rows = list(dict.fromkeys(a for a, _ in cells))
-    cols = list(dict.fromkeys(b for _, b in cells))
+    to = {b for _, b in cells}
+    cols = [r for r in rows if r in to] + sorted(to - set(rows), key=("clear", "stop").index)
     w = max(len(r) for r in rows)
     print("matrix (rows: from, columns: to; . ok, F fault, X fall; vel / Δref rad / seam rad):")
     for j, c in enumerate(cols):
