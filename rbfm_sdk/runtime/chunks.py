@@ -24,6 +24,8 @@ done) is called with that tick, the new chunk's frame and the previous newest pr
 for it — the pair of the paper's replanning smoothness (§4 "Evaluation & Metrics": the
 root-relative MPJPE of the first frame across replanning cycles), which ``rbfm-sdk bench``
 collects (:mod:`rbfm_sdk.bench.engine`). Only inserts (replans) do this, never a tick.
+The previous prediction is the one planned, before any bounded seam (below) edited it, so
+that the pair stays the planner's own.
 
 Bounded seams: a chunk whose first frame disagrees with the reference by more than the
 ensemble can blend in within :class:`~rbfm_sdk.runtime.transitions.TransitionConfig`'s
@@ -137,6 +139,7 @@ class ChunkBuffer:
         self._slot_tick = np.full(c, -1, dtype=np.int64)
         self._n = np.zeros(c, dtype=np.int64)
         self._preds = np.zeros((c, p, FRAME_DIM))
+        self._raw = np.zeros((c, p, FRAME_DIM))  # as planned (before a bounded seam's edit)
         self._pred_chunk = np.zeros((c, p), dtype=np.int64)  # chunk serial per prediction
         self._chunk_first: dict[int, int] = {}  # serial -> first stored tick
         self._chunk_fade: dict[int, int] = {}  # serial -> crossfade length (ticks)
@@ -194,21 +197,23 @@ class ChunkBuffer:
             n = int(self._n[s])
             if replaced and n > 0:  # the transition holds the older predictions' blend
                 if k == start and self.on_seam is not None:
-                    self._seam_prev[:] = self._preds[s, n - 1]
+                    self._seam_prev[:] = self._raw[s, n - 1]
                     seam = True
                 overlapped += 1
                 self._n[s] = n = 0
             if n > 0:
                 overlapped += 1
                 if k == start and self.on_seam is not None:
-                    self._seam_prev[:] = self._preds[s, n - 1]  # before any eviction shift
+                    self._seam_prev[:] = self._raw[s, n - 1]  # before any eviction shift
                     seam = True
             if n == self.config.max_predictions:
                 self._preds[s, :-1] = self._preds[s, 1:]
+                self._raw[s, :-1] = self._raw[s, 1:]
                 self._pred_chunk[s, :-1] = self._pred_chunk[s, 1:]
                 n -= 1
                 evicted += 1
             self._preds[s, n] = source[k - first_tick]
+            self._raw[s, n] = frames_w[k - first_tick]
             self._pred_chunk[s, n] = serial
             self._n[s] = n + 1
         used = max(0, first_tick + frames_w.shape[0] - start)
