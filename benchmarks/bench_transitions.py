@@ -210,8 +210,10 @@ def worst_per_pair(results: list[dict[str, Any]]) -> dict[tuple[str, str], dict[
 
 def print_matrix(cells: dict[tuple[str, str], dict[str, Any]]) -> None:
     rows = list(dict.fromkeys(a for a, _ in cells))
-    to = {b for _, b in cells}
-    cols = [r for r in rows if r in to] + sorted(to - set(rows), key=("clear", "stop").index)
+    to = list(dict.fromkeys(b for _, b in cells))
+    last = [b for b in ("clear", "stop") if b in to]
+    cols = [r for r in rows if r in to] + [b for b in to if b not in rows and b not in last]
+    cols += last
     w = max(len(r) for r in rows)
     print("matrix (rows: from, columns: to; . ok, F fault, X fall; vel / Δref rad / seam rad):")
     for j, c in enumerate(cols):
