@@ -1,19 +1,9 @@
 """The ``mujoco`` backend: the G1 emulator (the SDK's default backend).
 
-The motor driver's law ``tau = clip(kp(q* − q) + kd(dq* − dq) + tau_ff, ±tau_max)`` is evaluated
-by MuJoCo at **every physics step** (see :mod:`rbfm_sdk.g1_model`): an affine ``general``
-actuator per joint carries ``kp(q* − q) + kd·dq* + tau_ff`` (``biasprm = [0, −kp, 0]``,
-``ctrl = kp·q* + kd·dq* + tau_ff``) and the ``−kd·dq`` term is joint damping, which
-``implicitfast`` integrates implicitly; before every step the actuator's force range is set to
-``±tau_max + kd·dq`` so the *total* torque is clamped to ``±tau_max`` as the driver clamps it.
-(The single-actuator form, ``biasprm = [0, −kp, −kd]``, is implicit only while unsaturated:
-in damping mode a wrist moving at 4 rad/s saturates it and limit-cycles at ±25 N·m.)
-``tau_est_nm`` is that total torque.
-
-Physics rate: 2 ms (500 Hz) by default. It is the G1's low-level command rate used by
-unitree_rl_gym's MuJoCo deploy (sim dt 0.002), ≥ 200 Hz as in the paper, gives 10 PD updates per
-20 ms control tick, and keeps the stiffest joint (ankle pitch, kp 300 on ~0.008 kg·m² incl.
-armature, ω·dt ≈ 0.4) well inside the stable range; 5 ms also works (``timestep_s``).
+This module is the backend (lifecycle, time, commands, reads, resets); its other rooms are the
+physics (the driver's law, the rate: :mod:`~rbfm_sdk.hal.mujoco_physics`), sensors and thermal
+model (:mod:`.mujoco_sensors`), frames and viewer (:mod:`.mujoco_render`), options
+(:mod:`.mujoco_options`).
 
 Modes: **lockstep** (default; ``advance(dt_s)`` moves simulated time, deterministic for a given
 seed, ``clock_s()`` is simulated time) or **real time** (``lockstep=False``: a thread paces
@@ -29,98 +19,49 @@ hard the robot is pushed.
 
 Where real-time physics runs (``MujocoOptions.process``): ``create_backend("mujoco",
 lockstep=False)`` gives :class:`~rbfm_sdk.hal.mujoco_process.MujocoProcessBackend`, this
-emulator in its own process behind shared memory, as a real robot is outside the loop's
-process; ``process=False`` keeps it a thread of the caller's process (sharing its GIL; on the
-2-core machine of issue 14 that cost 14 deadline misses in 10 s). ``MujocoBackend`` itself is
-always in-process; lockstep always runs here (sequential and deterministic: no IPC per step).
+emulator in its own process behind shared memory, as a real robot is outside the loop's process;
+``process=False`` keeps it a thread of the caller's (sharing its GIL: 14 deadline misses in 10 s
+on issue 14's 2-core machine). ``MujocoBackend`` itself, and so lockstep, is always in-process.
 """
 
 from __future__ import annotations
 
 import collections
-import math
-import os
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import mujoco
 import numpy as np
 
 from rbfm_sdk.config import RobotConfig
-from rbfm_sdk.errors import ConfigError, HalError
-from rbfm_sdk.g1_model import DEFAULT_BODIES, ROOT_BODY, build_model, load_body_table
+from rbfm_sdk.errors import HalError
+from rbfm_sdk.g1_model import ROOT_BODY, build_model, load_body_table
 from rbfm_sdk.hal.base import BackendOptions, RobotBackend
+from rbfm_sdk.hal.mujoco_options import ElasticBand, MujocoOptions, checked_push
+from rbfm_sdk.hal.mujoco_physics import (
+    Push,
+    band_force,
+    body_id,
+    checked_q,
+    checked_root,
+    feet_on_floor_z,
+)
 from rbfm_sdk.hal.mujoco_realtime import RealtimePacer, RealtimeStats
+from rbfm_sdk.hal.mujoco_render import (
+    MARKER_RGBA,
+    MARKER_SIZE,
+    SKY_RGBA,
+    PassiveViewer,
+    VideoCamera,
+)
+from rbfm_sdk.hal.mujoco_sensors import RAW_HEAD, StateDelay, ThermalModel, build_state
 from rbfm_sdk.hal.mujoco_stability import StabilityWatch, describe, route_warnings
-from rbfm_sdk.hal.types import Fault, JointCommand, RobotState, RootPose
+from rbfm_sdk.hal.types import JointCommand, RobotState
 
-MARKER_SIZE = np.array([0.03, 0.0, 0.0])  # render_frame markers: sphere radius (m)
-MARKER_RGBA = np.array([1.0, 0.45, 0.1, 1.0], dtype=np.float32)
-SKY_RGBA = (0.75, 0.82, 0.9, 1.0)  # render_frame: the fog the floor fades into, the video's sky
-RAW_HEAD = 4  # a raw sample's leading words: step, instability code, info and step
-_THERMAL_TAU_S = 120.0  # first-order motor thermal time constant (simple model, not measured)
-_THERMAL_RISE_C = 60.0  # steady-state rise above ambient at sustained peak torque
-
-
-@dataclass(frozen=True, kw_only=True)
-class ElasticBand:
-    """A virtual rope from ``anchor_m`` (world) to ``body``'s centre of mass, as in Unitree's
-    simulator: force ``k·(d − L) − c·v`` along the rope, pulling only when ``d > L``."""
-
-    body: str = "torso_link"
-    anchor_m: tuple[float, float, float] = (0.0, 0.0, 3.0)
-    rest_length_m: float = 0.0
-    stiffness_n_per_m: float = 200.0
-    damping_n_s_per_m: float = 100.0
-
-
-@dataclass(frozen=True, kw_only=True)
-class MujocoOptions(BackendOptions):
-    """Emulator options. Noise values are standard deviations; latencies round to steps."""
-
-    timestep_s: float = 0.002
-    lockstep: bool = True
-    elastic_band: ElasticBand | None = None
-    q_noise_rad: float = 0.0
-    dq_noise_rad_s: float = 0.0
-    gyro_noise_rad_s: float = 0.0
-    accel_noise_m_s2: float = 0.0
-    quat_noise_rad: float = 0.0
-    state_latency_s: float = 0.0
-    command_latency_s: float = 0.0
-    seed: int = 0
-    initial_q_rad: Sequence[float] | None = None  # default: the config's standing pose
-    initial_root_pos_m: Sequence[float] | None = None  # default: the config's
-    initial_root_quat_wxyz: Sequence[float] | None = None
-    ambient_temp_c: float = 35.0
-    thermal_model: bool = True
-    viewer: bool = False  # the passive viewer (needs a DISPLAY)
-    body_table: str = DEFAULT_BODIES
-    process: bool = True  # real time: physics in its own process (False: a thread in this one)
-
-    def __post_init__(self) -> None:
-        for name in ("lockstep", "process"):
-            if not isinstance(getattr(self, name), bool):
-                raise ConfigError(f"mujoco.{name} = {getattr(self, name)!r}: must be True or "
-                                  "False")
-        if not 0 < self.timestep_s <= 0.005:
-            raise ConfigError(f"mujoco.timestep_s = {self.timestep_s}: must be in (0, 0.005] "
-                              "(physics at >= 200 Hz)")
-        for name in ("q_noise_rad", "dq_noise_rad_s", "gyro_noise_rad_s", "accel_noise_m_s2",
-                     "quat_noise_rad", "state_latency_s", "command_latency_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ConfigError(f"mujoco.{name} = {value}: must be a finite number >= 0")
-
-
-@dataclass
-class _Push:
-    body_id: int
-    force_n: np.ndarray
-    end_step: int
+__all__ = ["MARKER_RGBA", "MARKER_SIZE", "RAW_HEAD", "SKY_RGBA", "ElasticBand",  # re-exports
+           "MujocoBackend", "MujocoOptions", "build_state", "checked_push"]
 
 
 class MujocoBackend(RobotBackend):
@@ -150,13 +91,12 @@ class MujocoBackend(RobotBackend):
         self.lock = threading.RLock()
         self._q0 = self._initial_q()
         self._steps = 0
-        self._pushes: list[_Push] = []
+        self._pushes: list[Push] = []
         self._pending: collections.deque[tuple[int, JointCommand]] = collections.deque()
-        self._history: collections.deque[tuple[int, np.ndarray]] = collections.deque()
         self._dirty = True
         self._pacer: RealtimePacer | None = None
-        self._viewer: Any = None
-        self._renderer: Any = None
+        self._viewer: PassiveViewer | None = None
+        self._video: VideoCamera | None = None
 
     # ------------------------------------------------------------------ lifecycle hooks
 
@@ -166,9 +106,10 @@ class MujocoBackend(RobotBackend):
         self.model = build_model(self.robot, load_body_table(o.body_table), timestep_s=o.timestep_s)
         self.data = mujoco.MjData(self.model)
         self._rng = np.random.default_rng(o.seed)
-        self._temp = np.full(self.robot.n_joints, o.ambient_temp_c)
+        self._thermal = ThermalModel(o.ambient_temp_c, self.robot.n_joints)
         self._lat_cmd = int(round(o.command_latency_s / o.timestep_s))
         self._lat_state = int(round(o.state_latency_s / o.timestep_s))
+        self._history = StateDelay(self._lat_state)
         self._band = o.elastic_band
         self._band_body = self._body_id(o.elastic_band.body) if o.elastic_band else -1
         self._passive_damping = self.robot.array("damping_nm_s_per_rad")
@@ -188,7 +129,7 @@ class MujocoBackend(RobotBackend):
         self.reset(self._q0, o.initial_root_pos_m, o.initial_root_quat_wxyz)
         self._apply(JointCommand.damping(self.robot, self._q0))
         if o.viewer:
-            self._open_viewer()
+            self._viewer = PassiveViewer(self.model, self.data)
         if not o.lockstep:
             self._pacer = RealtimePacer(self._realtime_step, o.timestep_s)
             self._pacer.start()
@@ -200,10 +141,10 @@ class MujocoBackend(RobotBackend):
                 self._apply(JointCommand.damping(self.robot, self.data.qpos[7:].copy()))
         if self._pacer is not None:
             self._pacer.stop()
-        for res in (self._viewer, self._renderer):
+        for res in (self._viewer, self._video):
             if res is not None:
                 res.close()
-        self._viewer = self._renderer = None
+        self._viewer = self._video = None
 
     # ------------------------------------------------------------------ time
 
@@ -240,7 +181,7 @@ class MujocoBackend(RobotBackend):
             mujoco.mj_step(m, d)
             self._steps += 1
             if self._lat_state > 0:
-                self._record_history()
+                self._history.record(self._steps, self._raw())
         if self._pending:
             self._due_events()
         if self._watch.check(self._steps):
@@ -275,22 +216,8 @@ class MujocoBackend(RobotBackend):
         for p in self._pushes:
             xfrc[p.body_id, :3] += p.force_n
         if self._band_body >= 0:
-            xfrc[self._band_body, :3] += self._band_force()
-
-    def _band_force(self) -> np.ndarray:
-        band = self._band
-        assert band is not None
-        rope = np.asarray(band.anchor_m) - self.data.xipos[self._band_body]
-        dist = float(np.linalg.norm(rope))
-        if dist <= band.rest_length_m or dist < 1e-9:
-            return np.zeros(3)
-        u = rope / dist
-        vel = np.zeros(6)
-        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY,
-                                 self._band_body, vel, 0)
-        along = float(u @ vel[3:])
-        return (band.stiffness_n_per_m * (dist - band.rest_length_m)
-                - band.damping_n_s_per_m * along) * u
+            xfrc[self._band_body, :3] += band_force(self.model, self.data, self._band,
+                                                     self._band_body)
 
     def _heat(self, dt_s: float) -> None:
         if not self.options.thermal_model:
@@ -298,10 +225,7 @@ class MujocoBackend(RobotBackend):
         # the motor's torque: the actuator's part and the implicit kd·dq part (g1_model),
         # which the driver clamps to ±tau_max, so the model saturates at ambient + rise
         tau = self.data.actuator_force - self._kd * self._joint_qvel
-        load = np.minimum(np.abs(tau) / self._tau_max, 1.0) ** 2
-        target = self.options.ambient_temp_c + _THERMAL_RISE_C * load
-        # the exact first-order step: never past the target, whatever dt_s
-        self._temp += (target - self._temp) * -math.expm1(-dt_s / _THERMAL_TAU_S)
+        self._thermal.heat(tau, self._tau_max, dt_s)
 
     # ------------------------------------------------------------------ commands
 
@@ -331,7 +255,7 @@ class MujocoBackend(RobotBackend):
         force = checked_push(force_n, duration_s)
         steps = max(1, int(round(duration_s / self.options.timestep_s)))
         with self.lock:
-            self._pushes.append(_Push(self._body_id(body_name), force, self._steps + steps))
+            self._pushes.append(Push(self._body_id(body_name), force, self._steps + steps))
 
     def set_elastic_band(self, band: ElasticBand | None) -> None:
         """Hang the robot on ``band`` from now on, or release it (``None``)."""
@@ -356,7 +280,7 @@ class MujocoBackend(RobotBackend):
         emulator process publishes one after every physics step."""
         with self.lock:
             if self._lat_state > 0 and self._history:
-                return self._delayed()
+                return self._history.read(self._steps)
             return self._raw()
 
     @property
@@ -369,7 +293,7 @@ class MujocoBackend(RobotBackend):
     @property
     def motor_temp_c(self) -> np.ndarray:
         """The thermal model's motor temperatures (a live array: copy it to keep it)."""
-        return self._temp
+        return self._thermal.temp_c
 
     def _raw(self) -> np.ndarray:
         """[step, instability code, info, step, qpos, qvel, sensordata, kd] at the current
@@ -383,22 +307,10 @@ class MujocoBackend(RobotBackend):
         return np.concatenate([[self._steps, w.code, w.info, w.step], d.qpos, d.qvel,
                                d.sensordata, self._kd])
 
-    def _record_history(self) -> None:
-        self._history.append((self._steps, self._raw()))
-        while len(self._history) > self._lat_state + 1:
-            self._history.popleft()
-
-    def _delayed(self) -> np.ndarray:
-        target = self._steps - self._lat_state
-        for step, raw in self._history:
-            if step >= target:
-                return raw
-        return self._history[-1][1]
-
     def _state(self, raw: np.ndarray) -> RobotState:
         stamp = time.monotonic() if not self.lockstep else raw[0] * self.options.timestep_s
         return build_state(self.robot, self.options, self._rng, self.model.nq, self.model.nv,
-                           raw, self._temp.copy(), float(stamp))
+                           raw, self._thermal.temp_c.copy(), float(stamp))
 
     # ------------------------------------------------------------------ reset / helpers
 
@@ -417,23 +329,13 @@ class MujocoBackend(RobotBackend):
         this pose."""
         if self.data is None:
             raise HalError("mujoco: reset() before connect()")
-        q = self._q0 if q_rad is None else self._checked_q(q_rad, "reset.q_rad")
-        quat = np.asarray(self.robot.initial_root_quat_wxyz if root_quat_wxyz is None
-                          else root_quat_wxyz, dtype=np.float64)
-        pos = np.asarray(self.robot.initial_root_pos_m if root_pos_m is None else root_pos_m,
-                         dtype=np.float64)
-        if pos.shape != (3,) or quat.shape != (4,) or not np.isfinite([*pos, *quat]).all():
-            raise HalError("mujoco.reset: root_pos_m must be 3 and root_quat_wxyz 4 finite "
-                           f"numbers, got {root_pos_m!r}, {root_quat_wxyz!r}")
-        quat = quat / np.linalg.norm(quat)
-        vel = np.zeros(self.model.nv) if qvel is None else np.asarray(qvel, dtype=np.float64)
-        if vel.shape != (self.model.nv,) or not np.isfinite(vel).all():
-            raise HalError(f"mujoco.reset: qvel must be {self.model.nv} finite numbers, "
-                           f"got shape {vel.shape}")
+        q = self._q0 if q_rad is None else checked_q(self.robot, q_rad, "reset.q_rad")
+        pos, quat, vel = checked_root(self.robot, self.model.nv, root_pos_m, root_quat_wxyz,
+                                      qvel)
         with self.lock:
             if root_pos_m is None:
                 pos = pos.copy()
-                pos[2] = self._feet_on_floor_z(q, quat)
+                pos[2] = feet_on_floor_z(self.model, self.data, self._sole_geoms, q, quat)
             self.data.qpos[:] = np.concatenate([pos, quat, q])
             self.data.qvel[:] = vel
             self.data.qacc_warmstart[:] = 0.0
@@ -443,37 +345,13 @@ class MujocoBackend(RobotBackend):
             self._history.clear()
             self._dirty = True
 
-    def _feet_on_floor_z(self, q: np.ndarray, quat: np.ndarray) -> float:
-        """Pelvis height at which the lowest sole sphere touches the floor plane z = 0."""
-        d = self.data
-        d.qpos[:] = np.concatenate([[0.0, 0.0, 0.0], quat, q])
-        mujoco.mj_kinematics(self.model, d)
-        soles = self._sole_geoms
-        return float(-(d.geom_xpos[soles, 2] - self.model.geom_size[soles, 0]).min())
-
     def _initial_q(self) -> np.ndarray:
         if self.options.initial_q_rad is None:
             return self.robot.default_q.copy()
-        return self._checked_q(self.options.initial_q_rad, "mujoco.initial_q_rad")
-
-    def _checked_q(self, q_rad: Sequence[float] | np.ndarray, what: str) -> np.ndarray:
-        q = np.asarray(q_rad, dtype=np.float64)
-        r = self.robot
-        if q.shape != (r.n_joints,):
-            raise ConfigError(f"{what}: shape {q.shape}, expected ({r.n_joints},) in SDK order")
-        bad = ~np.isfinite(q) | (q < r.q_min) | (q > r.q_max)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise ConfigError(f"{what}[{i}] ({r.joint_names[i]}) = {q[i]:.6g}: outside "
-                              f"[{r.q_min[i]:.6g}, {r.q_max[i]:.6g}]")
-        return q
+        return checked_q(self.robot, self.options.initial_q_rad, "mujoco.initial_q_rad")
 
     def _body_id(self, name: str) -> int:
-        bid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
-        if bid <= 0:
-            valid = [self.model.body(i).name for i in range(1, self.model.nbody)]
-            raise HalError(f"mujoco: no body {name!r}; valid: {', '.join(valid)}")
-        return bid
+        return body_id(self.model, name)
 
     def _check_thread(self) -> None:
         error = self._pacer.error if self._pacer is not None else None
@@ -495,20 +373,10 @@ class MujocoBackend(RobotBackend):
 
     # ------------------------------------------------------------------ viewing
 
-    def _open_viewer(self) -> None:
-        if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
-            raise HalError("mujoco.viewer = True needs a display (DISPLAY is not set); "
-                           "use render_frame() with MUJOCO_GL=egl for headless video")
-        import mujoco.viewer
-
-        self._viewer = mujoco.viewer.launch_passive(self.model, self.data)
-        self._viewer_synced = 0.0
-
     def _sync_viewer(self) -> None:
-        if self._viewer is not None and time.monotonic() - self._viewer_synced > 1 / 60:
+        if self._viewer is not None and self._viewer.due():
             with self.lock:
                 self._viewer.sync()
-            self._viewer_synced = time.monotonic()
 
     def render_frame(self, width: int = 320, height: int = 240,
                      markers: Sequence[np.ndarray] = ()) -> np.ndarray:
@@ -518,105 +386,14 @@ class MujocoBackend(RobotBackend):
         imported."""
         self._require_connected("render_frame")
         try:
-            if self._renderer is None or (self._renderer.width, self._renderer.height) != (
-                    width, height):
-                _light_for_video(self.model, width, height)
-                self._renderer = mujoco.Renderer(self.model, height, width)
-                self._camera = mujoco.MjvCamera()
-                self._camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
-                self._camera.trackbodyid = self._pelvis
-                self._camera.distance, self._camera.azimuth, self._camera.elevation = 3.2, 135, -12
+            if self._video is None or self._video.size != (width, height):
+                self._video = VideoCamera(self.model, self._pelvis, width, height)
             with self.lock:
                 if self._dirty:
                     mujoco.mj_forward(self.model, self.data)
                     self._dirty = False
-                self._renderer.update_scene(self.data, camera=self._camera)
-            scene = self._renderer.scene
-            scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = 1  # a horizon, not a hard edge
-            for point in markers:
-                if scene.ngeom >= scene.maxgeom:
-                    break
-                mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE,
-                                    MARKER_SIZE, np.asarray(point, dtype=np.float64),
-                                    np.eye(3).ravel(), MARKER_RGBA)
-                scene.ngeom += 1
-            return self._renderer.render()
+                self._video.update(self.data)
+            return self._video.render(markers)
         except Exception as exc:
             raise HalError(f"mujoco.render_frame: no GL context ({exc}); set MUJOCO_GL=egl "
                            "or osmesa before importing mujoco") from exc
-
-
-def _light_for_video(model: Any, width: int, height: int) -> None:
-    """Rendering-only settings of ``model`` (nothing the physics reads): an offscreen buffer
-    of at least ``width`` × ``height``, a brighter headlight, and fog that fades the floor's
-    far edge into a sky colour (no shadows: the sun is overhead, and they cost 60 % more
-    time a 720p frame on a CPU)."""
-    model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
-    model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
-    model.vis.headlight.ambient[:] = 0.35
-    model.vis.headlight.diffuse[:] = 0.55
-    model.vis.headlight.specular[:] = 0.2
-    model.vis.rgba.fog[:] = SKY_RGBA
-    model.vis.map.fogstart, model.vis.map.fogend = 3.0, 12.0
-
-
-def build_state(robot: RobotConfig, o: MujocoOptions, rng: np.random.Generator, nq: int,
-                nv: int, raw: np.ndarray, temp_c: np.ndarray, stamp_s: float) -> RobotState:
-    """The :class:`RobotState` of a raw sample (:meth:`MujocoBackend.sample`) with the
-    options' sensor noise drawn from ``rng``; ``temp_c`` becomes the state's (not copied).
-    Shared by the in-process backend and the loop's side of the emulator process."""
-    n, h = robot.n_joints, RAW_HEAD
-    qpos, qvel, sens = raw[h:h + nq], raw[h + nq:h + nq + nv], raw[h + nq + nv:-n]
-    kd = raw[-n:]
-    quat = sens[3 * n:3 * n + 4]
-    if o.quat_noise_rad > 0:
-        quat = _perturb(quat, rng.normal(0.0, o.quat_noise_rad, 3))
-    rot = np.zeros(9)
-    mujoco.mju_quat2Mat(rot, qpos[3:7])
-    hot = temp_c > robot.safety.motor_temp_enter_c
-    any_hot = bool(hot.any())
-    faults = Fault.OVER_TEMPERATURE if any_hot else Fault.NONE
-    detail = ""
-    if raw[1]:  # the emulator's physics broke down (mujoco_stability): it says what, here
-        faults |= Fault.EMULATOR_UNSTABLE
-        detail = describe(raw[1], raw[2], raw[3], o.timestep_s, robot.joint_names)
-    return RobotState(
-        timestamp_s=stamp_s,
-        q_rad=sens[:n] + _noise(rng, o.q_noise_rad, n),
-        dq_rad_s=sens[n:2 * n] + _noise(rng, o.dq_noise_rad_s, n),
-        tau_est_nm=sens[2 * n:3 * n] - kd * sens[n:2 * n],  # actuator + implicit kd part
-        imu_quat_wxyz=quat,
-        gyro_rad_s=sens[3 * n + 4:3 * n + 7] + _noise(rng, o.gyro_noise_rad_s, 3),
-        accel_m_s2=sens[3 * n + 7:3 * n + 10] + _noise(rng, o.accel_noise_m_s2, 3),
-        motor_temp_c=temp_c,
-        faults=faults,
-        fault_joints=tuple(np.flatnonzero(hot).tolist()) if any_hot else (),
-        fault_detail=detail,
-        root=RootPose(pos_m=qpos[:3].copy(), quat_wxyz=qpos[3:7].copy(),
-                      lin_vel_m_s=qvel[:3].copy(),
-                      ang_vel_rad_s=rot.reshape(3, 3) @ qvel[3:6], ground_truth=True),
-    )
-
-
-def checked_push(force_n: Sequence[float], duration_s: float) -> np.ndarray:
-    """A push's force (3,) N as floats, or a :class:`HalError` naming the bad argument (the
-    in-process backend and the emulator process check pushes alike)."""
-    force = np.asarray(force_n, dtype=np.float64)
-    if force.shape != (3,) or not np.all(np.isfinite(force)):
-        raise HalError(f"mujoco.push: force_n must be 3 finite numbers (N), got {force_n!r}")
-    if not duration_s > 0:
-        raise HalError(f"mujoco.push: duration_s = {duration_s}: must be > 0")
-    return force
-
-
-def _noise(rng: np.random.Generator, std: float, n: int) -> np.ndarray | float:
-    return rng.normal(0.0, std, n) if std > 0 else 0.0
-
-
-def _perturb(quat: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
-    dq = np.zeros(4)
-    mujoco.mju_axisAngle2Quat(dq, rotvec / (np.linalg.norm(rotvec) + 1e-300),
-                              float(np.linalg.norm(rotvec)))
-    out = np.zeros(4)
-    mujoco.mju_mulQuat(out, quat, dq)
-    return out

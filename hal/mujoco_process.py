@@ -6,17 +6,16 @@ the loop take turns at one GIL. On the 2-core machine of issue 14 that cost 14 d
 in 10 s (tick compute p99 21.9 ms for a 20 ms period). A real robot is outside the loop's
 process; so is this emulator now.
 
-The child (``multiprocessing`` *spawn*) runs the unchanged :class:`MujocoBackend` in its
-real-time mode, paced by its :class:`~rbfm_sdk.hal.mujoco_realtime.RealtimePacer`; after every
-physics step it publishes the backend's raw sample (:meth:`MujocoBackend.sample`: the same
-``mj_forward``-fresh ``[step, qpos, qvel, sensordata, kd]`` an in-process read computes) with
-its ``time.monotonic()`` stamp and the motor temperatures; before every step it applies the
-newest command, if there is one. Both travel through one ``multiprocessing.shared_memory``
-block, each region guarded by its own sequence counter (a seqlock: the one writer makes the
-counter odd, writes, makes it even; a reader copies and retries if the counter was odd or
-moved), so a read never sees a torn array and neither side ever waits for the other. The rare
-operations (reset, push, elastic band, real-time statistics, offscreen frames, close) go over
-a pipe.
+The child (``multiprocessing`` *spawn*, :mod:`~rbfm_sdk.hal.mujoco_child`) runs the unchanged
+:class:`MujocoBackend` in its real-time mode, paced by its
+:class:`~rbfm_sdk.hal.mujoco_realtime.RealtimePacer`; after every physics step it publishes
+the backend's raw sample (:meth:`MujocoBackend.sample`: the same ``mj_forward``-fresh sample
+an in-process read computes) with its ``time.monotonic()`` stamp and the motor temperatures;
+before every step it applies the newest command, if there is one. Both travel through one
+``multiprocessing.shared_memory`` block (:mod:`~rbfm_sdk.hal.mujoco_shm`: each region a
+seqlock, so a read never sees a torn array and neither side ever waits for the other). The
+rare operations (reset, push, elastic band, real-time statistics, offscreen frames, close)
+go over a pipe.
 
 The loop's side, :class:`MujocoProcessBackend`:
 
@@ -30,7 +29,7 @@ The loop's side, :class:`MujocoProcessBackend`:
   child died, ``write_command()`` raises :class:`HalError` naming its exit code, which the
   loop turns into a fault and damping on that tick.
 * ``write_command()`` validates, then copies the five arrays into the command region
-  (no allocation).
+  (no array allocated).
 * A frozen child (stopped by SIGSTOP or a debugger, or hung: :meth:`~MujocoProcessBackend.
   frozen_s`) never holds the caller: the pipe operations give up on it at once, and
   ``close()`` kills it instead of waiting; ``close()`` takes at most :data:`CLOSE_TIMEOUT_S`.
@@ -38,10 +37,6 @@ The loop's side, :class:`MujocoProcessBackend`:
   changes) after damping its motors; the parent owns the shared memory and unlinks it on
   every exit path (``close()``, a failed ``connect()``, a dead child); if the parent itself
   is killed, ``multiprocessing``'s resource tracker unlinks it.
-
-Memory order: the seqlock relies on the stores of one side becoming visible in program order
-to the other, which x86-64 guarantees (TSO); numpy and CPython put no fence between them, so
-on a weakly ordered CPU (aarch64) a torn read is unlikely but not excluded.
 
 Cost: publishing is one ``mj_forward`` per physics step (~0.1 ms here) in the child, which the
 loop's process no longer pays at its 50 Hz reads.
@@ -52,12 +47,9 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing as mp
 import os
-import pickle
 import signal
-import sys
 import threading
 import time
-import traceback
 from collections.abc import Sequence
 from multiprocessing import shared_memory
 from multiprocessing.connection import Connection
@@ -68,14 +60,11 @@ import numpy as np
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import ConfigError, HalError
 from rbfm_sdk.hal.base import RobotBackend
-from rbfm_sdk.hal.mujoco_backend import (
-    ElasticBand,
-    MujocoBackend,
-    MujocoOptions,
-    build_state,
-    checked_push,
-)
-from rbfm_sdk.hal.mujoco_realtime import RealtimePacer, RealtimeStats
+from rbfm_sdk.hal.mujoco_child import child_main
+from rbfm_sdk.hal.mujoco_options import ElasticBand, MujocoOptions, checked_push
+from rbfm_sdk.hal.mujoco_realtime import RealtimeStats
+from rbfm_sdk.hal.mujoco_sensors import build_state
+from rbfm_sdk.hal.mujoco_shm import CMD_FIELDS, EmulatorBlock, block_size
 from rbfm_sdk.hal.types import Fault, JointCommand, RobotState
 
 STALE_AFTER_S = 0.06  # 3 control ticks with no new sample: MISSING_REPLY (30 physics steps)
@@ -85,184 +74,7 @@ FROZEN_AFTER_S = 0.5  # no sample for this long from a stopped child (SIGSTOP): 
 HUNG_AFTER_S = 2.0  # no sample for this long whatever its state: hung (a busy child's first
 # offscreen frame holds its interpreter lock, and so its physics thread, for ~0.5 s here)
 CLOSE_TIMEOUT_S = 2.0  # close(): the child's damping handshake and exit, all told
-PARENT_POLL_S = 0.1  # the child checks its parent this often
 _SEQLOCK_TRIES = 64  # a write is a ~1 µs copy; past this the writer is stopped or dead
-_HEADER = 8  # int64 words: [state seq, command seq, …spare]
-_STATE_SEQ, _CMD_SEQ = 0, 1
-_CMD_FIELDS = ("q_rad", "dq_rad_s", "kp_nm_per_rad", "kd_nm_s_per_rad", "tau_ff_nm")
-
-
-def _views(buf: Any, n_state: int, n_joints: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(seq int64 (_HEADER,), state float64 (n_state,), command float64 (5, n_joints)) on
-    ``buf``: ``state`` is ``[stamp_s, raw sample…, motor temperature…]``."""
-    seq = np.ndarray((_HEADER,), dtype=np.int64, buffer=buf)
-    state = np.ndarray((n_state,), dtype=np.float64, buffer=buf, offset=8 * _HEADER)
-    cmd = np.ndarray((len(_CMD_FIELDS), n_joints), dtype=np.float64, buffer=buf,
-                     offset=8 * (_HEADER + n_state))
-    return seq, state, cmd
-
-
-def _block_size(n_state: int, n_joints: int) -> int:
-    return 8 * (_HEADER + n_state + len(_CMD_FIELDS) * n_joints)
-
-
-# ---------------------------------------------------------------------- the child
-
-
-class _PublishingBackend(MujocoBackend):
-    """The emulator inside the child: its real-time step also takes the newest command
-    from shared memory before the step and publishes the state after it."""
-
-    _seq: np.ndarray | None = None  # the views on the block, while attached
-
-    def attach(self, buf: Any, n_state: int) -> None:
-        with self.lock:
-            self._seq, self._state_out, self._cmd_in = _views(buf, n_state, self.robot.n_joints)
-            self._cmd_copy = np.empty_like(self._cmd_in)
-            self._cmd_seen = 0
-            self._n_raw = n_state - 1 - self.robot.n_joints
-
-    def detach(self) -> None:
-        """Drop the views (under the lock the physics step holds while it uses them), so the
-        block can be closed."""
-        with self.lock:
-            self._seq = self._state_out = self._cmd_in = None  # type: ignore[assignment]
-
-    def start_realtime(self) -> None:
-        """Start living: physics paced to the wall clock from now (built in lockstep, so
-        that nothing moved while the loop's side was still setting up)."""
-        self.lockstep = False
-        self._pacer = RealtimePacer(self._realtime_step, self.options.timestep_s)
-        self._pacer.start()
-
-    def _realtime_step(self) -> None:
-        with self.lock:
-            if self._seq is not None:
-                self._take_command()
-            self._run_steps(1)
-            if self._seq is not None:
-                self._publish()
-        self._sync_viewer()
-
-    def _take_command(self) -> None:
-        seq = self._seq
-        assert seq is not None
-        s = int(seq[_CMD_SEQ])
-        if s == self._cmd_seen or s & 1:
-            return  # nothing new, or the loop is writing it: next step
-        np.copyto(self._cmd_copy, self._cmd_in)
-        if int(seq[_CMD_SEQ]) != s:
-            return
-        self._cmd_seen = s
-        c = self._cmd_copy.copy()  # the command keeps its arrays (command latency queues it)
-        self.write_command(JointCommand(q_rad=c[0], dq_rad_s=c[1], kp_nm_per_rad=c[2],
-                                        kd_nm_s_per_rad=c[3], tau_ff_nm=c[4]))
-
-    def _publish(self) -> None:
-        raw = self.sample()
-        seq, out, n = self._seq, self._state_out, self._n_raw
-        assert seq is not None
-        seq[_STATE_SEQ] += 1  # odd: writing
-        out[0] = time.monotonic()
-        out[1:1 + n] = raw
-        out[1 + n:] = self.motor_temp_c
-        seq[_STATE_SEQ] += 1  # even: complete
-
-
-def _child_main(conn: Connection, robot: RobotConfig, options: MujocoOptions,
-                parent_pid: int) -> None:
-    """Entry point of the emulator process."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the loop's: it stops, then damps
-    shm: shared_memory.SharedMemory | None = None
-    backend: _PublishingBackend | None = None
-    try:
-        backend = _PublishingBackend(robot, dataclasses.replace(options, lockstep=True))
-        backend.connect()  # the model, at rest: physics starts on "go"
-        nq, nv = backend.model.nq, backend.model.nv
-        n_state = 1 + len(backend.sample()) + robot.n_joints
-        bodies = [backend.model.body(i).name for i in range(1, backend.model.nbody)]
-        conn.send(("dims", {"n_state": n_state, "nq": nq, "nv": nv, "bodies": bodies}))
-        tag, name = conn.recv()
-        if tag != "attach":
-            return  # the parent gave up while this process was starting
-        shm = _attach(name)
-        backend.attach(shm.buf, n_state)
-        conn.send(("ready", {"pid": os.getpid()}))
-        if conn.recv()[0] != "go":
-            return
-        backend.start_realtime()  # physics lives from here (motors in damping), as a robot
-        _serve(conn, backend, parent_pid)
-    except (EOFError, BrokenPipeError, ConnectionResetError):
-        pass  # the parent is gone
-    except BaseException as exc:
-        try:
-            conn.send(("error", _picklable(exc)))
-        except (OSError, ValueError):
-            pass
-        traceback.print_exc(file=sys.stderr)
-        raise SystemExit(3) from None
-    finally:
-        if backend is not None:
-            backend.detach()
-            backend.close()  # the last thing the motors get is damping
-        if shm is not None:
-            shm.close()  # the parent unlinks
-
-
-def _attach(name: str) -> shared_memory.SharedMemory:
-    # Python < 3.13 registers an attached block with the resource tracker too; spawned
-    # children share the parent's tracker, whose registry is a set: no double unlink.
-    return shared_memory.SharedMemory(name=name)
-
-
-def _serve(conn: Connection, backend: _PublishingBackend, parent_pid: int) -> None:
-    """Answer the rare operations until ``close``, the parent's death or a physics error."""
-    pacer = backend._pacer
-    while True:
-        if pacer is not None and pacer.error is not None:
-            raise HalError(f"mujoco process: the physics thread died: {pacer.error!r}")
-        if os.getppid() != parent_pid:
-            return  # orphaned (the pipe normally tells first)
-        if not conn.poll(PARENT_POLL_S):
-            continue
-        op, args = conn.recv()
-        if op == "close":
-            backend.detach()
-            backend.close()
-            conn.send(("ok", None))
-            return
-        if op == "push":  # no reply: it comes from a tick and was checked in the parent
-            try:
-                backend.push(*args)
-            except Exception:
-                traceback.print_exc(file=sys.stderr)
-            continue
-        try:
-            if op == "reset":
-                result: Any = backend.reset(**args[0])
-            elif op == "band":
-                result = backend.set_elastic_band(args[0])
-            elif op == "stats":
-                result = backend.realtime_stats()
-            elif op == "render":
-                result = backend.render_frame(*args)
-            else:
-                raise HalError(f"mujoco process: unknown operation {op!r}")
-        except Exception as exc:
-            conn.send(("error", _picklable(exc)))
-        else:
-            conn.send(("ok", result))
-
-
-def _picklable(exc: BaseException) -> BaseException:
-    try:
-        pickle.loads(pickle.dumps(exc))
-        return exc
-    except Exception:
-        return HalError(f"mujoco process: {type(exc).__name__}: {exc}")
-
-
-# ---------------------------------------------------------------------- the loop's side
 
 
 class MujocoProcessBackend(RobotBackend):
@@ -288,6 +100,7 @@ class MujocoProcessBackend(RobotBackend):
         self._proc: Any = None
         self._conn: Connection | None = None
         self._shm: shared_memory.SharedMemory | None = None
+        self._block: EmulatorBlock | None = None  # the views on the shm block
         self._rpc = threading.Lock()
         self._rng = np.random.default_rng(self.options.seed)
         self._last_seq = 0
@@ -317,7 +130,7 @@ class MujocoProcessBackend(RobotBackend):
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe(duplex=True)
         self._conn = parent
-        proc = ctx.Process(target=_child_main, name="rbfm-emulator", daemon=True,
+        proc = ctx.Process(target=child_main, name="rbfm-emulator", daemon=True,
                            args=(child, self.robot, self.options, os.getpid()))
         try:
             proc.start()  # a script needs the ``if __name__ == "__main__":`` guard (spawn)
@@ -328,9 +141,9 @@ class MujocoProcessBackend(RobotBackend):
         n, n_state = self.robot.n_joints, int(dims["n_state"])
         self._nq, self._nv = int(dims["nq"]), int(dims["nv"])
         self.bodies = tuple(dims["bodies"])
-        self._shm = shared_memory.SharedMemory(create=True, size=_block_size(n_state, n))
-        self._seq, self._state_in, self._cmd_out = _views(self._shm.buf, n_state, n)
-        self._seq[:] = 0
+        self._shm = shared_memory.SharedMemory(create=True, size=block_size(n_state, n))
+        self._block = EmulatorBlock(self._shm.buf, n_state, n)
+        self._block.clear()
         self._n_raw = n_state - 1 - n
         parent.send(("attach", self._shm.name))
         self.pid = int(self._expect("ready", START_TIMEOUT_S)["pid"])
@@ -340,7 +153,8 @@ class MujocoProcessBackend(RobotBackend):
         assert self._conn is not None
         self._conn.send(("go", ()))
         t_end = time.monotonic() + START_TIMEOUT_S
-        while int(self._seq[_STATE_SEQ]) < 2:  # the first published sample
+        assert self._block is not None
+        while self._block.state.count < 2:  # the first published sample
             if not self._proc.is_alive():
                 raise HalError(f"mujoco process: {self._death()} before its first state")
             if time.monotonic() > t_end:
@@ -382,7 +196,7 @@ class MujocoProcessBackend(RobotBackend):
         shm, self._shm = self._shm, None
         if shm is None:
             return
-        self._seq = self._state_in = self._cmd_out = None  # type: ignore[assignment]
+        self._block = None
         try:
             shm.close()
         except BufferError:  # a view still exported: unlink anyway, the mapping goes with us
@@ -408,18 +222,11 @@ class MujocoProcessBackend(RobotBackend):
     # ------------------------------------------------------------------ state
 
     def _read_state(self) -> RobotState:
-        seq, src = self._seq, self._state_in
-        snap = None
-        for _ in range(_SEQLOCK_TRIES):
-            s = int(seq[_STATE_SEQ])
-            if s & 1:
-                continue
-            snap = src.copy()  # the one copy out of shared memory
-            if int(seq[_STATE_SEQ]) == s:
-                break
-            snap = None
-        if snap is None or s == self._last_seq:
+        assert self._block is not None
+        got = self._block.state.read(tries=_SEQLOCK_TRIES, unless=self._last_seq)
+        if got is None:
             return self._stale()
+        s, snap = got
         self._last_seq = s
         n = self._n_raw
         state = build_state(self.robot, self.options, self._rng, self._nq, self._nv,
@@ -460,11 +267,8 @@ class MujocoProcessBackend(RobotBackend):
     def _write_command(self, command: JointCommand) -> None:
         if self._dead is not None:
             raise HalError(f"mujoco process: {self._dead}; the command was not sent")
-        seq, out = self._seq, self._cmd_out
-        seq[_CMD_SEQ] += 1  # odd: writing
-        for i, field in enumerate(_CMD_FIELDS):
-            out[i] = getattr(command, field)
-        seq[_CMD_SEQ] += 1  # even: complete
+        assert self._block is not None
+        self._block.command.write(*[getattr(command, field) for field in CMD_FIELDS])
         self.last_command = command
         self.commands_sent += 1
 
@@ -551,9 +355,10 @@ class MujocoProcessBackend(RobotBackend):
         ``None``: past :data:`FROZEN_AFTER_S` while the process is stopped (SIGSTOP, a
         debugger), or past :data:`HUNG_AFTER_S` in any state. A live child publishes every
         physics step (2 ms), also while it answers a pipe operation."""
-        if not self._live or self._state_in is None:
+        block = self._block
+        if not self._live or block is None:
             return None  # physics not started yet (or the block is released)
-        age_s = time.monotonic() - float(self._state_in[0])  # the newest sample's stamp
+        age_s = time.monotonic() - float(block.state.data[0])  # the newest sample's stamp
         if age_s > HUNG_AFTER_S or (age_s > FROZEN_AFTER_S and self._stopped()):
             return age_s
         return None
