@@ -13,6 +13,10 @@ from typing import Any
 
 from rbfm_sdk.errors import ConfigError
 
+#: the longest run or stand (s): each tick preallocates ~0.9 kB of telemetry, so a day is
+#: ~4 GB; here, not in the configs' modules, so that the CLI's parser imports no physics
+MAX_DURATION_S = 86400.0
+
 
 class FieldError(ConfigError):
     """``owner.field = value: valid`` (``owner`` the config class, ``valid`` the rule)."""

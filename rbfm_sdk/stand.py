@@ -34,7 +34,7 @@ from rbfm_sdk.ramp import (
 )
 
 #: the longest stand (s): its tick log is preallocated (~0.5 kB a tick)
-MAX_DURATION_S = 86400.0
+MAX_DURATION_S = check.MAX_DURATION_S
 MAX_VIDEO_FPS = 50.0
 
 

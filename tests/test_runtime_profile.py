@@ -18,8 +18,11 @@ from tests.fixtures.models import write_fixture_models
 from tests.fixtures.runs import mock_run
 
 TRACKER_STAGES = ("tracker_other", "observe", "infer", "feedforward")
+# a lockstep mock run from the CLI: texts encoded from the table before the robot engages
+# (text_encode), no live channel so no command_server stage nor encoder warm-up
 STARTUP_STAGES = ("process", "runtime_init", "planner_start", "tracker_load", "hal_create",
-                  "loop_build", "planner_wait", "hal_connect", "tracker_warmup", "first_tick")
+                  "text_encode", "loop_build", "planner_wait", "hal_connect", "tracker_warmup",
+                  "first_tick")
 
 
 @pytest.fixture(scope="module")

@@ -51,9 +51,9 @@ FLAG_OF_FIELD = {
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from rbfm_sdk.config_checks import MAX_DURATION_S
     from rbfm_sdk.runtime.clock import DEFAULT_RT_PRIORITY
     from rbfm_sdk.runtime.commands import DEFAULT_PORT
-    from rbfm_sdk.runtime.run_config import MAX_DURATION_S
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = EPILOG

@@ -19,9 +19,7 @@ from rbfm_sdk.runtime.safety import SupervisorConfig
 if TYPE_CHECKING:
     from rbfm_sdk.runtime.reaching import ReachingConfig
 
-#: the longest run (s): the run's tick arrays are preallocated, ~0.9 kB a tick in memory
-#: (3.7 GB for 24 h at 50 Hz)
-MAX_DURATION_S = 86400.0
+MAX_DURATION_S = check.MAX_DURATION_S
 #: a push's force bound per axis (N): six times the G1's weight (33 kg) and, held for
 #: :data:`PUSH_MAX_DURATION_S`, an impulse MuJoCo still integrates (2000 N on all three axes
 #: for 1 s: no instability warning, the state finite; 1e5 N for 0.1 s: unstable)
