@@ -44,7 +44,7 @@ if TYPE_CHECKING:
     import mujoco
 
 DEFAULT_BODIES = "g1_29dof_bodies"
-DEFAULT_TIMESTEP_S = 0.002  # 500 Hz physics; see rbfm_sdk.hal.mujoco_backend for why
+DEFAULT_TIMESTEP_S = 0.002  # 500 Hz physics; see rbfm_sdk.hal.mujoco_physics for why
 ROOT_BODY = "pelvis"
 FREE_JOINT = "floating_base_joint"
 IMU_SITE = "imu_in_pelvis"
