@@ -22,9 +22,10 @@ from __future__ import annotations
 import abc
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from types import TracebackType
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -153,6 +154,43 @@ class RobotBackend(abc.ABC):
         :attr:`~rbfm_sdk.hal.types.Fault.EMULATOR_UNSTABLE` detail), once it happened, also
         after the supervisor stopped looking (a robot flung into DAMPING may blow the physics
         up later); ``None`` for a healthy or a real backend."""
+        return None
+
+    # ------------------------------------------------------------------ capabilities
+    # What a backend can do beyond the contract, declared here with defaults for one that
+    # cannot: a backend that can overrides the method (``can_push`` / ``can_render`` then
+    # say True), so the runtime asks these instead of probing attributes.
+
+    pid: int | None = None  # the process its physics runs in, if not the caller's (placement)
+
+    def prepare(self) -> None:
+        """Start what is slow to start (the emulator's process) ahead of :meth:`connect`, so
+        that it overlaps the caller's other set-up; nothing by default."""
+        return None
+
+    @property
+    def can_push(self) -> bool:
+        """Whether :meth:`push` applies a force (an emulator) rather than refusing."""
+        return type(self).push is not RobotBackend.push
+
+    def push(self, body_name: str, force_n: Sequence[float], duration_s: float) -> None:
+        """Apply ``force_n`` (world, N) to body ``body_name`` for ``duration_s``."""
+        raise HalError(f"{self.name}: cannot push a body (only an emulator can)")
+
+    @property
+    def can_render(self) -> bool:
+        """Whether :meth:`render_frame` draws the robot (an emulator) rather than refusing."""
+        return type(self).render_frame is not RobotBackend.render_frame
+
+    def render_frame(self, width: int = 320, height: int = 240,
+                     markers: Sequence[np.ndarray] = ()) -> np.ndarray:
+        """An offscreen RGB frame ``(height, width, 3)`` uint8 of the robot, ``markers``
+        (world points) drawn."""
+        raise HalError(f"{self.name}: cannot render frames (only an emulator can)")
+
+    def realtime_stats(self) -> Any:
+        """A real-time emulator's physics pacing so far (a dataclass), ``None`` for a
+        backend without one."""
         return None
 
     def clock_s(self) -> float:

@@ -60,23 +60,26 @@ class Tracker(Protocol):
     Returns joint position targets ``(29,)`` in SDK order; the runtime sends them with the
     tracker's ``kp`` / ``kd`` after the safety filter has clamped them.
 
-    Optional: ``prepare(goals_w)``, work on the reference alone. After a tick's command is
-    written the control loop reads the next tick's window and, where the tracker has
-    ``prepare``, calls it with that window; the next tick's ``act`` usually gets the same
-    frames (not when a plan arrived in between), and may use what ``prepare`` computed once
-    it has checked they are. The bundle's tracker computes its inverse-dynamics feed-forward
-    there, off the path from the state's read to the command's write.
+    Optional capabilities, each declared by naming its Protocol among the tracker's bases
+    (the runtime asks once, at assembly):
 
-    Optional: ``free_arm_share() -> float`` in [0, 1], the share of the robot's balance held
-    now by a controller that keeps it while an arm is driven from outside. The runtime's
-    reach refinement (:mod:`rbfm_sdk.runtime.reach_refine`) drives the reaching arm only to
-    that share, and leaves the arms of a tracker without it as planned. The gait blend
-    answers its RL expert's share: the demo BFM alone lost its balance when its arm was
-    driven (a stationary reach stepped off and fell), the expert, whose corpus reaches were
-    recorded that way, does not.
-
-    Optional: ``set_target(active: bool)``, called with each planner request posted: whether
-    it carries a target (the gait blend then sends its expert the planned turn whole).
+    * :class:`GoalPreparing`: ``prepare(goals_w)``, work on the reference alone. After a
+      tick's command is written the control loop reads the next tick's window and calls
+      ``prepare`` with it; the next tick's ``act`` usually gets the same frames (not when a
+      plan arrived in between), and may use what ``prepare`` computed once it has checked
+      they are. The bundle's tracker computes its inverse-dynamics feed-forward there, off
+      the path from the state's read to the command's write.
+    * :class:`ArmSharing`: ``free_arm_share() -> float`` in [0, 1], the share of the
+      robot's balance held now by a controller that keeps it while an arm is driven from
+      outside. The runtime's reach refinement (:mod:`rbfm_sdk.runtime.reach_refine`) drives
+      the reaching arm only to that share, and leaves the arms of a tracker without it as
+      planned. The gait blend answers its RL expert's share: the demo BFM alone lost its
+      balance when its arm was driven (a stationary reach stepped off and fell), the
+      expert, whose corpus reaches were recorded that way, does not.
+    * :class:`TargetAware`: ``set_target(active: bool)``, called with each planner request
+      posted: whether it carries a target (the gait blend then sends its expert the planned
+      turn whole).
+    * :class:`StageLapping`: ``set_laps(laps)``, stage marks while the loop profiles.
     """
 
     goal_offsets: tuple[int, ...]
@@ -86,6 +89,42 @@ class Tracker(Protocol):
     def reset(self, state: RobotState, root: RootPose) -> None: ...
 
     def act(self, state: RobotState, root: RootPose, goals_w: np.ndarray) -> np.ndarray: ...
+
+
+# The tracker's optional capabilities (see :class:`Tracker`). A tracker declares the ones it
+# has by naming them among its bases; the runtime asks ``isinstance`` once, when it assembles
+# the loop, never per tick (a runtime-checkable Protocol's check walks its members).
+
+
+@runtime_checkable
+class GoalPreparing(Protocol):
+    """A tracker with ``prepare(goals_w)``: reference-only work on the next tick's window,
+    done after this tick's write (see :class:`Tracker`)."""
+
+    def prepare(self, goals_w: np.ndarray) -> None: ...
+
+
+@runtime_checkable
+class TargetAware(Protocol):
+    """A tracker told, with each planner request posted, whether it carries a target."""
+
+    def set_target(self, active: bool) -> None: ...
+
+
+@runtime_checkable
+class ArmSharing(Protocol):
+    """A tracker that answers the share of the balance held while an arm is driven from
+    outside (``free_arm_share``, in [0, 1]); the reach refinement needs it."""
+
+    def free_arm_share(self) -> float: ...
+
+
+@runtime_checkable
+class StageLapping(Protocol):
+    """A tracker that marks its own stages when the loop profiles (``set_laps``, see
+    :class:`TrackerLaps`)."""
+
+    def set_laps(self, laps: TrackerLaps | None) -> None: ...
 
 
 class TrackerLaps(Protocol):

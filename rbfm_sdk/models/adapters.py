@@ -21,7 +21,14 @@ import numpy as np
 
 from rbfm_sdk.errors import PlannerError
 from rbfm_sdk.hal.types import RobotState, RootPose
-from rbfm_sdk.interfaces import Infer, Staged, TrackerLaps, run_staged
+from rbfm_sdk.interfaces import (
+    GoalPreparing,
+    Infer,
+    Staged,
+    StageLapping,
+    TrackerLaps,
+    run_staged,
+)
 from rbfm_sdk.models.observation import FEEDFORWARD_OFFSETS, ObservationBuilder
 from rbfm_sdk.motion import FRAME_DIM
 
@@ -66,7 +73,7 @@ class ModelPlanner:
         return out
 
 
-class ModelTracker:
+class ModelTracker(GoalPreparing, StageLapping):
     """A :class:`~rbfm_sdk.interfaces.Tracker` over a :data:`StepFn` and an observation
     builder. Non-finite outputs are passed on: the runtime's safety filter refuses them.
 

@@ -59,7 +59,17 @@ from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.dynamics import ReferenceDynamics
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.hal.types import RobotState, RootPose
-from rbfm_sdk.interfaces import Staged, StagedTracker, Tracker, TrackerLaps, run_staged
+from rbfm_sdk.interfaces import (
+    ArmSharing,
+    GoalPreparing,
+    Staged,
+    StagedTracker,
+    StageLapping,
+    TargetAware,
+    Tracker,
+    TrackerLaps,
+    run_staged,
+)
 from rbfm_sdk.motion import FPS, FRAME_DIM
 from rbfm_sdk.policies.tracker import PolicyTracker
 
@@ -121,7 +131,7 @@ class BlendConfig:
                               "'tracker'")
 
 
-class GaitBlendTracker:
+class GaitBlendTracker(GoalPreparing, TargetAware, ArmSharing, StageLapping):
     """See the module docstring. ``alpha``: the expert's weight on the latest tick."""
 
     def __init__(self, skills: Tracker, expert: PolicyTracker,
@@ -180,8 +190,7 @@ class GaitBlendTracker:
         self._view_dq = np.zeros_like(self.kp_nm_per_rad)
         # prepare(): the skills tracker's own, and the planned soles' lift kept with the
         # frames it was read from (NaN: equal to no frames)
-        prepare = getattr(skills, "prepare", None)
-        self._skills_prepare = prepare if callable(prepare) else None
+        self._skills_prepare = skills.prepare if isinstance(skills, GoalPreparing) else None
         self._prepared_goals = np.zeros_like(self._skills_goals)
         self._lift_frames = np.zeros_like(self._expert_goals)
         self._lift_of = np.full_like(self._expert_goals, np.nan)
@@ -196,9 +205,8 @@ class GaitBlendTracker:
     def set_laps(self, laps: TrackerLaps | None) -> None:
         """The profiler's stage marks (``rbfm-sdk run --profile``) go to the skills tracker,
         which splits its call; the expert and the blend count as the tracker's other work."""
-        set_laps = getattr(self.skills, "set_laps", None)
-        if callable(set_laps):
-            set_laps(laps)
+        if isinstance(self.skills, StageLapping):
+            self.skills.set_laps(laps)
 
     def reset(self, state: RobotState, root: RootPose) -> None:
         self.skills.reset(state, root)

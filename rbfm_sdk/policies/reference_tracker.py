@@ -19,12 +19,12 @@ import numpy as np
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.hal.types import RobotState, RootPose
-from rbfm_sdk.interfaces import Staged, TrackerLaps, run_staged
+from rbfm_sdk.interfaces import Staged, StageLapping, TrackerLaps, run_staged
 from rbfm_sdk.policies.onnx_policy import OnnxPolicy
 from rbfm_sdk.policies.spec import PolicySpec, load_spec
 
 
-class SpecTracker:
+class SpecTracker(StageLapping):
     """:class:`~rbfm_sdk.interfaces.Tracker` over an :class:`OnnxPolicy` whose spec reads
     the reference (see the module docstring). Velocity-command policies go through
     :class:`~rbfm_sdk.policies.tracker.PolicyTracker` instead."""

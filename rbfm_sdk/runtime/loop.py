@@ -37,13 +37,15 @@ from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import CommandError, HalError
 from rbfm_sdk.hal.base import RobotBackend
 from rbfm_sdk.hal.types import JointCommand, RobotState, RootPose
-from rbfm_sdk.interfaces import Tracker
-from rbfm_sdk.math3d import from_yaw, yaw
-from rbfm_sdk.motion import FRAME_DIM, JOINTS, PREFIX_LEN, ROOT_POS, ROOT_QUAT
+from rbfm_sdk.interfaces import TargetAware, Tracker
+from rbfm_sdk.motion import FRAME_DIM, PREFIX_LEN
 from rbfm_sdk.runtime.chunks import ChunkBuffer
 from rbfm_sdk.runtime.clock import Clock
 from rbfm_sdk.runtime.command_model import command_fields
 from rbfm_sdk.runtime.command_state import CommandState
+from rbfm_sdk.runtime.goal_window import GoalWindow
+from rbfm_sdk.runtime.measurement import Measurement, RootSource
+from rbfm_sdk.runtime.plan_intake import receive_plan
 from rbfm_sdk.runtime.profile import (
     HOOKS,
     HOUSEKEEPING,
@@ -62,38 +64,12 @@ from rbfm_sdk.runtime.profile import (
     attach_tracker,
 )
 from rbfm_sdk.runtime.reach_refine import ReachRefiner
-from rbfm_sdk.runtime.replan import Delivery, PlanSource
+from rbfm_sdk.runtime.replan import PlanSource
 from rbfm_sdk.runtime.safety import Mode, Supervisor, Watchdog
+from rbfm_sdk.runtime.state_history import StateHistory
 from rbfm_sdk.runtime.telemetry import RunRecorder
 
-RootSource = Callable[[RobotState], RootPose]
 TargetSource = Callable[[RobotState], np.ndarray | None]
-
-
-class StateHistory:
-    """The last ``n`` measured frames ``(n, 36)`` in a ring; until ``n`` were measured the
-    oldest one is repeated."""
-
-    def __init__(self, n: int = PREFIX_LEN) -> None:
-        self._ring = np.zeros((n, FRAME_DIM))
-        self._n = n
-        self.count = 0
-
-    def push(self, frame: np.ndarray) -> None:
-        if self.count == 0:
-            self._ring[:] = frame
-        self._ring[self.count % self._n] = frame
-        self.count += 1
-
-    def snapshot(self) -> np.ndarray:
-        """Oldest first (a new array: it travels to the planner)."""
-        start = self.count % self._n if self.count >= self._n else 0
-        if self.count < self._n:
-            out = np.empty_like(self._ring)
-            out[: self._n - self.count] = self._ring[0]
-            out[self._n - self.count:] = self._ring[: self.count]
-            return out
-        return np.roll(self._ring, -start, axis=0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -113,7 +89,9 @@ class LoopStatus:
 
 class ControlLoop:
     """Runs the tick above on ``clock`` until stopped. Parts are built by the caller (see
-    :mod:`rbfm_sdk.runtime.runner` and ``examples/embed_runtime.py``).
+    :mod:`rbfm_sdk.runtime.assembly` and ``examples/embed_runtime.py``); the read and the
+    measured frame are :class:`~rbfm_sdk.runtime.measurement.Measurement`'s, the tracker's
+    goals :class:`~rbfm_sdk.runtime.goal_window.GoalWindow`'s.
 
     ``root_source(state)``: the root pose of every state (e.g. localisation), preferred to
     the state's own ground truth; without it, ``state.root``. ``target_source(state)``: the
@@ -153,7 +131,6 @@ class ControlLoop:
         self.robot, self.backend, self.clock = robot, backend, clock
         self.tracker, self.replanner, self.sup = tracker, replanner, supervisor
         self.buffer, self.rec, self.commands = buffer, recorder, commands
-        self.root_source = root_source
         self.target_source = target_source
         self.plan_gate = plan_gate
         self.auto_engage = auto_engage
@@ -166,30 +143,16 @@ class ControlLoop:
             attach_tracker(tracker, self.profiler)
         self.history = StateHistory(PREFIX_LEN)
         supervisor.on_hold = buffer.clear
-        self._offsets = tuple(int(o) for o in tracker.goal_offsets)
-        self._goals = np.zeros((len(self._offsets), FRAME_DIM))
-        # the next tick's window, read after this tick's write, and the buffer revision and
-        # tick it was read at (see end_tick); the tracker's prepare() works on it
-        prepare = getattr(tracker, "prepare", None)
-        self._prepare: Callable[[np.ndarray], None] | None = prepare if callable(prepare) \
-            else None
-        self._next_goals = np.zeros_like(self._goals)
-        self._next_key: tuple[int, str, int] = (-1, "", -1)  # (tick, "plan" | "ramp", rev.)
-        set_target = getattr(tracker, "set_target", None)  # told whether a request has a target
-        self._set_target: Callable[[bool], None] | None = set_target if callable(set_target) \
-            else None
-        self._ramp_start: tuple[int, np.ndarray, float] | None = None  # serial, q0, z0
+        self.measurement = Measurement(robot, backend, recorder, root_source)
+        self.window = GoalWindow(tracker, supervisor, buffer, refiner)
+        # told whether a request has a target
+        self._set_target: Callable[[bool], None] | None = (
+            tracker.set_target if isinstance(tracker, TargetAware) else None)
         self._ref = np.zeros(FRAME_DIM)
-        self._frame = np.zeros(FRAME_DIM)
-        self._frame[ROOT_POS] = robot.initial_root_pos_m
-        self._frame[ROOT_QUAT] = robot.initial_root_quat_wxyz
         self._pushes: list[tuple[float, Callable[[], None]]] = []
         self._stop_reason: str | None = None
         self._stop_tick = -1
         self._damping_since = -1
-        self._state: RobotState | None = None
-        self._read_errors = 0
-        self._root_held = False
         self.tick = -1
         self.done = False
         # this tick, between the phases of step() (begin_tick / finish_track / end_tick)
@@ -202,6 +165,19 @@ class ControlLoop:
         self._t_wall = 0.0
         self._t0 = 0.0
         self.on_tick: Callable[[int], None] | None = None  # e.g. a video recorder
+
+    @property
+    def root_source(self) -> RootSource | None:
+        return self.measurement.root_source
+
+    @property
+    def frame(self) -> np.ndarray:
+        """The last measured frame (36,) (the initial pose before the first)."""
+        return self.measurement.frame
+
+    @property
+    def _frame(self) -> np.ndarray:  # the name tests/test_policies.py reads; use .frame
+        return self.measurement.frame
 
     # ------------------------------------------------------------------ control
 
@@ -275,14 +251,15 @@ class ControlLoop:
         now_run_s = self.clock.now_s()
         self._housekeeping(k, now_run_s, duration_s)
         prof.lap(HOUSEKEEPING)
-        state = self._read()
+        meas = self.measurement
+        state = meas.read(k)
         prof.lap(READ)
         fresh = sup.check_state(state, self.backend.clock_s())
         if fresh:
             assert state is not None
-            self._measure(state)
-            sup.root_status(self._root_held)
-            self.history.push(self._frame)
+            meas.measure(state)
+            sup.root_status(meas.root_held)
+            self.history.push(meas.frame)
             if sup.mode is Mode.PASSIVE and self.auto_engage and self._stop_reason is None:
                 sup.engage(state)
         prof.lap(MEASURE)
@@ -339,14 +316,14 @@ class ControlLoop:
                 if self._set_target is not None:
                     self._set_target(target is not None)
         prof.lap(REPLAN)
-        self._receive(k + 1, state)
+        receive_plan(k + 1, state, self.replanner, sup, self.buffer, self.rec)
         prof.lap(RECEIVE)
         self._prepare_next(k)
         prof.lap(PREPARE)
         self.rec.record(tick=k, t_wall_s=self._t_wall, mode=int(sup.mode),
                         lateness_s=self.clock.lateness_s,
                         compute_s=time.perf_counter() - self._t0, tracker_s=self._tracker_s,
-                        measured=self._frame, reference=self._ref if have_ref else None,
+                        measured=self.measurement.frame, reference=self._ref if have_ref else None,
                         command_q=cmd.q_rad, remaining=self.buffer.remaining_after(k),
                         cmd_seq=self.buffer.used_tag, n_predictions=self.buffer.used_n,
                         clamped=sup.clamped)
@@ -362,33 +339,18 @@ class ControlLoop:
 
     def _prepare_next(self, k: int) -> None:
         """After the command is written: the reach refiner's update from this tick's
-        measurement, the window of tick ``k + 1`` (refined) and the tracker's
-        reference-only work on it (its ``prepare``), off the path from the state's read to
-        the command's write. Tick ``k + 1`` uses the window if no plan arrived in between
-        (the buffer's revision); the tracker checks that its goals are the frames it
-        prepared. While the loop does not track the plan the refiner's arm is let go, and
-        while the tracker balances a ramp (HOLD, STOPPING) the window prepared is the
-        ramp's stand-in-place goals at this tick's root (see :meth:`_ramp_goals`), used by
-        tick ``k + 1`` if the same ramp still runs then."""
-        sup = self.sup
-        active = sup.mode is Mode.ACTIVE
+        measurement, then the window of tick ``k + 1`` and the tracker's reference-only work
+        on it (:meth:`GoalWindow.prepare_next`), off the path from the state's read to the
+        command's write. While the loop does not track the plan the refiner's arm is let
+        go."""
+        active = self.sup.mode is Mode.ACTIVE
         refiner = self.refiner
         if refiner is not None and not active:
             refiner.release()
         elif refiner is not None and self._fresh and self._tick_state is not None:
-            refiner.update(self._tick_state, self._frame)
-        if active and self.buffer.window(k + 1, self._offsets, self._next_goals):
-            self._next_key = (k + 1, "plan", self.buffer.revision)
-            if refiner is not None:
-                refiner.apply(self._next_goals)
-        elif (sup.tracks_ramp and self.track_inputs is not None
-              and self._ramp_start is not None and self._ramp_start[0] == sup.ramp_serial):
-            self._ramp_goals(self.track_inputs[1], self._next_goals)  # this tick's root
-            self._next_key = (k + 1, "ramp", sup.ramp_serial)
-        else:
-            return
-        if self._prepare is not None:
-            self._prepare(self._next_goals)
+            refiner.update(self._tick_state, self.measurement.frame)
+        self.window.prepare_next(
+            k, active, None if self.track_inputs is None else self.track_inputs[1])
 
     def _housekeeping(self, k: int, now_s: float, duration_s: float | None) -> None:
         while self._pushes and self._pushes[0][0] <= now_s:
@@ -408,80 +370,19 @@ class ControlLoop:
             self.stop("duration reached")
         if self._stop_reason is not None and self._stop_tick < 0:
             self._stop_tick = k
-            self.sup.request_stop(self._stop_reason, self._state)
-
-    def _read(self) -> RobotState | None:
-        try:
-            state = self.backend.read_state()
-        except HalError as exc:  # HalTimeoutError included: the supervisor judges staleness
-            self._read_errors += 1
-            if self._read_errors == 1:
-                self.rec.emit("hal_read_error", self.tick, error=str(exc))
-            return None
-        if self._read_errors:
-            self.rec.emit("hal_read_recovered", self.tick, errors=self._read_errors)
-            self._read_errors = 0
-        self._state = state
-        return state
-
-    def _root(self, state: RobotState) -> RootPose:
-        if self.root_source is not None:
-            return self.root_source(state)
-        if state.root is not None:
-            return state.root
-        return RootPose(pos_m=self._frame[ROOT_POS].copy(), quat_wxyz=state.imu_quat_wxyz,
-                        lin_vel_m_s=np.zeros(3), ang_vel_rad_s=np.zeros(3), ground_truth=False)
-
-    def _measure(self, state: RobotState) -> None:
-        root = self._root(state)
-        self._root_held = root.held
-        self._frame[ROOT_POS] = root.pos_m
-        self._frame[ROOT_QUAT] = root.quat_wxyz
-        self._frame[JOINTS] = state.q_rad
-
-    def _receive(self, k: int, state: RobotState | None) -> None:
-        """The planner's reply due by tick ``k`` (called at the end of tick ``k − 1``)
-        into the buffer, or its failure to the supervisor."""
-        delivery, failure = self.replanner.collect(k)
-        if failure is not None:
-            self.sup.planner_failed(failure, state)
-        if delivery is not None:
-            self._deliver(k, delivery)
-
-    def _deliver(self, k: int, d: Delivery) -> None:
-        r = d.reply
-        assert r.chunk_w is not None
-        if not self.sup.wants_plans:
-            self.rec.emit("replan", k, seq=r.seq, k0=r.k0, latency_s=d.latency_s,
-                          latency_ticks=d.latency_ticks, compute_s=r.compute_s,
-                          dropped=0, used=0, overlapped=0, discarded=True,
-                          warmup=r.seq == 1, cmd_seq=r.cmd_seq)
-            return
-        res = self.buffer.insert(r.chunk_w, r.k0 + 1, now_tick=k, tag=r.cmd_seq)
-        self.rec.emit("replan", k, seq=r.seq, k0=r.k0, latency_s=d.latency_s,
-                      latency_ticks=d.latency_ticks, compute_s=r.compute_s,
-                      encode_s=r.encode_s, dropped=res.dropped_late, used=res.used,
-                      overlapped=res.overlapped, warmup=r.seq == 1, cmd_seq=r.cmd_seq)
+            self.sup.request_stop(self._stop_reason, self.measurement.state)
 
     def _track_inputs(self, state: RobotState,
                       ramp: bool = False) -> tuple[RobotState, RootPose, np.ndarray]:
         """The tracker's inputs on this tick's goal window: the planned reference, or with
         ``ramp`` a stand-in-place reference (measured xy and heading, upright, the ramp's
         joints); the tracker is reset first on the tick ACTIVE begins."""
-        root = self._root(state)
+        root = self.measurement.root_of(state)
         if self.sup.entered_active:
             self.tracker.reset(state, root)
-        if ramp:
-            if self._next_key == (self.tick, "ramp", self.sup.ramp_serial):
-                np.copyto(self._goals, self._next_goals)  # prepared after the last write
-            else:
-                self._ramp_goals(root, self._goals)
-        elif self._next_key == (self.tick, "plan", self.buffer.revision):
-            np.copyto(self._goals, self._next_goals)  # read after the last tick's write
-        elif self.buffer.window(self.tick, self._offsets, self._goals) and self.refiner is not None:
-            self.refiner.apply(self._goals)
+        goals = self.window.this_tick(self.tick, root, ramp)
         self.profiler.lap(REFERENCE)
-        return state, root, self._goals
+        return state, root, goals
 
     def _checked_q(self, q: object, error: BaseException | None) -> np.ndarray | None:
         """The tracker's targets as ``(n_joints,)`` float64, or ``None`` after telling the
@@ -499,23 +400,6 @@ class ControlLoop:
             self.sup.tracker_failed(f"tracker returned shape {q.shape}")
             return None
         return q
-
-    def _ramp_goals(self, root: RootPose, out: np.ndarray) -> None:
-        """Goals while the tracker balances HOLD / STOPPING, into ``out``: stand where you
-        are (at ``root``: this tick's, or the last tick's where they were prepared after its
-        write), heading kept, upright, holding the pose and pelvis height the ramp began
-        from (the last command). Feeding it the ramp's joints instead tipped the demo robot
-        over during STOPPING in 4 of 4 runs (the stand-in-place ramp is far from what it was
-        trained on); holding the pose kept all 4 upright until the ramp's duration ended in
-        damping."""
-        if self._ramp_start is None or self._ramp_start[0] != self.sup.ramp_serial:
-            self._ramp_start = (self.sup.ramp_serial, self.sup.ramp_q.copy(),
-                                float(root.pos_m[2]))
-        _, q0, z0 = self._ramp_start
-        out[:, ROOT_POS] = root.pos_m
-        out[:, 2] = z0
-        out[:, ROOT_QUAT] = from_yaw(float(yaw(root.quat_wxyz)))
-        out[:, JOINTS] = q0
 
     def _write(self, cmd: JointCommand, state: RobotState | None) -> None:
         try:

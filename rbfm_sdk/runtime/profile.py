@@ -36,6 +36,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from rbfm_sdk.interfaces import StageLapping
+
 STAGES: tuple[str, ...] = (
     "housekeeping",   # pushes, command schedule / socket poll, stop checks; end-of-run check
     "read",           # HAL read_state
@@ -199,11 +201,11 @@ def _stats_ms(ns: np.ndarray, period_ms: float) -> dict[str, Any]:
 def attach_tracker(tracker: object, laps: Any) -> bool:
     """Hand ``laps`` (a :class:`~rbfm_sdk.interfaces.TrackerLaps`, or ``None`` to detach)
     to ``tracker`` through its ``set_laps`` (a composite such as the gait blend forwards it
-    to the tracker whose call it splits). True if the tracker marks its own stages."""
-    set_laps = getattr(tracker, "set_laps", None)
-    if not callable(set_laps):
+    to the tracker whose call it splits). True if the tracker marks its own stages
+    (declares :class:`~rbfm_sdk.interfaces.StageLapping`)."""
+    if not isinstance(tracker, StageLapping):
         return False
-    set_laps(laps)
+    tracker.set_laps(laps)
     return True
 
 

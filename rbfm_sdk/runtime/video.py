@@ -10,12 +10,15 @@ runs, where it costs wall time but no deadlines.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.hal.base import RobotBackend
+
+if TYPE_CHECKING:
+    from rbfm_sdk.runtime.loop import ControlLoop
 
 SKY_TOP = np.array([0.45, 0.6, 0.8])  # the sky's colour at the frame's top (RGB, 0-1) ...
 SKY_HORIZON = np.array([0.75, 0.82, 0.9])  # ... and at the horizon (the emulator's fog)
@@ -30,15 +33,14 @@ class VideoRecorder:
                  height: int = 720, control_hz: int = 50,
                  markers: Callable[[], Sequence[np.ndarray]] | None = None,
                  caption: Callable[[int], str] | None = None) -> None:
-        render = getattr(backend, "render_frame", None)
-        if render is None:
+        if not backend.can_render:
             raise ConfigError(f"--video: backend {backend.name!r} cannot render frames")
         try:
             import imageio_ffmpeg
         except ModuleNotFoundError as exc:
             raise ConfigError("--video needs the imageio-ffmpeg package: "
                               "pip install imageio-ffmpeg") from exc
-        self._render = render
+        self._render = backend.render_frame
         self._markers = markers
         self._caption = caption
         self._every = max(1, round(control_hz / fps))
@@ -93,3 +95,17 @@ def _font(size_px: int) -> Any:
     except ModuleNotFoundError:
         return None
     return ImageFont.load_default(size=size_px)
+
+
+def loop_caption(loop: ControlLoop) -> Callable[[int], str]:
+    """The video's overlay for ``loop``: run time, the supervisor's mode, the command."""
+
+    def caption(tick: int) -> str:
+        s = loop.status()
+        target = loop.commands.target_w
+        what = (f'"{s.text}"' if s.text else "") + (
+            f"  target ({target[0]:.2f}, {target[1]:.2f}, {target[2]:.2f}) m"
+            if target is not None else "")
+        return f"t {s.run_time_s:6.2f} s   {s.mode}   {what}".rstrip()
+
+    return caption
