@@ -19,7 +19,7 @@ than braking from the start velocity takes is refused (``ValueError``; the buffe
 blends the seam as it comes and counts it). A transition
 longer than the chunk lands on its last frame; the chunk covers the first part, and the
 next replan (planned from the robot mid-way) meets a reference that still moves: its own
-seam is bounded from there on, with velocity and acceleration continuous.
+seam is bounded from there on, its velocity continuous.
 
 Which seams: those whose disagreement the ensemble could not absorb within the velocity
 bound, ``|Δq_j| > max_vel_rad_s · (crossfade_ticks + 1) · dt`` on some joint (the
