@@ -25,7 +25,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -157,40 +157,15 @@ class RobotBackend(abc.ABC):
         return None
 
     # ------------------------------------------------------------------ capabilities
-    # What a backend can do beyond the contract, declared here with defaults for one that
-    # cannot: a backend that can overrides the method (``can_push`` / ``can_render`` then
-    # say True), so the runtime asks these instead of probing attributes.
+    # What a backend can do beyond the contract: declared here with defaults for one that
+    # cannot, or (push, rendering, pacing) as the Protocols below this class, which a
+    # backend that can satisfies; the runtime asks these instead of probing attributes.
 
     pid: int | None = None  # the process its physics runs in, if not the caller's (placement)
 
     def prepare(self) -> None:
         """Start what is slow to start (the emulator's process) ahead of :meth:`connect`, so
         that it overlaps the caller's other set-up; nothing by default."""
-        return None
-
-    @property
-    def can_push(self) -> bool:
-        """Whether :meth:`push` applies a force (an emulator) rather than refusing."""
-        return type(self).push is not RobotBackend.push
-
-    def push(self, body_name: str, force_n: Sequence[float], duration_s: float) -> None:
-        """Apply ``force_n`` (world, N) to body ``body_name`` for ``duration_s``."""
-        raise HalError(f"{self.name}: cannot push a body (only an emulator can)")
-
-    @property
-    def can_render(self) -> bool:
-        """Whether :meth:`render_frame` draws the robot (an emulator) rather than refusing."""
-        return type(self).render_frame is not RobotBackend.render_frame
-
-    def render_frame(self, width: int = 320, height: int = 240,
-                     markers: Sequence[np.ndarray] = ()) -> np.ndarray:
-        """An offscreen RGB frame ``(height, width, 3)`` uint8 of the robot, ``markers``
-        (world points) drawn."""
-        raise HalError(f"{self.name}: cannot render frames (only an emulator can)")
-
-    def realtime_stats(self) -> Any:
-        """A real-time emulator's physics pacing so far (a dataclass), ``None`` for a
-        backend without one."""
         return None
 
     def clock_s(self) -> float:
@@ -219,3 +194,32 @@ class RobotBackend(abc.ABC):
     @abc.abstractmethod
     def _close(self, was_connected: bool) -> None:
         """Release resources; if ``was_connected`` and motors are driven, send damping."""
+
+
+# Capabilities of an emulator, asked with ``isinstance`` where a run needs one (``--push``,
+# ``--video``, the summary's pacing); a backend has one by defining the method.
+
+
+@runtime_checkable
+class Pushable(Protocol):
+    """A backend that applies a force to a body: ``push(body_name, force_n, duration_s)``,
+    ``force_n`` (3,) N in the world frame for ``duration_s`` from now."""
+
+    def push(self, body_name: str, force_n: Sequence[float], duration_s: float) -> None: ...
+
+
+@runtime_checkable
+class Renderable(Protocol):
+    """A backend that draws the robot: an offscreen RGB frame ``(height, width, 3)`` uint8,
+    ``markers`` (world points) drawn."""
+
+    def render_frame(self, width: int = 320, height: int = 240,
+                     markers: Sequence[np.ndarray] = ()) -> np.ndarray: ...
+
+
+@runtime_checkable
+class Paced(Protocol):
+    """A real-time emulator that reports its physics pacing so far (a dataclass: real-time
+    factor and step lateness)."""
+
+    def realtime_stats(self) -> Any: ...

@@ -1,15 +1,17 @@
-"""Declared capabilities: a backend says what it can beyond the HAL contract by overriding
-the base's methods (``can_push`` / ``can_render`` follow), a tracker by naming the
-capability Protocols of :mod:`rbfm_sdk.interfaces` among its bases; the runtime asks these,
-and refuses a capability that is not there with a one-line error naming the flag."""
+"""Declared capabilities: a backend says what it can beyond the HAL contract through the
+base's declarations (``pid``, ``prepare``) and the Protocols of :mod:`rbfm_sdk.hal.base`
+(``Pushable``, ``Renderable``, ``Paced``), a tracker by naming the capability Protocols of
+:mod:`rbfm_sdk.interfaces` among its bases; the runtime asks these, and refuses a
+capability that is not there with a one-line error naming the flag."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from rbfm_sdk.errors import ConfigError, HalError
+from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.hal import create_backend
+from rbfm_sdk.hal.base import Paced, Pushable, Renderable
 from rbfm_sdk.interfaces import ArmSharing, GoalPreparing, StageLapping, TargetAware
 from rbfm_sdk.runtime.profile import attach_tracker
 from rbfm_sdk.runtime.video import VideoRecorder
@@ -17,21 +19,18 @@ from rbfm_sdk.runtime.video import VideoRecorder
 
 def test_the_mock_declares_no_push_no_render_no_process(robot, tmp_path):
     mock = create_backend("mock", robot)
-    assert not mock.can_push and not mock.can_render and mock.pid is None
-    assert mock.realtime_stats() is None
+    assert mock.pid is None
     mock.prepare()  # nothing to start ahead: a no-op
-    with pytest.raises(HalError, match="mock: cannot push"):
-        mock.push("torso_link", [100.0, 0.0, 0.0], 0.1)
-    with pytest.raises(HalError, match="mock: cannot render"):
-        mock.render_frame(32, 24)
+    for cap in (Pushable, Renderable, Paced):
+        assert not isinstance(mock, cap), cap.__name__
     with pytest.raises(ConfigError, match="--video: backend 'mock' cannot render"):
         VideoRecorder(mock, str(tmp_path / "v.mp4"))
     assert not (tmp_path / "v.mp4").exists()
 
 
-def test_the_emulator_declares_push_and_render(robot):
+def test_the_emulator_declares_push_render_and_pacing(robot):
     with create_backend("mujoco", robot, lockstep=True) as sim:
-        assert sim.can_push and sim.can_render
+        assert all(isinstance(sim, cap) for cap in (Pushable, Renderable, Paced))
         frame = sim.render_frame(64, 48)
         sim.push("torso_link", [50.0, 0.0, 0.0], 0.05)
     assert frame.shape == (48, 64, 3) and frame.dtype == np.uint8

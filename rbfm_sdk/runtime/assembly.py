@@ -15,7 +15,7 @@ import numpy as np
 
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.hal import create_backend
-from rbfm_sdk.hal.base import RobotBackend
+from rbfm_sdk.hal.base import Pushable, RobotBackend
 from rbfm_sdk.hal.types import RobotState, RootPose
 from rbfm_sdk.interfaces import ArmSharing, Tracker
 from rbfm_sdk.runtime.chunks import ChunkBuffer
@@ -279,7 +279,7 @@ def _make_clock(rt: Runtime) -> Clock:
 def _push_action(rt: Runtime, p: Push):
     def act() -> None:
         backend = rt.backend
-        if backend is None or not backend.can_push:
+        if not isinstance(backend, Pushable):
             raise ConfigError(f"--push: backend {rt.config.hal!r} cannot push")
         backend.push(p.body, p.force_n, p.duration_s)
     return act

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rbfm_sdk.hal.base import RobotBackend
+from rbfm_sdk.hal.base import Paced, RobotBackend
 
 if TYPE_CHECKING:
     from rbfm_sdk.runtime.runner import Runtime
@@ -64,7 +64,7 @@ def finish(rt: Runtime) -> dict[str, Any]:
         "damp_sent": wd.damp_sent, "tripped_after_s": wd.tripped_after_s}
     extra["engine"] = getattr(rt.models, "engine", None) if rt.config.policy is None \
         else None
-    if extra["emulator"] in ("process", "thread") and rt.backend is not None:
+    if extra["emulator"] in ("process", "thread") and isinstance(rt.backend, Paced):
         try:
             extra["emulator_realtime"] = dataclasses.asdict(rt.backend.realtime_stats())
         except Exception as exc:  # a dead emulator process: say so, keep the summary

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rbfm_sdk.errors import ConfigError
-from rbfm_sdk.hal.base import RobotBackend
+from rbfm_sdk.hal.base import Renderable, RobotBackend
 
 if TYPE_CHECKING:
     from rbfm_sdk.runtime.loop import ControlLoop
@@ -33,7 +33,7 @@ class VideoRecorder:
                  height: int = 720, control_hz: int = 50,
                  markers: Callable[[], Sequence[np.ndarray]] | None = None,
                  caption: Callable[[int], str] | None = None) -> None:
-        if not backend.can_render:
+        if not isinstance(backend, Renderable):
             raise ConfigError(f"--video: backend {backend.name!r} cannot render frames")
         try:
             import imageio_ffmpeg
