@@ -168,6 +168,12 @@ class RobotBackend(abc.ABC):
         that it overlaps the caller's other set-up; nothing by default."""
         return None
 
+    def emulator(self) -> Any | None:
+        """The in-process MuJoCo emulator behind this backend, whose ``model`` / ``data`` /
+        ``lock`` hold the simulator's ground truth (reach scoring); ``None`` for a real robot
+        or an emulator in another process."""
+        return None
+
     def clock_s(self) -> float:
         """Now, in the clock domain of :attr:`RobotState.timestamp_s`."""
         return time.monotonic()

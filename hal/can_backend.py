@@ -150,6 +150,10 @@ class CanBackend(RobotBackend):
 
     # ------------------------------------------------------------------ lifecycle
 
+    def emulator(self) -> Any | None:
+        """The emulator behind the emulated motor bank (the virtual bus), else ``None``."""
+        return None if self.bank is None else self.bank.backend
+
     def _connect(self) -> None:
         import can
 

@@ -100,6 +100,9 @@ class MujocoBackend(RobotBackend):
 
     # ------------------------------------------------------------------ lifecycle hooks
 
+    def emulator(self) -> MujocoBackend:
+        return self
+
     def _connect(self) -> None:
         route_warnings()  # MuJoCo's messages to logging, not MUJOCO_LOG.TXT in the cwd
         o = self.options

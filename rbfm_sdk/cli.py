@@ -38,6 +38,9 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: error: {message} (see {self.prog} --help)")
 
 
+QUIET_LOGGERS = ("OpenGL",)  # third-party loggers held at WARNING unless --verbose
+
+
 def _available_verbs() -> list[str]:
     found = []
     for verb in VERBS:
@@ -77,6 +80,9 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
+    if not args.verbose:  # libraries' INFO chatter (PyOpenGL's on mujoco's import) is noise
+        for name in QUIET_LOGGERS:
+            logging.getLogger(name).setLevel(logging.WARNING)
     try:
         return int(args._run(args) or 0)
     except RbfmError as exc:

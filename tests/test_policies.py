@@ -262,11 +262,11 @@ def test_cmd_vel_sent_over_the_socket_starts_a_walk(robot):
         loop.clock.start()
         while loop.tick < 50:
             loop.step(cfg.duration_s)
-        x_before = float(loop._frame[0])
+        x_before = float(loop.frame[0])
         answer = send_command({"cmd_vel": [0.5, 0.0, 0.0]}, port=rt.server.port)
         while loop.tick < 250:
             loop.step(cfg.duration_s)
-        x_after = float(loop._frame[0])
+        x_after = float(loop.frame[0])
         twist = loop.tracker.twist.copy()
     assert answer["ok"]
     np.testing.assert_allclose(twist, [0.5, 0.0, 0.0], atol=1e-6)

@@ -175,10 +175,6 @@ class ControlLoop:
         """The last measured frame (36,) (the initial pose before the first)."""
         return self.measurement.frame
 
-    @property
-    def _frame(self) -> np.ndarray:  # the name tests/test_policies.py reads; use .frame
-        return self.measurement.frame
-
     # ------------------------------------------------------------------ control
 
     def at(self, t_s: float, action: Callable[[], None]) -> None:

@@ -28,14 +28,6 @@ ACTIVE = 3  # rbfm_sdk.runtime.safety.Mode.ACTIVE (not imported: keeps this modu
 SETTLE_S = 0.5  # after a loss, the window in which a late jump would still be counted
 
 
-def _emulator_of(backend: RobotBackend) -> Any | None:
-    """The MuJoCo emulator behind ``backend`` (itself, or the CAN bank's), or ``None``."""
-    for candidate in (backend, getattr(getattr(backend, "bank", None), "backend", None)):
-        if getattr(candidate, "model", None) is not None and hasattr(candidate, "data"):
-            return candidate
-    return None
-
-
 class HandPoints:
     """Palm positions ``(2, 3)`` (left, right) in the HAL's world, or ``None`` without truth."""
 
@@ -45,7 +37,7 @@ class HandPoints:
         self._kin: Any = None
 
     def points(self, state: RobotState | None) -> np.ndarray | None:
-        mj = _emulator_of(self.backend)
+        mj = self.backend.emulator()
         if mj is not None and mj.data is not None:
             if self._ids is None:
                 self._ids = [mj.model.body(name).id for name in HANDS]
