@@ -34,6 +34,7 @@ from rbfm_sdk.runtime.replan import PlanSource, Replanner
 from rbfm_sdk.runtime.run_config import Push
 from rbfm_sdk.runtime.safety import Supervisor, Watchdog
 from rbfm_sdk.runtime.summary import run_meta
+from rbfm_sdk.runtime.telemetry import preload_plotting
 from rbfm_sdk.runtime.video import loop_caption
 
 if TYPE_CHECKING:
@@ -141,6 +142,9 @@ def open_runtime(rt: Runtime) -> None:
     rt.loop.on_tick = _chain(hooks)
     rt.recorder.meta.update(run_meta(rt))
     mark("loop_build")  # supervisor, replanner, chunk buffer, reaching, video, the loop
+    if c.out_dir is not None and not c.lockstep:  # while the planner loads in its process:
+        preload_plotting()  # the exit's timing.png then draws in ~0.3 s, not ~2 s
+        mark("plot_import")
     if rt.worker is not None:
         t0 = time.monotonic()
         rt.worker.wait_ready(c.replan.startup_timeout_s)

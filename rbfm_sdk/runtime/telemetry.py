@@ -249,9 +249,7 @@ class RunRecorder:
         return rec
 
     def _plot(self, path: Path) -> None:
-        import matplotlib
-
-        matplotlib.use("Agg")
+        preload_plotting()
         import matplotlib.pyplot as plt
 
         a = self.arrays()
@@ -318,3 +316,14 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, np.ndarray):
         return o.tolist()
     return str(o)
+
+
+def preload_plotting() -> None:
+    """Import matplotlib (Agg) for ``timing.png``. The import is most of the plot's cost
+    (~1.7 s of ~2 s on the 2-core machine under load): a real-time run pays it while the
+    planner loads, so that its exit, also after a fault or a frozen backend, is not held by
+    it. Idempotent."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401 - the import is the point
