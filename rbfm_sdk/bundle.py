@@ -23,7 +23,6 @@ from the bundle: load only bundles you trust (``docs/hostile_input.md``).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from dataclasses import dataclass
@@ -34,6 +33,7 @@ import numpy as np
 
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import BundleError, ConfigError, PlannerError
+from rbfm_sdk.hashing import sha256_file
 from rbfm_sdk.interfaces import Tracker
 from rbfm_sdk.models.adapters import ModelPlanner, ModelTracker
 from rbfm_sdk.models.configs import PlannerConfig, TrackerConfig
@@ -113,14 +113,6 @@ def _parse_expert(raw: Any) -> LocomotionExpert:
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"locomotion_expert.blend: {exc}") from None
     return LocomotionExpert(policy=spec.name, model_sha256=spec.sha256, blend=dict(blend))
-
-
-def sha256_file(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def read_manifest(path: str | Path, robot: RobotConfig) -> BundleManifest:

@@ -47,6 +47,7 @@ import numpy as np
 from rbfm_sdk import config_checks as check
 from rbfm_sdk import math3d
 from rbfm_sdk.config import RobotConfig
+from rbfm_sdk.falls import is_fallen
 from rbfm_sdk.hal.base import RobotBackend
 from rbfm_sdk.hal.types import Fault, JointCommand, RobotState
 
@@ -340,7 +341,7 @@ class Supervisor:
             return False
         tilt = float(math3d.tilt(state.imu_quat_wxyz))
         z = float(state.root.pos_m[2]) if state.root is not None else np.inf
-        if z <= s.fall_height_m or tilt > s.tilt_max_rad:
+        if is_fallen(z, s.fall_height_m, tilt_rad=tilt, tilt_max_rad=s.tilt_max_rad):
             self._fault(FaultKind.FALL, f"pelvis z {z:.3f} m (min {s.fall_height_m}), "
                         f"tilt {tilt:.3f} rad (max {s.tilt_max_rad})")
             return False
