@@ -170,3 +170,95 @@ def test_the_fall_rule_imports_neither_the_runtime_nor_the_training():
         assert not others, others
     """)
     _ok(proc)
+
+
+# ------------------------------------------------------------------------- import cycles
+
+PACKAGE_ROOTS = {"rbfm_sdk": ROOT / "rbfm_sdk", "rbfm_sdk.hal": ROOT / "hal",
+                 "rbfm_sdk.exporters": ROOT / "exporters",
+                 "rbfm_sdk.firmware_configs": ROOT / "firmware_configs"}
+
+
+def _module_graph() -> dict[str, set[str]]:
+    """Every SDK module → the SDK modules it imports at module level (``TYPE_CHECKING``
+    blocks and imports inside functions, the lazy ones, left out)."""
+    import ast
+
+    mods = {}
+    for pkg, root in PACKAGE_ROOTS.items():
+        for f in root.rglob("*.py"):
+            parts = [p for p in f.relative_to(root).with_suffix("").parts if p != "__init__"]
+            mods[".".join([pkg, *parts])] = f
+    graph: dict[str, set[str]] = {}
+    for name, f in mods.items():
+        deps: set[str] = set()
+        for node in ast.parse(f.read_text()).body:
+            if (isinstance(node, ast.If) and isinstance(node.test, ast.Name)
+                    and node.test.id == "TYPE_CHECKING"):
+                continue
+            if not isinstance(node, ast.Import | ast.ImportFrom | ast.Try | ast.If):
+                continue
+            for n in ast.walk(node):
+                if isinstance(n, ast.ImportFrom) and n.level == 0 and n.module:
+                    deps.add(n.module)
+                    deps.update(f"{n.module}.{a.name}" for a in n.names)
+                elif isinstance(n, ast.Import):
+                    deps.update(a.name for a in n.names)
+        graph[name] = {d for d in deps if d in mods and d != name}
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_module_level_import_cycle():
+    graph = _module_graph()
+    assert len(graph) > 150 and "rbfm_sdk.runtime.loop" in graph["rbfm_sdk.runtime.runner"]
+    assert _cycles(graph) == []
+    # the check can fail: a cycle added to a copy of the graph is found
+    graph["rbfm_sdk.hashing"] = graph["rbfm_sdk.hashing"] | {"rbfm_sdk.bundle"}
+    assert any("rbfm_sdk.hashing" in c for c in _cycles(graph))
+
+
+def test_policies_never_import_the_bundle_and_the_bundle_reader_never_the_writers():
+    _ok(_run_blocked("""
+        import sys
+        import rbfm_sdk.policies.blend, rbfm_sdk.policies.onnx_policy
+        import rbfm_sdk.policies.reference_tracker, rbfm_sdk.policies.spec
+        assert "rbfm_sdk.bundle" not in sys.modules, "the policies imported the bundle"
+        from rbfm_sdk.bundle import load_bundle
+        from rbfm_sdk.config import load_robot_config
+        from rbfm_sdk.runtime.models_source import DEMO_BUNDLE
+        load_bundle(DEMO_BUNDLE, load_robot_config("g1_29dof"), warmup=False)
+        writers = [m for m in sys.modules if m.startswith("rbfm_sdk.exporters.bundle_writer")]
+        assert not writers, f"reading a bundle imported {writers}"
+    """))
