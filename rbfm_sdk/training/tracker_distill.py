@@ -77,16 +77,16 @@ class DistillConfig:
     episode_s: float = 8.0
     beta0: float = 1.0  # teacher execution probability at iteration 0
     beta_min: float = 0.0
-    beta_decay_iterations: int = 12  # linear decay from beta0 to beta_min over these
+    beta_decay_iterations: int = 10  # linear decay from beta0 to beta_min over these
     push_prob: float = 0.5
     push_force_n: float = 100.0
     friction_range: tuple[float, float] = (0.6, 1.2)
     mass_scale_range: tuple[float, float] = (0.9, 1.1)
     gain_scale_range: tuple[float, float] = (0.9, 1.1)
     max_command_latency_s: float = 0.01
-    steps_per_iteration: int = 300  # minibatch steps per iteration
-    batch_size: int = 512
-    lr: float = 3e-4
+    steps_per_iteration: int = 500  # minibatch steps per iteration
+    batch_size: int = 256
+    lr: float = 1e-3
     max_shards: int = 30  # iterations of data kept for training (the newest)
     seed: int = 0
 

@@ -39,7 +39,7 @@ def add_distill_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--feedforward", choices=("none", "inverse_dynamics", "keep"),
                    default="none", help="the student's feed-forward (default none: the "
                    "inverse dynamics of retargeted human motion reaches 10 rad on the ankles)")
-    g.add_argument("--beta-decay", type=int, default=12,
+    g.add_argument("--beta-decay", type=int, default=10,
                    help="iterations over which the teacher's share decays to 0")
 
 
