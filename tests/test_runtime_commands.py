@@ -155,7 +155,10 @@ def test_an_over_long_line_is_answered_with_the_limit_and_closed():
 
 def test_connections_over_the_cap_get_the_reserved_stop_slot_then_a_refusal():
     state = CommandState()
-    with CommandServer(state, port=0, token_env=None, max_connections=2) as server:
+    # the reserved slot's deadline (2 s by default) well beyond what the test takes on a
+    # loaded machine: the slot must still be held when the 4th connection comes
+    with CommandServer(state, port=0, token_env=None, max_connections=2,
+                       reserved_timeout_s=120.0) as server:
         held = [_Conn(server.port) for _ in range(2)]
         for c in held:  # admitted: each is served
             assert _ask(c.sock, c.f, b'{"text": "hi"}')["ok"]

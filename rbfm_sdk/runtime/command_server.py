@@ -68,7 +68,7 @@ class _Handler(socketserver.BaseRequestHandler):
     def handle(self) -> None:
         owner = self.server.owner
         reserved = owner.is_reserved(self.request)
-        idle_s = RESERVED_LINE_TIMEOUT_S if reserved else owner.idle_timeout_s
+        idle_s = owner.reserved_timeout_s if reserved else owner.idle_timeout_s
         idle_end = time.monotonic() + idle_s
         line_end: float | None = None  # the deadline of the line begun in buf
         buf = b""
@@ -190,19 +190,22 @@ class CommandServer:
                  max_connections: int = MAX_CONNECTIONS,
                  idle_timeout_s: float = IDLE_TIMEOUT_S,
                  line_timeout_s: float = LINE_TIMEOUT_S,
+                 reserved_timeout_s: float = RESERVED_LINE_TIMEOUT_S,
                  texts: TextService | None = None, dt_s: float | None = None) -> None:
         where = "token" if token else str(token_env)
         token = token or command_token(token_env)
         if token is not None and not is_token(token):
             raise ConfigError(f"command channel {where}: must match {TOKEN_RULE}")
-        if max_connections < 1 or not idle_timeout_s > 0 or not line_timeout_s > 0:
-            raise ConfigError("command channel: max_connections >= 1, idle_timeout_s > 0 and "
-                              "line_timeout_s > 0")
+        if (max_connections < 1 or not idle_timeout_s > 0 or not line_timeout_s > 0
+                or not reserved_timeout_s > 0):
+            raise ConfigError("command channel: max_connections >= 1, idle_timeout_s > 0, "
+                              "line_timeout_s > 0 and reserved_timeout_s > 0")
         self.state = state
         self.token = token
         self.max_connections = max_connections
         self.idle_timeout_s = float(idle_timeout_s)
         self.line_timeout_s = float(line_timeout_s)
+        self.reserved_timeout_s = float(reserved_timeout_s)
         self.intake = CommandIntake(state, token=token, texts=texts, dt_s=dt_s)
         self._lock = threading.Lock()
         self._active: set[socket.socket] = set()
