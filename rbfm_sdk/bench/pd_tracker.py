@@ -19,11 +19,11 @@ import numpy as np
 
 from rbfm_sdk.config import RobotConfig, load_robot_config
 from rbfm_sdk.motion import JOINTS
+from rbfm_sdk.runtime.models_source import TrackerOverride
 
 if TYPE_CHECKING:
     from rbfm_sdk.hal.types import RobotState, RootPose
-    from rbfm_sdk.interfaces import Planner, TextEncoder, Tracker
-    from rbfm_sdk.runtime.models_source import BundleModels
+    from rbfm_sdk.interfaces import Tracker
 
 
 class PDTracker:
@@ -43,26 +43,8 @@ class PDTracker:
 
 
 @dataclass(frozen=True, kw_only=True)
-class PDModels:
+class PDModels(TrackerOverride):
     """A bundle's planner with :class:`PDTracker` as the tracker (picklable)."""
-
-    bundle: BundleModels
-    robot: str = "g1_29dof"
-
-    @property
-    def path(self) -> str:
-        return self.bundle.path
-
-    @property
-    def engine(self) -> str:
-        return self.bundle.engine
-
-    @property
-    def target_lead_s(self) -> float:
-        return self.bundle.target_lead_s
-
-    def load_planner(self) -> tuple[Planner, TextEncoder | None]:
-        return self.bundle.load_planner()
 
     def load_tracker(self) -> Tracker:
         return PDTracker(load_robot_config(self.robot))

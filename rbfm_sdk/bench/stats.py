@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 from scipy import stats as _stats
 
@@ -62,3 +63,13 @@ def t_interval(values: Sequence[float], confidence: float = 0.95, *,
     if high is not None:
         hi = min(hi, high)
     return lo, hi
+
+
+def with_interval(aggregate: dict[str, Any], key: str, fmt: str) -> str:
+    """``aggregate[key]`` formatted with ``fmt`` and its ``key_ci`` interval in brackets
+    (``"-"`` for a metric no episode had): one cell of a bench's ``table.md``."""
+    v, ci = aggregate[key], aggregate.get(key + "_ci")
+    if v is None:
+        return "-"
+    return format(v, fmt) + ("" if ci is None else
+                             f" [{format(ci[0], fmt)}, {format(ci[1], fmt)}]")

@@ -61,7 +61,7 @@ from typing import Any
 import numpy as np
 
 from rbfm_sdk.bench.engine import Seam
-from rbfm_sdk.bench.stats import t_interval, wilson
+from rbfm_sdk.bench.stats import t_interval, wilson, with_interval
 from rbfm_sdk.config import RobotConfig
 from rbfm_sdk.errors import ConfigError
 from rbfm_sdk.kinematics import TrackedBodies
@@ -363,13 +363,7 @@ def aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
 
 def table(results: dict[str, Any]) -> str:
     """``table.md``: one row per system."""
-    def f(a: dict[str, Any], key: str, fmt: str) -> str:
-        v, ci = a[key], a.get(key + "_ci")
-        if v is None:
-            return "-"
-        return format(v, fmt) + ("" if ci is None else
-                                 f" [{format(ci[0], fmt)}, {format(ci[1], fmt)}]")
-
+    f = with_interval
     lines = ["| system | episodes | success | falls | reached | survival s | MPJPE mm "
              "| smoothness mm | ref. jump mm | jerk rad/s³ |",
              "|---|---|---|---|---|---|---|---|---|---|"]

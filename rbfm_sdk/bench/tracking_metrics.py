@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from rbfm_sdk.bench.stats import t_interval, wilson
+from rbfm_sdk.bench.stats import t_interval, wilson, with_interval
 from rbfm_sdk.kinematics import TrackedBodies, heading_local
 from rbfm_sdk.motion import FPS, JOINTS
 
@@ -179,13 +179,7 @@ def aggregate(episodes: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 def table(results: dict[str, Any]) -> str:
     """``table.md``: one row per tracker, then what each row's failures were."""
-    def f(a: dict[str, Any], key: str, fmt: str) -> str:
-        v, ci = a[key], a.get(key + "_ci")
-        if v is None:
-            return "-"
-        return format(v, fmt) + ("" if ci is None else
-                                 f" [{format(ci[0], fmt)}, {format(ci[1], fmt)}]")
-
+    f = with_interval
     lines = ["| tracker | episodes | success | falls | E_r MPJPE mm | E_a MPJPE mm "
              "| max xy drift m | joint err rad | survival | first failures |",
              "|---|---|---|---|---|---|---|---|---|---|"]

@@ -133,7 +133,35 @@ def resolve_bundle(path: str | None, *, preload_text: bool = True,
 
 
 @dataclass(frozen=True, kw_only=True)
-class SpecTrackerModels:
+class TrackerOverride:
+    """A bundle's planner (and what a run records of the bundle: its path, engine and target
+    lead) with another tracker: a subclass gives :meth:`load_tracker` (picklable)."""
+
+    bundle: BundleModels
+    robot: str = "g1_29dof"
+
+    @property
+    def path(self) -> str:
+        """The bundle the planner comes from (recorded with the run)."""
+        return self.bundle.path
+
+    @property
+    def engine(self) -> str:
+        return self.bundle.engine
+
+    @property
+    def target_lead_s(self) -> float:
+        return self.bundle.target_lead_s
+
+    def load_planner(self) -> tuple[Planner, TextEncoder | None]:
+        return self.bundle.load_planner()
+
+    def load_tracker(self) -> Tracker:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True, kw_only=True)
+class SpecTrackerModels(TrackerOverride):
     """A bundle's planner with a spec policy as the tracker (``rbfm-sdk run --tracker
     twist2 --tracker-model PATH``): ``load_tracker`` returns the
     :class:`~rbfm_sdk.policies.reference_tracker.SpecTracker` of ``spec`` (a shipped name or
@@ -141,10 +169,8 @@ class SpecTrackerModels:
     loop hosts it as it hosts the bundle's tracker. The spec, its model file and its sha256
     are checked when this is made, before anything starts."""
 
-    bundle: BundleModels
     spec: str
     model: str | None = None
-    robot: str = "g1_29dof"
 
     def __post_init__(self) -> None:
         from rbfm_sdk.hashing import sha256_file
@@ -162,18 +188,6 @@ class SpecTrackerModels:
         if digest != s.sha256:
             raise ConfigError(f"{where}: {path} has sha256 {digest}, the spec pins {s.sha256}"
                               + (f" (get the right file from {s.get})" if s.get else ""))
-
-    @property
-    def path(self) -> str:
-        """The bundle the planner comes from (recorded with the run)."""
-        return self.bundle.path
-
-    @property
-    def target_lead_s(self) -> float:
-        return self.bundle.target_lead_s
-
-    def load_planner(self) -> tuple[Planner, TextEncoder | None]:
-        return self.bundle.load_planner()
 
     def load_tracker(self) -> Tracker:
         from rbfm_sdk.policies.reference_tracker import SpecTracker
