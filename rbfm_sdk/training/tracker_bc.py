@@ -31,6 +31,7 @@ import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -103,6 +104,14 @@ class BalanceTeacher:
         q[self._ankle_roll[st]] -= g.com_kp * e[1] + g.com_kd * v[1]
         return np.clip(q, self.robot.q_min, self.robot.q_max), ff
 
+
+
+def random_push(backend: Any, rng: np.random.Generator, force_n: float) -> None:
+    """The paper's perturbation during data collection: ``force_n`` horizontal, in a random
+    direction, for 0.1 s on the torso or the pelvis (the direction drawn before the body)."""
+    ang = rng.uniform(0, 2 * np.pi)
+    backend.push(PUSH_BODIES[int(rng.integers(2))],
+                 [force_n * math.cos(ang), force_n * math.sin(ang), 0.0], 0.1)
 
 def _heading(quat: np.ndarray, vec: np.ndarray) -> np.ndarray:
     """The xy of world vector ``vec`` in the heading frame of orientation ``quat``."""
@@ -187,9 +196,7 @@ def run_episode(robot: RobotConfig, ref: np.ndarray, spec, *, student=None, beta
     builder.reset(state)
     for k in range(n_ticks):
         if k == push_tick:
-            ang = rng.uniform(0, 2 * np.pi)
-            force = [cfg.push_force_n * math.cos(ang), cfg.push_force_n * math.sin(ang), 0.0]
-            backend.push(PUSH_BODIES[int(rng.integers(2))], force, 0.1)
+            random_push(backend, rng, cfg.push_force_n)
         builder.observe(state, state.root, reference_window(ref, k, spec.goal_offsets))
         q_teacher, ff = teacher.targets(reference_window(ref, k, BalanceTeacher.goal_offsets))
         if spec.feedforward == "none":

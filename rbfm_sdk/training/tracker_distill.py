@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import shutil
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -59,10 +58,10 @@ from rbfm_sdk.models.observation import FEEDFORWARD_OFFSETS, ObservationBuilder
 from rbfm_sdk.motion import JOINTS
 from rbfm_sdk.training.tracker_bc import (
     EARLY_STOP_HEIGHT_M,
-    PUSH_BODIES,
     _reference_dynamics,
     _Rows,
     cached_emulator,
+    random_push,
     reference_window,
     start_at_reference,
 )
@@ -184,9 +183,7 @@ def run_distill_episode(robot: RobotConfig, ref: np.ndarray, spec, teacher: Teac
     fell, err_sum, by_teacher, k = False, 0.0, 0, 0
     for k in range(n_ticks):
         if k == push_tick:
-            ang = rng.uniform(0, 2 * np.pi)
-            force = [cfg.push_force_n * math.cos(ang), cfg.push_force_n * math.sin(ang), 0.0]
-            backend.push(PUSH_BODIES[int(rng.integers(2))], force, 0.1)
+            random_push(backend, rng, cfg.push_force_n)
         builder.observe(state, state.root, reference_window(ref, k, spec.goal_offsets))
         ff = np.zeros(robot.n_joints)
         if spec.feedforward == "inverse_dynamics":
