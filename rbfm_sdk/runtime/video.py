@@ -3,8 +3,8 @@
 the run's time and command overlaid, encoded with the ffmpeg binary shipped by the
 ``imageio-ffmpeg`` package.
 
-Rendering is software GL on a CPU (~0.16 s a 720p frame here, measured at load ~5.7), so video is for lockstep
-runs, where it costs wall time but no deadlines.
+Rendering is software GL on a CPU (~0.16 s a 720p frame here, measured at load ~5.7), so
+video is for lockstep runs, where it costs wall time but no deadlines.
 """
 
 from __future__ import annotations
